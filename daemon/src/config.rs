@@ -1,0 +1,391 @@
+//! Configuration: the TOML file (every key checked, unknown keys rejected), the command-line
+//! flags that override it, and the resolved [`Settings`] the daemon runs with.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use thiserror::Error;
+
+use crate::hw::regmap::PORTS;
+use crate::hw::{BackendKind, HwDescription, IrqKind, MapSource};
+
+pub const DEFAULT_HTTP: &str = "127.0.0.1:8393";
+pub const DEFAULT_FPS: f64 = 30.0;
+/// Highest frame rate the sync generator can be programmed for (period ≥ 256 × 10 ns) is far
+/// above this; the limit keeps a typo from turning the frame thread into a busy loop.
+pub const MAX_FPS: f64 = 20_000.0;
+pub const MIN_FPS: f64 = 0.1;
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config file {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendChoice {
+    Auto,
+    Sim,
+    Hw,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConfigFile {
+    #[serde(default)]
+    pub daemon: DaemonSection,
+    #[serde(default)]
+    pub http: HttpSection,
+    #[serde(default)]
+    pub control: ControlSection,
+    #[serde(default)]
+    pub log: LogSection,
+    #[serde(default)]
+    pub sim: SimSection,
+    pub hw: Option<HwSection>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonSection {
+    pub backend: Option<BackendChoice>,
+    pub ports: Option<usize>,
+    pub fps: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HttpSection {
+    pub listen: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlSection {
+    pub socket: Option<PathBuf>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LogSection {
+    pub format: Option<LogFormat>,
+    pub level: Option<String>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimSection {
+    /// Bytes of each simulated circular buffer.
+    pub circbuf_bytes: Option<usize>,
+}
+
+/// A device memory region on the camera: a UIO map, or a physical range of /dev/mem.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapConfig {
+    pub uio: Option<PathBuf>,
+    pub map: Option<usize>,
+    pub phys: Option<u64>,
+    pub size: Option<usize>,
+    pub devmem: Option<PathBuf>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HwSection {
+    pub regs: Option<MapConfig>,
+    #[serde(default)]
+    pub circbuf: Vec<MapConfig>,
+    pub tile_mem: Option<MapConfig>,
+    /// UIO device per port signalling its frame sync.
+    #[serde(default)]
+    pub frame_irq: Vec<PathBuf>,
+    /// UIO device per port signalling compressor done.
+    #[serde(default)]
+    pub compressor_irq: Vec<PathBuf>,
+    pub tile_irq: Option<PathBuf>,
+}
+
+impl MapConfig {
+    fn resolve(&self, what: &str) -> Result<MapSource, ConfigError> {
+        match (&self.uio, self.phys) {
+            (Some(device), None) => {
+                if self.size.is_some() || self.devmem.is_some() {
+                    return Err(ConfigError::Invalid(format!(
+                        "[hw] {what}: 'size' and 'devmem' apply to phys ranges, not UIO maps (UIO sizes come from sysfs)"
+                    )));
+                }
+                Ok(MapSource::Uio {
+                    device: device.clone(),
+                    map: self.map.unwrap_or(0),
+                })
+            }
+            (None, Some(phys)) => {
+                let len = self.size.ok_or_else(|| {
+                    ConfigError::Invalid(format!("[hw] {what}: a phys range needs 'size'"))
+                })?;
+                if self.map.is_some() {
+                    return Err(ConfigError::Invalid(format!(
+                        "[hw] {what}: 'map' applies to UIO devices"
+                    )));
+                }
+                Ok(MapSource::DevMem {
+                    path: self.devmem.clone().unwrap_or_else(|| "/dev/mem".into()),
+                    phys,
+                    len,
+                })
+            }
+            (Some(_), Some(_)) => Err(ConfigError::Invalid(format!(
+                "[hw] {what}: give either 'uio' or 'phys', not both"
+            ))),
+            (None, None) => Err(ConfigError::Invalid(format!(
+                "[hw] {what}: give 'uio' (with 'map') or 'phys' (with 'size')"
+            ))),
+        }
+    }
+}
+
+impl HwSection {
+    pub fn describe(&self) -> Result<HwDescription, ConfigError> {
+        let mut interrupts = HashMap::new();
+        for (port, path) in self.frame_irq.iter().enumerate() {
+            interrupts.insert(IrqKind::FrameSync(port), path.clone());
+        }
+        for (port, path) in self.compressor_irq.iter().enumerate() {
+            interrupts.insert(IrqKind::CompressorDone(port), path.clone());
+        }
+        if let Some(path) = &self.tile_irq {
+            interrupts.insert(IrqKind::TileProcessor, path.clone());
+        }
+        if self.frame_irq.len() > PORTS || self.circbuf.len() > PORTS {
+            return Err(ConfigError::Invalid(format!(
+                "[hw]: at most {PORTS} ports have frame_irq / circbuf entries"
+            )));
+        }
+        Ok(HwDescription {
+            regs: self.regs.as_ref().map(|m| m.resolve("regs")).transpose()?,
+            circbuf: self
+                .circbuf
+                .iter()
+                .enumerate()
+                .map(|(p, m)| m.resolve(&format!("circbuf[{p}]")))
+                .collect::<Result<_, _>>()?,
+            tile_mem: self
+                .tile_mem
+                .as_ref()
+                .map(|m| m.resolve("tile_mem"))
+                .transpose()?,
+            interrupts,
+        })
+    }
+
+    /// Whether the section names any camera device at all.
+    pub fn names_devices(&self) -> bool {
+        self.regs.is_some() || !self.frame_irq.is_empty() || !self.circbuf.is_empty()
+    }
+}
+
+impl ConfigFile {
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text).map_err(|message| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message,
+        })
+    }
+
+    /// Parses TOML text; the error is one line (toml's own report spans several).
+    pub fn parse(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| {
+            let message = e.message().trim().to_string();
+            match e.span() {
+                Some(span) => {
+                    let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+                    format!("line {line}: {message}")
+                }
+                None => message,
+            }
+        })
+    }
+}
+
+/// Flags from the command line that override the file.
+#[derive(Debug, Default, Clone)]
+pub struct Overrides {
+    pub backend: Option<BackendKind>,
+    pub http: Option<String>,
+    pub control: Option<PathBuf>,
+    pub ports: Option<usize>,
+    pub fps: Option<f64>,
+    pub log_format: Option<LogFormat>,
+    pub log_level: Option<String>,
+}
+
+/// What the daemon runs with.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub backend: BackendKind,
+    pub ports: usize,
+    pub fps: f64,
+    pub http: SocketAddr,
+    pub control: PathBuf,
+    pub log_format: LogFormat,
+    pub log_level: String,
+    pub sim_circbuf_bytes: usize,
+    pub hw: HwDescription,
+}
+
+fn default_control_socket(backend: BackendKind) -> PathBuf {
+    match backend {
+        BackendKind::Hw => PathBuf::from("/run/camd/control.sock"),
+        BackendKind::Sim => {
+            let dir = std::env::var_os("XDG_RUNTIME_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(std::env::temp_dir);
+            dir.join("camd-control.sock")
+        }
+    }
+}
+
+impl Settings {
+    pub fn resolve(file: ConfigFile, flags: Overrides) -> Result<Self, ConfigError> {
+        let names_devices = file.hw.as_ref().is_some_and(HwSection::names_devices);
+        let backend = match (flags.backend, file.daemon.backend) {
+            (Some(kind), _) => kind,
+            (None, Some(BackendChoice::Sim)) => BackendKind::Sim,
+            (None, Some(BackendChoice::Hw)) => BackendKind::Hw,
+            (None, Some(BackendChoice::Auto) | None) if names_devices => BackendKind::Hw,
+            (None, _) => BackendKind::Sim,
+        };
+        let hw = match (&file.hw, backend) {
+            (Some(section), _) => section.describe()?,
+            (None, BackendKind::Hw) => {
+                return Err(ConfigError::Invalid(
+                    "no camera hardware is configured: --hw needs a [hw] section naming the UIO devices".into(),
+                ));
+            }
+            (None, BackendKind::Sim) => HwDescription::default(),
+        };
+        let ports = flags.ports.or(file.daemon.ports).unwrap_or(PORTS);
+        if !(1..=PORTS).contains(&ports) {
+            return Err(ConfigError::Invalid(format!(
+                "ports must be 1..={PORTS}, got {ports}"
+            )));
+        }
+        let fps = flags.fps.or(file.daemon.fps).unwrap_or(DEFAULT_FPS);
+        if !(MIN_FPS..=MAX_FPS).contains(&fps) || !fps.is_finite() {
+            return Err(ConfigError::Invalid(format!(
+                "fps must be between {MIN_FPS} and {MAX_FPS}, got {fps}"
+            )));
+        }
+        let http_text = flags
+            .http
+            .or(file.http.listen)
+            .unwrap_or_else(|| DEFAULT_HTTP.to_string());
+        let http = http_text.parse().map_err(|_| {
+            ConfigError::Invalid(format!(
+                "HTTP address '{http_text}' is not an IP:port (e.g. {DEFAULT_HTTP})"
+            ))
+        })?;
+        let log_level = flags
+            .log_level
+            .or(file.log.level)
+            .unwrap_or_else(|| "info".into());
+        if tracing_subscriber::EnvFilter::try_new(&log_level).is_err() {
+            return Err(ConfigError::Invalid(format!(
+                "log level '{log_level}' is not a valid filter (e.g. info, debug, camd=trace)"
+            )));
+        }
+        let circbuf = file.sim.circbuf_bytes.unwrap_or(64 << 20);
+        if !(1 << 16..=1 << 30).contains(&circbuf) || circbuf % 32 != 0 {
+            return Err(ConfigError::Invalid(format!(
+                "[sim] circbuf_bytes must be a multiple of 32 between 64 KiB and 1 GiB, got {circbuf}"
+            )));
+        }
+        Ok(Settings {
+            backend,
+            ports,
+            fps,
+            http,
+            control: flags
+                .control
+                .or(file.control.socket)
+                .unwrap_or_else(|| default_control_socket(backend)),
+            log_format: flags.log_format.or(file.log.format).unwrap_or(LogFormat::Text),
+            log_level,
+            sim_circbuf_bytes: circbuf,
+            hw,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_are_rejected_with_a_line_number() {
+        let err = ConfigFile::parse("[daemon]\nports = 2\nfrobnicate = 1\n").unwrap_err();
+        assert!(err.starts_with("line 3:"), "{err}");
+        assert!(err.contains("frobnicate"), "{err}");
+        assert!(!err.contains('\n'));
+        assert!(ConfigFile::parse("[nonsense]\n").is_err());
+        assert!(ConfigFile::parse("[daemon]\nports = \"four\"\n").is_err());
+    }
+
+    #[test]
+    fn backend_follows_hardware_section() {
+        let sim = Settings::resolve(ConfigFile::default(), Overrides::default()).unwrap();
+        assert_eq!(sim.backend, BackendKind::Sim);
+        assert_eq!((sim.ports, sim.fps), (4, 30.0));
+        let file = ConfigFile::parse("[hw]\nregs = { uio = \"/dev/uio0\", map = 0 }\n").unwrap();
+        let hw = Settings::resolve(file, Overrides::default()).unwrap();
+        assert_eq!(hw.backend, BackendKind::Hw);
+        let forced = Settings::resolve(
+            ConfigFile::default(),
+            Overrides {
+                backend: Some(BackendKind::Hw),
+                ..Default::default()
+            },
+        );
+        assert!(forced.unwrap_err().to_string().contains("[hw]"));
+    }
+
+    #[test]
+    fn ranges_are_checked() {
+        for (ports, fps) in [(0, 30.0), (5, 30.0), (4, 0.0), (4, f64::NAN), (4, 1e9)] {
+            let r = Settings::resolve(
+                ConfigFile::default(),
+                Overrides {
+                    ports: Some(ports),
+                    fps: Some(fps),
+                    ..Default::default()
+                },
+            );
+            assert!(r.is_err(), "{ports} {fps}");
+        }
+        let file = ConfigFile::parse("[hw]\nregs = { phys = 1073741824 }\n").unwrap();
+        let err = Settings::resolve(file, Overrides::default()).unwrap_err();
+        assert!(err.to_string().contains("size"));
+    }
+}

@@ -1,0 +1,373 @@
+//! The FPGA register map that camd's drivers and the simulated FPGA share.
+//!
+//! Addresses are 32-bit *word* addresses in the MAXI0 window (physical 0x4000_0000 on the
+//! Zynq); byte offset = word × 4. The layout follows Elphel's x393 bitstream wherever the
+//! public x393 sources give it (block bases, command-sequencer and I²C-sequencer addressing,
+//! the command = address-then-data protocol, control-word bits); where the sim needs something
+//! the public facts do not pin down, or where camd departs on purpose, the constant is in the
+//! `ext` block and docs/registers.md says why. Encodings that both sides must agree on (I²C
+//! table entries, I²C data words, status words) live here as pure functions.
+
+/// Sensor ports of the x393.
+pub const PORTS: usize = 4;
+/// Physical base of the register window on the Zynq (MAXI0).
+pub const REGS_PHYS_BASE: u64 = 0x4000_0000;
+/// Size of the register window in bytes (14-bit word addresses).
+pub const REGS_BYTES: usize = 0x4000 * 4;
+/// Register (word) addresses are 14 bits wide: what a sequencer command can target.
+pub const WORD_ADDR_BITS: u32 = 14;
+pub const WORD_ADDR_MASK: u32 = (1 << WORD_ADDR_BITS) - 1;
+
+/// Pages of both sequencers: absolute frame modulo 16.
+pub const SEQ_PAGES: u32 = 16;
+/// Command slots per page.
+pub const SEQ_SLOTS: usize = 64;
+/// Farthest relative page (+14): +15 would alias the page of the frame just passed.
+pub const SEQ_MAX_AHEAD: u32 = 14;
+
+/// Sensor channel block (x393 `SENSOR_GROUP_ADDR` 0x400 + 0x40 per port).
+pub mod sensor {
+    pub const fn base(port: usize) -> u32 {
+        0x400 + 0x40 * port as u32
+    }
+    /// Sensor channel mode (acquisition to memory): bit 0 enable, bit 1 histograms on.
+    pub const MODE: u32 = 0x00;
+    pub const MODE_ENABLE: u32 = 1 << 0;
+    pub const MODE_HIST: u32 = 1 << 1;
+    /// I²C sequencer control and table writes (x393 `x393_sensi2c_ctrl`), see [`super::i2c`].
+    pub const I2C_CTRL: u32 = 0x02;
+    /// I²C absolute pages 0..15 (x393 `SENSI2C_ABS_RADDR` = 0x10).
+    pub const I2C_ABS: u32 = 0x10;
+    /// I²C relative pages: +0 = ASAP .. +14 (x393 `SENSI2C_REL_RADDR` = 0x20).
+    pub const I2C_REL: u32 = 0x20;
+    /// Histogram window 0: left/top (x393 0x10c0 byte), then width-1/height-1.
+    pub const HIST_LT0: u32 = 0x30;
+    pub const HIST_WH0: u32 = 0x31;
+    /// Gamma module control (x393 0x10e0 byte).
+    pub const GAMMA_CTRL: u32 = 0x38;
+}
+
+/// Compressor channel block (x393 0x600 + 0x10 per channel).
+pub mod cmprs {
+    pub const fn base(port: usize) -> u32 {
+        0x600 + 0x10 * port as u32
+    }
+    /// Run mode in bits [1:0] (0 stop, 1 single, 2 run, 3 reset), see docs/registers.md.
+    pub const CONTROL: u32 = 0x00;
+    pub const STATUS_CTRL: u32 = 0x01;
+    /// Frame format: colour mode and quality (camd layout, docs/registers.md).
+    pub const FORMAT: u32 = 0x02;
+    pub const COLOR_SAT: u32 = 0x03;
+    pub const CORING: u32 = 0x04;
+    /// Interrupt control: 1 clear, 2 disable, 3 enable (x393).
+    pub const INTERRUPTS: u32 = 0x05;
+    pub const TABLES_DATA: u32 = 0x06;
+    pub const TABLES_ADDR: u32 = 0x07;
+}
+
+/// Global block at word 0x700 (x393 byte 0x1c00): RTC and camsync.
+pub mod global {
+    pub const RTC_USEC: u32 = 0x704;
+    pub const RTC_SEC_SET: u32 = 0x705;
+    /// Camsync trigger period in 10 ns units for all ports: 0 stop, 1 single trigger,
+    /// 2..255 reserved (pulse width), >= 256 repetitive (x393 semantics).
+    pub const TRIG_PERIOD: u32 = 0x70b;
+    /// Per-port trigger delay in 10 ns units (x393 0x1c30 + 4·port).
+    pub const fn trig_delay(port: usize) -> u32 {
+        0x70c + port as u32
+    }
+}
+
+/// Command sequencer block (x393 `CMDFRAMESEQ` 0x780 + 0x20 per port).
+pub mod cmdseq {
+    pub const fn base(port: usize) -> u32 {
+        0x780 + 0x20 * port as u32
+    }
+    /// 0x00..0x0f: absolute frame page (frame mod 16).
+    pub const ABS: u32 = 0x00;
+    /// 0x10: ASAP; 0x11..0x1e: relative +1..+14.
+    pub const REL: u32 = 0x10;
+    /// 0x1f: control; also resets the address/data write phase.
+    pub const CTRL: u32 = 0x1f;
+    pub const CTRL_RESET: u32 = 1 << 14;
+    pub const CTRL_RUN: u32 = 3 << 12;
+    pub const CTRL_STOP: u32 = 2 << 12;
+    pub const CTRL_IRQ_CLEAR: u32 = 1;
+    pub const CTRL_IRQ_DISABLE: u32 = 2;
+    pub const CTRL_IRQ_ENABLE: u32 = 3;
+}
+
+/// Read-only status block at word 0x800 (x393 byte 0x2000).
+pub mod status {
+    /// Compressor status per channel (x393 0x2040 + 4·chn).
+    pub const fn cmprs(port: usize) -> u32 {
+        0x810 + port as u32
+    }
+    /// I²C sequencer status per port (x393 0x2080 + 8·port), see [`super::i2c::Status`].
+    pub const fn i2c(port: usize) -> u32 {
+        0x820 + 2 * port as u32
+    }
+    /// Command-sequencer multiplexer: the four ports' 4-bit frame numbers, IRQ status and mask
+    /// (x393 0x20e0), see [`super::CmdSeqMuxStatus`].
+    pub const CMDSEQMUX: u32 = 0x838;
+}
+
+/// camd extensions (not in the public x393 map; docs/registers.md explains each).
+pub mod ext {
+    /// Identification: [`ID_MAGIC`] in bits 31:16, version in 15:0.
+    pub const ID: u32 = 0xe00;
+    pub const ID_MAGIC: u32 = 0xca3d;
+    /// Capabilities of the bitstream: see the `CAP_*` bits.
+    pub const CAPS: u32 = 0xe01;
+    pub const CAP_TILE_PROCESSOR: u32 = 1 << 0;
+    pub const CAP_SIMULATED: u32 = 1 << 31;
+
+    pub const fn port_base(port: usize) -> u32 {
+        0xe10 + 0x10 * port as u32
+    }
+    /// Per-port frame-sync period in 10 ns units (the camsync period sets all four).
+    pub const FRAME_PERIOD: u32 = 0x0;
+    /// Timestamp latched at the last frame sync: seconds, microseconds.
+    pub const SYNC_SEC: u32 = 0x2;
+    pub const SYNC_USEC: u32 = 0x3;
+    /// Command sequencer errors: bits 15:0 pages that overflowed (sticky), bits 31:16 count of
+    /// rejected commands (saturating). Writing any value clears it.
+    pub const CMDSEQ_ERRORS: u32 = 0x4;
+    /// I²C sequencer errors, same layout as `CMDSEQ_ERRORS` (words rejected for a full page).
+    pub const I2C_ERRORS: u32 = 0x5;
+    /// Count of frame syncs at which the I²C sequencer could not advance because the previous
+    /// page was still being sent (bus time overrun). Writing clears it.
+    pub const I2C_LATE: u32 = 0x6;
+}
+
+/// Command-sequencer multiplexer status word (read at [`status::CMDSEQMUX`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CmdSeqMuxStatus(pub u32);
+
+impl CmdSeqMuxStatus {
+    pub fn encode(frames: [u32; PORTS], irq_status: u32, irq_mask: u32, seq: u32) -> Self {
+        let mut word = 0;
+        for (port, frame) in frames.iter().enumerate() {
+            word |= (frame & 0xf) << (4 * port);
+        }
+        word |= (irq_status & 0xf) << 16;
+        word |= (irq_mask & 0xf) << 20;
+        word |= (seq & 0x3f) << 26;
+        CmdSeqMuxStatus(word)
+    }
+    /// The 4-bit hardware frame number of a port.
+    pub fn frame(self, port: usize) -> u32 {
+        (self.0 >> (4 * port)) & 0xf
+    }
+    pub fn irq_pending(self, port: usize) -> bool {
+        self.0 >> (16 + port) & 1 != 0
+    }
+    pub fn irq_enabled(self, port: usize) -> bool {
+        self.0 >> (20 + port) & 1 != 0
+    }
+}
+
+/// The I²C sequencer: table entries, data words, control and status.
+pub mod i2c {
+    /// `I2C_CTRL` writes select a mode in bits 31:30 (x393 `tbl_mode`).
+    pub const MODE_SHIFT: u32 = 30;
+    /// Control (run/stop/reset in the same bits as the command sequencer's control).
+    pub const MODE_CONTROL: u32 = 0;
+    /// Write table entry at the current table address (auto-increment).
+    pub const MODE_TABLE_DATA: u32 = 2;
+    /// Set the table address (bits 7:0).
+    pub const MODE_TABLE_ADDR: u32 = 3;
+    pub const CTRL_RESET: u32 = 1 << 14;
+    pub const CTRL_RUN: u32 = 3 << 12;
+    pub const CTRL_STOP: u32 = 2 << 12;
+
+    pub const TABLE_ENTRIES: usize = 256;
+    /// Payload bytes a write entry can carry (register address bytes + data bytes).
+    pub const MAX_PAYLOAD: u8 = 10;
+    /// Payload bytes carried by the first data word (its top byte is the table index).
+    pub const FIRST_WORD_BYTES: u8 = 3;
+
+    /// One entry of the per-port transaction table: who to talk to and how.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct TableEntry {
+        /// 7-bit slave address.
+        pub slave: u8,
+        /// Payload bytes after the slave address: register address bytes, then data.
+        pub payload_bytes: u8,
+        /// SCL period in 40 ns units minus one (x393 `dly`): 61 ≈ 400 kHz, 249 = 100 kHz.
+        pub scl_div: u8,
+    }
+
+    impl TableEntry {
+        pub fn for_speed(slave: u8, payload_bytes: u8, scl_hz: u32) -> Self {
+            let div = (1_000_000_000 / 40 / scl_hz.max(1)).saturating_sub(1).min(255) as u8;
+            TableEntry {
+                slave,
+                payload_bytes,
+                scl_div: div,
+            }
+        }
+
+        /// Table-data control word (mode 2): [6:0] slave, [7] read (0), [11:8] payload bytes,
+        /// [19:12] SCL divider.
+        pub fn encode(self) -> u32 {
+            (MODE_TABLE_DATA << MODE_SHIFT)
+                | (self.slave as u32 & 0x7f)
+                | ((self.payload_bytes as u32 & 0xf) << 8)
+                | ((self.scl_div as u32) << 12)
+        }
+
+        pub fn decode(word: u32) -> Self {
+            TableEntry {
+                slave: (word & 0x7f) as u8,
+                payload_bytes: ((word >> 8) & 0xf) as u8,
+                scl_div: ((word >> 12) & 0xff) as u8,
+            }
+        }
+
+        pub fn valid(self) -> bool {
+            (1..=MAX_PAYLOAD).contains(&self.payload_bytes)
+        }
+
+        /// SCL period in nanoseconds.
+        pub fn bit_ns(self) -> u64 {
+            (self.scl_div as u64 + 1) * 40
+        }
+
+        /// Bus time of one write transaction: start, slave address, payload (9 bit times per
+        /// byte with ACK), stop.
+        pub fn transaction_ns(self) -> u64 {
+            let bits = 1 + 9 * (1 + self.payload_bytes as u64) + 1;
+            bits * self.bit_ns()
+        }
+
+        /// 32-bit words one transaction occupies in a sequencer page.
+        pub fn words(self) -> usize {
+            let extra = self.payload_bytes.saturating_sub(FIRST_WORD_BYTES) as usize;
+            1 + extra.div_ceil(4)
+        }
+    }
+
+    /// Packs a transaction into sequencer data words: the first word is
+    /// `[31:24] table index, [23:0] up to 3 payload bytes, most significant first, low-aligned`;
+    /// longer payloads continue in whole words, low-aligned in the last one.
+    pub fn pack(index: u8, entry: TableEntry, payload: &[u8], out: &mut Vec<u32>) {
+        let n = payload.len().min(entry.payload_bytes as usize);
+        let first = n.min(FIRST_WORD_BYTES as usize);
+        let mut word = (index as u32) << 24;
+        for &byte in &payload[..first] {
+            word = (word & 0xff00_0000) | ((word << 8) & 0x00ff_ffff) | byte as u32;
+        }
+        out.push(word);
+        for chunk in payload[first..n].chunks(4) {
+            let mut word = 0u32;
+            for &byte in chunk {
+                word = (word << 8) | byte as u32;
+            }
+            out.push(word);
+        }
+    }
+
+    /// Register-address + 16-bit data payload for a sensor with 8-bit register addresses.
+    pub fn reg8_data16(reg: u8, value: u16) -> [u8; 3] {
+        let [hi, lo] = value.to_be_bytes();
+        [reg, hi, lo]
+    }
+
+    /// I²C status word (read at `status::i2c(port)`).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Status(pub u32);
+
+    impl Status {
+        pub fn encode(frame: u32, busy: bool, waiting: bool, running: bool) -> Self {
+            Status(
+                (frame & 0xf)
+                    | (busy as u32) << 4
+                    | (waiting as u32) << 5
+                    | (running as u32) << 6,
+            )
+        }
+        /// The I²C sequencer's own 4-bit frame number (lags when a page overran its frame).
+        pub fn frame(self) -> u32 {
+            self.0 & 0xf
+        }
+        pub fn busy(self) -> bool {
+            self.0 & (1 << 4) != 0
+        }
+        /// The frame advance is waiting for the previous page to finish sending.
+        pub fn waiting(self) -> bool {
+            self.0 & (1 << 5) != 0
+        }
+        pub fn running(self) -> bool {
+            self.0 & (1 << 6) != 0
+        }
+    }
+}
+
+/// Error-counter register layout shared by `ext::CMDSEQ_ERRORS` and `ext::I2C_ERRORS`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SeqErrors(pub u32);
+
+impl SeqErrors {
+    pub fn pages(self) -> u16 {
+        self.0 as u16
+    }
+    pub fn rejected(self) -> u32 {
+        self.0 >> 16
+    }
+    pub fn record(&mut self, page: u32) {
+        let count = (self.rejected() + 1).min(0xffff);
+        self.0 = (count << 16) | self.pages() as u32 | (1 << (page & 0xf));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::i2c::*;
+    use super::*;
+
+    #[test]
+    fn i2c_packing_follows_table() {
+        let entry = TableEntry::for_speed(0x48, 3, 400_000);
+        assert_eq!(TableEntry::decode(entry.encode()), entry);
+        assert!(entry.valid());
+        let mut words = Vec::new();
+        pack(7, entry, &reg8_data16(0x09, 0xbeef), &mut words);
+        assert_eq!(words, vec![0x0709_beef]);
+        assert_eq!(entry.words(), 1);
+        // 38 bit times at ~400 kHz.
+        assert_eq!(entry.transaction_ns(), 38 * 2480);
+
+        let long = TableEntry::for_speed(0x10, 9, 100_000);
+        words.clear();
+        pack(1, long, &[1, 2, 3, 4, 5, 6, 7, 8, 9], &mut words);
+        assert_eq!(words, vec![0x0101_0203, 0x0405_0607, 0x0809]);
+        assert_eq!(long.words(), 3);
+
+        let short = TableEntry::for_speed(0x10, 2, 100_000);
+        words.clear();
+        pack(2, short, &[0xab, 0xcd], &mut words);
+        assert_eq!(words, vec![0x0200_abcd]);
+    }
+
+    #[test]
+    fn mux_status_round_trip() {
+        let status = CmdSeqMuxStatus::encode([1, 15, 16, 33], 0b0101, 0b1111, 5);
+        assert_eq!(
+            (0..4).map(|p| status.frame(p)).collect::<Vec<_>>(),
+            [1, 15, 0, 1]
+        );
+        assert!(status.irq_pending(0) && !status.irq_pending(1));
+        assert!(status.irq_enabled(3));
+    }
+
+    #[test]
+    fn seq_errors_record_pages_and_count() {
+        let mut errors = SeqErrors::default();
+        errors.record(3);
+        errors.record(3);
+        errors.record(17);
+        assert_eq!(errors.rejected(), 3);
+        assert_eq!(errors.pages(), 0b1010);
+    }
+}

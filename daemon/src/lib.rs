@@ -1,0 +1,16 @@
+//! camd — the camera daemon for Zynq-7000 multi-sensor cameras (Elphel NC393 class).
+//!
+//! Layers, bottom up (docs/architecture.md has the picture and the rules):
+//! - [`hw`]: register bus, MMIO/UIO backends, interrupts, shared buffers, the register map;
+//! - [`sim`]: the simulated FPGA and sensors behind the same bus (the default backend);
+//! - [`sequencer`]: drivers of the frame-synchronous command and I²C sequencers;
+//! - [`camera`]: the assembled camera and its frame thread;
+//! - [`http`]: the HTTP server;
+//! - [`config`]: the TOML file and command-line settings.
+
+pub mod camera;
+pub mod config;
+pub mod hw;
+pub mod http;
+pub mod sequencer;
+pub mod sim;

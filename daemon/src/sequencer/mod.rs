@@ -1,0 +1,424 @@
+//! Drivers for the FPGA's frame-synchronous sequencers of one sensor port: the command
+//! sequencer (register writes executed at a chosen frame's sync) and the I²C sequencer
+//! (sensor register writes sent during a chosen frame).
+//!
+//! Both are addressed by *absolute* page (frame mod 16): a relative address would be resolved
+//! against whatever frame the FPGA is in when the write lands, so a frame sync between reading
+//! the frame number and writing would silently shift the command. After each write the frame
+//! number is read again; if the target frame has meanwhile started, the FPGA executed the
+//! command late (ASAP), and the driver reports and counts it rather than hiding it.
+//!
+//! The driver also keeps the slot accounting the hardware does not expose (64 per page), so a
+//! full page is a typed error before anything is written.
+
+use thiserror::Error;
+
+use crate::hw::bus::{BusError, Region};
+use crate::hw::regmap::{
+    self, CmdSeqMuxStatus, SEQ_MAX_AHEAD, SEQ_PAGES, SEQ_SLOTS, SeqErrors, WORD_ADDR_MASK, cmdseq,
+    ext, i2c, sensor, status,
+};
+
+/// When a sequencer command should take effect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameTarget {
+    /// Immediately, not synchronised to a frame.
+    Asap,
+    /// At the sync of this absolute frame.
+    Absolute(u32),
+    /// At the sync `n` frames from the current one (1..=14).
+    Relative(u32),
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum SeqError {
+    #[error("frame {frame} has already started (current frame {current})")]
+    TooLate { frame: u32, current: u32 },
+    #[error("frame {frame} is more than {max_ahead} frames after the current frame {current}")]
+    TooFar {
+        frame: u32,
+        current: u32,
+        max_ahead: u32,
+    },
+    #[error("relative frame +{0} is outside +1..+{max}", max = SEQ_MAX_AHEAD)]
+    RelativeOutOfRange(u32),
+    #[error("sequencer page for frame {frame} is full ({slots} slots)")]
+    PageFull { frame: u32, slots: usize },
+    #[error("register word address {0:#x} does not fit in {bits} bits", bits = regmap::WORD_ADDR_BITS)]
+    RegisterOutOfRange(u32),
+    #[error("I2C table entry {0} is not configured")]
+    NoTableEntry(u8),
+    #[error("I2C payload of {len} bytes does not match table entry {index} ({expected} bytes)")]
+    PayloadLength { index: u8, len: usize, expected: u8 },
+    #[error("invalid I2C table entry: {0}")]
+    BadTableEntry(String),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+}
+
+/// Where a command ended up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scheduled {
+    /// Queued for the sync of this frame.
+    OnFrame(u32),
+    /// Executed at once (requested ASAP).
+    Asap,
+    /// Meant for `frame`, but that frame started while the command was being written: the
+    /// FPGA executed it at once, a fraction of a frame late.
+    Late { frame: u32 },
+}
+
+/// Extends the hardware's 4-bit frame numbers to a full counter.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FrameCounter {
+    full: u32,
+}
+
+impl FrameCounter {
+    pub fn new(full: u32) -> Self {
+        FrameCounter { full }
+    }
+
+    pub fn get(self) -> u32 {
+        self.full
+    }
+
+    /// Updates from a 4-bit hardware frame number, assuming fewer than 16 frames passed.
+    pub fn update(&mut self, hw4: u32) -> u32 {
+        self.update_with_hint(hw4, 0)
+    }
+
+    /// Updates from a 4-bit frame number when about `expected` frames are known to have
+    /// passed (from interrupt counts): picks the candidate ≡ hw4 (mod 16) nearest to it.
+    pub fn update_with_hint(&mut self, hw4: u32, expected: u32) -> u32 {
+        let delta = (hw4.wrapping_sub(self.full)) % SEQ_PAGES;
+        let wraps = expected.saturating_sub(delta).saturating_add(SEQ_PAGES / 2) / SEQ_PAGES;
+        self.full = self.full.wrapping_add(delta + wraps * SEQ_PAGES);
+        self.full
+    }
+}
+
+/// Slots used per page, for the frame each page currently holds.
+#[derive(Debug, Clone)]
+struct PageSlots {
+    used: [usize; SEQ_PAGES as usize],
+    frame: [u32; SEQ_PAGES as usize],
+    /// Estimated bus time per page (I²C only).
+    bus_ns: [u64; SEQ_PAGES as usize],
+}
+
+impl PageSlots {
+    fn new() -> Self {
+        PageSlots {
+            used: [0; SEQ_PAGES as usize],
+            frame: [u32::MAX; SEQ_PAGES as usize],
+            bus_ns: [0; SEQ_PAGES as usize],
+        }
+    }
+
+    fn page(frame: u32) -> usize {
+        (frame % SEQ_PAGES) as usize
+    }
+
+    /// Slots in use for `frame` (a page still counted for an older frame has been executed).
+    fn used(&self, frame: u32) -> usize {
+        let page = Self::page(frame);
+        if self.frame[page] == frame {
+            self.used[page]
+        } else {
+            0
+        }
+    }
+
+    fn bus_ns(&self, frame: u32) -> u64 {
+        let page = Self::page(frame);
+        if self.frame[page] == frame {
+            self.bus_ns[page]
+        } else {
+            0
+        }
+    }
+
+    fn reserve(&mut self, frame: u32, slots: usize, bus_ns: u64) -> Result<(), SeqError> {
+        let used = self.used(frame);
+        if used + slots > SEQ_SLOTS {
+            return Err(SeqError::PageFull {
+                frame,
+                slots: SEQ_SLOTS,
+            });
+        }
+        let page = Self::page(frame);
+        let bus = self.bus_ns(frame);
+        self.frame[page] = frame;
+        self.used[page] = used + slots;
+        self.bus_ns[page] = bus + bus_ns;
+        Ok(())
+    }
+}
+
+/// Counters a port's sequencer drivers keep.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SeqStats {
+    pub commands: u64,
+    pub i2c_transactions: u64,
+    /// Commands that reached the FPGA after their frame had started.
+    pub late: u64,
+}
+
+/// Both sequencers of one sensor port.
+pub struct PortSequencers {
+    regs: Region,
+    port: usize,
+    frame: FrameCounter,
+    cmd_slots: PageSlots,
+    i2c_slots: PageSlots,
+    table: [Option<i2c::TableEntry>; i2c::TABLE_ENTRIES],
+    words: Vec<u32>,
+    stats: SeqStats,
+}
+
+impl PortSequencers {
+    pub fn new(regs: Region, port: usize) -> Self {
+        PortSequencers {
+            regs,
+            port,
+            frame: FrameCounter::default(),
+            cmd_slots: PageSlots::new(),
+            i2c_slots: PageSlots::new(),
+            table: [None; i2c::TABLE_ENTRIES],
+            words: Vec::with_capacity(4),
+            stats: SeqStats::default(),
+        }
+    }
+
+    pub fn port(&self) -> usize {
+        self.port
+    }
+
+    /// Resets both sequencers, starts them and enables the frame-sync interrupt. Reads the
+    /// hardware frame number so the full counter starts consistent with it.
+    pub fn init(&mut self) -> Result<u32, SeqError> {
+        let cmd_ctrl = cmdseq::base(self.port) + cmdseq::CTRL;
+        self.regs.write_word(cmd_ctrl, cmdseq::CTRL_RESET)?;
+        self.regs
+            .write_word(cmd_ctrl, cmdseq::CTRL_RUN | cmdseq::CTRL_IRQ_ENABLE)?;
+        let i2c_ctrl = sensor::base(self.port) + sensor::I2C_CTRL;
+        self.regs
+            .write_word(i2c_ctrl, (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RESET)?;
+        self.regs
+            .write_word(i2c_ctrl, (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RUN)?;
+        self.clear_errors()?;
+        self.cmd_slots = PageSlots::new();
+        self.i2c_slots = PageSlots::new();
+        let hw4 = self.read_hw_frame()?;
+        self.frame = FrameCounter::new(hw4);
+        Ok(self.frame.get())
+    }
+
+    fn read_hw_frame(&self) -> Result<u32, SeqError> {
+        Ok(CmdSeqMuxStatus(self.regs.read_word(status::CMDSEQMUX)?).frame(self.port))
+    }
+
+    /// Reads the hardware frame number and returns the full frame counter.
+    pub fn read_frame(&mut self) -> Result<u32, SeqError> {
+        let hw4 = self.read_hw_frame()?;
+        Ok(self.frame.update(hw4))
+    }
+
+    /// As [`Self::read_frame`], when about `expected` frames are known to have passed.
+    pub fn read_frame_with_hint(&mut self, expected: u32) -> Result<u32, SeqError> {
+        let hw4 = self.read_hw_frame()?;
+        Ok(self.frame.update_with_hint(hw4, expected))
+    }
+
+    /// The full frame counter as of the last read.
+    pub fn frame(&self) -> u32 {
+        self.frame.get()
+    }
+
+    pub fn stats(&self) -> SeqStats {
+        self.stats
+    }
+
+    /// Free command slots in the page of `frame`.
+    pub fn free_command_slots(&self, frame: u32) -> usize {
+        SEQ_SLOTS - self.cmd_slots.used(frame)
+    }
+
+    pub fn free_i2c_slots(&self, frame: u32) -> usize {
+        SEQ_SLOTS - self.i2c_slots.used(frame)
+    }
+
+    /// Estimated I²C bus time already scheduled for `frame`.
+    pub fn i2c_bus_ns(&self, frame: u32) -> u64 {
+        self.i2c_slots.bus_ns(frame)
+    }
+
+    /// Resolves a target against the current frame: `None` for ASAP.
+    fn resolve(&self, target: FrameTarget) -> Result<Option<u32>, SeqError> {
+        let current = self.frame.get();
+        let frame = match target {
+            FrameTarget::Asap => return Ok(None),
+            FrameTarget::Relative(n) if n == 0 || n > SEQ_MAX_AHEAD => {
+                return Err(SeqError::RelativeOutOfRange(n));
+            }
+            FrameTarget::Relative(n) => current.wrapping_add(n),
+            FrameTarget::Absolute(frame) => frame,
+        };
+        let ahead = frame.wrapping_sub(current) as i32;
+        if ahead <= 0 {
+            return Err(SeqError::TooLate { frame, current });
+        }
+        if ahead as u32 > SEQ_MAX_AHEAD {
+            return Err(SeqError::TooFar {
+                frame,
+                current,
+                max_ahead: SEQ_MAX_AHEAD,
+            });
+        }
+        Ok(Some(frame))
+    }
+
+    /// After writing for `frame`: did the frame start meanwhile?
+    fn confirm(&mut self, frame: u32) -> Result<Scheduled, SeqError> {
+        let now = self.read_frame()?;
+        if (now.wrapping_sub(frame) as i32) >= 0 {
+            self.stats.late += 1;
+            Ok(Scheduled::Late { frame })
+        } else {
+            Ok(Scheduled::OnFrame(frame))
+        }
+    }
+
+    /// Schedules a write of `data` to FPGA register `register` (word address).
+    pub fn command(
+        &mut self,
+        target: FrameTarget,
+        register: u32,
+        data: u32,
+    ) -> Result<Scheduled, SeqError> {
+        if register > WORD_ADDR_MASK {
+            return Err(SeqError::RegisterOutOfRange(register));
+        }
+        let base = cmdseq::base(self.port);
+        let frame = self.resolve(target)?;
+        let location = match frame {
+            None => base + cmdseq::REL,
+            Some(frame) => {
+                self.cmd_slots.reserve(frame, 1, 0)?;
+                base + cmdseq::ABS + frame % SEQ_PAGES
+            }
+        };
+        self.regs.write_word(location, register)?;
+        self.regs.write_word(location, data)?;
+        self.stats.commands += 1;
+        match frame {
+            None => Ok(Scheduled::Asap),
+            Some(frame) => self.confirm(frame),
+        }
+    }
+
+    /// Programs entry `index` of the port's I²C transaction table.
+    pub fn set_i2c_entry(&mut self, index: u8, entry: i2c::TableEntry) -> Result<(), SeqError> {
+        if !entry.valid() {
+            return Err(SeqError::BadTableEntry(format!(
+                "{} payload bytes (1..={})",
+                entry.payload_bytes,
+                i2c::MAX_PAYLOAD
+            )));
+        }
+        if entry.slave > 0x7f {
+            return Err(SeqError::BadTableEntry(format!(
+                "slave address {:#x} is not 7-bit",
+                entry.slave
+            )));
+        }
+        let ctrl = sensor::base(self.port) + sensor::I2C_CTRL;
+        self.regs
+            .write_word(ctrl, (i2c::MODE_TABLE_ADDR << i2c::MODE_SHIFT) | index as u32)?;
+        self.regs.write_word(ctrl, entry.encode())?;
+        self.table[index as usize] = Some(entry);
+        Ok(())
+    }
+
+    pub fn i2c_entry(&self, index: u8) -> Option<i2c::TableEntry> {
+        self.table[index as usize]
+    }
+
+    /// Schedules an I²C write transaction through table entry `index`.
+    pub fn i2c(
+        &mut self,
+        target: FrameTarget,
+        index: u8,
+        payload: &[u8],
+    ) -> Result<Scheduled, SeqError> {
+        let entry = self.table[index as usize].ok_or(SeqError::NoTableEntry(index))?;
+        if payload.len() != entry.payload_bytes as usize {
+            return Err(SeqError::PayloadLength {
+                index,
+                len: payload.len(),
+                expected: entry.payload_bytes,
+            });
+        }
+        let frame = self.resolve(target)?;
+        let base = sensor::base(self.port);
+        let location = match frame {
+            None => base + sensor::I2C_REL,
+            Some(frame) => {
+                self.i2c_slots
+                    .reserve(frame, entry.words(), entry.transaction_ns())?;
+                base + sensor::I2C_ABS + frame % SEQ_PAGES
+            }
+        };
+        let mut words = std::mem::take(&mut self.words);
+        words.clear();
+        i2c::pack(index, entry, payload, &mut words);
+        let written = words.iter().try_for_each(|&w| self.regs.write_word(location, w));
+        self.words = words;
+        written?;
+        self.stats.i2c_transactions += 1;
+        match frame {
+            None => Ok(Scheduled::Asap),
+            Some(frame) => self.confirm(frame),
+        }
+    }
+
+    /// The FPGA's error registers for this port (page overflows seen by the hardware).
+    pub fn hardware_errors(&self) -> Result<(SeqErrors, SeqErrors, u32), SeqError> {
+        let base = ext::port_base(self.port);
+        Ok((
+            SeqErrors(self.regs.read_word(base + ext::CMDSEQ_ERRORS)?),
+            SeqErrors(self.regs.read_word(base + ext::I2C_ERRORS)?),
+            self.regs.read_word(base + ext::I2C_LATE)?,
+        ))
+    }
+
+    pub fn clear_errors(&mut self) -> Result<(), SeqError> {
+        let base = ext::port_base(self.port);
+        for reg in [ext::CMDSEQ_ERRORS, ext::I2C_ERRORS, ext::I2C_LATE] {
+            self.regs.write_word(base + reg, 0)?;
+        }
+        Ok(())
+    }
+
+    /// The I²C sequencer's status word.
+    pub fn i2c_status(&self) -> Result<i2c::Status, SeqError> {
+        Ok(i2c::Status(self.regs.read_word(status::i2c(self.port))?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_counter_extends_nibbles() {
+        let mut counter = FrameCounter::new(14);
+        assert_eq!(counter.update(15), 15);
+        assert_eq!(counter.update(2), 18);
+        assert_eq!(counter.update(2), 18);
+        // 37 frames passed (interrupt counts say so): 18 + 37 = 55 ≡ 7 (mod 16).
+        assert_eq!(counter.update_with_hint(7, 37), 55);
+        assert_eq!(counter.update_with_hint(8, 1), 56);
+    }
+}

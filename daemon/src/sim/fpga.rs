@@ -1,0 +1,341 @@
+//! The simulated x393 FPGA: register decoding, the per-port frame-sync generators, both
+//! sequencers, the sensors on their I²C buses, and a discrete-event loop that advances it all
+//! in simulated time. It sees only register accesses — never camd's drivers.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use super::cmdseq::{CmdSeq, CmdSeqAction};
+use super::i2cseq::I2cSeq;
+use super::irq::SimIrqLines;
+use super::sensor::Mt9p006;
+use crate::hw::irq::IrqKind;
+use crate::hw::regmap::{
+    self, CmdSeqMuxStatus, PORTS, SEQ_PAGES, cmdseq, ext, global, sensor, status,
+};
+
+/// Register writes remembered for inspection.
+pub const HISTORY_LEN: usize = 1 << 20;
+
+/// How a register write reached its target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum WriteVia {
+    /// Directly from the CPU.
+    Cpu,
+    /// From a command-sequencer page at the frame sync of `frame` of `port`.
+    Page { port: usize, frame: u32 },
+    /// From the command sequencer, at once (ASAP or just-missed page).
+    Asap { port: usize },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct RegWrite {
+    pub time_ns: u64,
+    pub target: u32,
+    pub data: u32,
+    pub via: WriteVia,
+}
+
+pub struct PortState {
+    pub connected: bool,
+    /// Full frame counter (the hardware shows 4 bits of it).
+    pub frame: u32,
+    /// Frame-sync period in 10 ns units (0 stopped).
+    pub period: u32,
+    pub delay: u32,
+    pub next_sync_ns: Option<u64>,
+    pub last_sync_ns: u64,
+    pub cmdseq: CmdSeq,
+    pub i2c: I2cSeq,
+    pub sensor: Mt9p006,
+}
+
+impl PortState {
+    fn new(connected: bool) -> Self {
+        PortState {
+            connected,
+            frame: 0,
+            period: 0,
+            delay: 0,
+            next_sync_ns: None,
+            last_sync_ns: 0,
+            cmdseq: CmdSeq::new(),
+            i2c: I2cSeq::new(),
+            sensor: Mt9p006::new(),
+        }
+    }
+}
+
+pub struct Fpga {
+    /// Simulated time processed up to (ns since start).
+    pub now_ns: u64,
+    pub ports: Vec<PortState>,
+    regfile: Vec<u32>,
+    pub history: VecDeque<RegWrite>,
+    /// Wall-clock (or fixed, when stepped) microseconds at simulated time zero.
+    epoch_us: u64,
+    mux_seq: u32,
+    irq: Arc<SimIrqLines>,
+    /// Set when a write changed the sync timing (the free-running clock must re-plan).
+    pub timing_changed: bool,
+}
+
+const PERIOD_UNIT_NS: u64 = 10;
+
+impl Fpga {
+    pub fn new(connected_ports: usize, epoch_us: u64, irq: Arc<SimIrqLines>) -> Self {
+        Fpga {
+            now_ns: 0,
+            ports: (0..PORTS).map(|p| PortState::new(p < connected_ports)).collect(),
+            regfile: vec![0; regmap::REGS_BYTES / 4],
+            history: VecDeque::new(),
+            epoch_us,
+            mux_seq: 0,
+            irq,
+            timing_changed: false,
+        }
+    }
+
+    pub fn timestamp_us(&self, time_ns: u64) -> u64 {
+        self.epoch_us + time_ns / 1000
+    }
+
+    // ---- time ----------------------------------------------------------------------------
+
+    /// Earliest pending event: a frame sync or an I²C transaction completing.
+    pub fn next_event_ns(&self) -> Option<u64> {
+        self.ports
+            .iter()
+            .flat_map(|p| [p.next_sync_ns, p.i2c.next_event()])
+            .flatten()
+            .min()
+    }
+
+    pub fn next_sync_ns(&self) -> Option<u64> {
+        self.ports.iter().filter_map(|p| p.next_sync_ns).min()
+    }
+
+    /// Processes every event up to and including `t`, in time order (at equal times frame
+    /// syncs first, in port order, then I²C completions), then sets the clock to `t`.
+    pub fn advance_to(&mut self, t: u64) {
+        while let Some(next) = self.next_event_ns().filter(|&n| n <= t) {
+            self.now_ns = self.now_ns.max(next);
+            for port in 0..PORTS {
+                if self.ports[port].next_sync_ns == Some(next) {
+                    self.frame_sync(port, next);
+                }
+            }
+            for port in 0..PORTS {
+                if self.ports[port].i2c.next_event() == Some(next) {
+                    self.i2c_complete(port, next);
+                }
+            }
+        }
+        self.now_ns = self.now_ns.max(t);
+    }
+
+    fn frame_sync(&mut self, port: usize, t: u64) {
+        let p = &mut self.ports[port];
+        p.frame = p.frame.wrapping_add(1);
+        p.last_sync_ns = t;
+        p.next_sync_ns = if p.period >= 256 {
+            Some(t + p.period as u64 * PERIOD_UNIT_NS)
+        } else {
+            None // single trigger or stopped
+        };
+        let frame = p.frame;
+        p.sensor.start_frame(frame, t);
+        for command in p.cmdseq.take_page(frame) {
+            self.write_word(
+                command.target,
+                command.data,
+                WriteVia::Page { port, frame },
+            );
+        }
+        let p = &mut self.ports[port];
+        p.i2c.on_frame_sync(t, frame);
+        if p.cmdseq.irq_enabled {
+            p.cmdseq.irq_pending = true;
+            self.irq.raise(IrqKind::FrameSync(port));
+        }
+        self.mux_seq = self.mux_seq.wrapping_add(1);
+    }
+
+    fn i2c_complete(&mut self, port: usize, t: u64) {
+        let p = &mut self.ports[port];
+        if let Some(tx) = p.i2c.complete() {
+            if tx.slave == crate::hw::mt9p006::I2C_ADDRESS {
+                p.sensor.i2c_write(p.frame, &tx.payload);
+            }
+        }
+        p.i2c.try_start(t, p.frame);
+    }
+
+    // ---- registers -----------------------------------------------------------------------
+
+    fn record(&mut self, target: u32, data: u32, via: WriteVia) {
+        if self.history.len() == HISTORY_LEN {
+            self.history.pop_front();
+        }
+        self.history.push_back(RegWrite {
+            time_ns: self.now_ns,
+            target,
+            data,
+            via,
+        });
+    }
+
+    /// A write to word address `word`, from the CPU or from a sequencer.
+    pub fn write_word(&mut self, word: u32, value: u32, via: WriteVia) {
+        let word = word & regmap::WORD_ADDR_MASK;
+        if let Some((port, loc)) = Self::cmdseq_location(word) {
+            let frame = self.ports[port].frame;
+            if let CmdSeqAction::ExecuteNow { target, data } =
+                self.ports[port].cmdseq.write(loc, value, frame)
+            {
+                self.write_word(target, data, WriteVia::Asap { port });
+            }
+            return;
+        }
+        if let Some((port, loc)) = Self::sensor_location(word) {
+            match loc {
+                sensor::I2C_CTRL => {
+                    self.ports[port].i2c.control(value);
+                    let (now, p) = (self.now_ns, &mut self.ports[port]);
+                    p.i2c.try_start(now, p.frame);
+                    self.record(word, value, via);
+                    return;
+                }
+                l if (sensor::I2C_ABS..sensor::I2C_ABS + SEQ_PAGES).contains(&l) => {
+                    self.i2c_word(port, l - sensor::I2C_ABS, false, value);
+                    return;
+                }
+                l if (sensor::I2C_REL..sensor::I2C_REL + 15).contains(&l) => {
+                    self.i2c_word(port, l - sensor::I2C_REL, true, value);
+                    return;
+                }
+                _ => {}
+            }
+        }
+        match word {
+            global::TRIG_PERIOD => {
+                for port in 0..PORTS {
+                    self.set_period(port, value);
+                }
+            }
+            w if (global::trig_delay(0)..global::trig_delay(PORTS)).contains(&w) => {
+                self.ports[(w - global::trig_delay(0)) as usize].delay = value;
+            }
+            w if (0x800..0x840).contains(&w) => return, // read-only status block
+            _ => {}
+        }
+        if let Some((port, reg)) = Self::ext_location(word) {
+            match reg {
+                ext::FRAME_PERIOD => self.set_period(port, value),
+                ext::CMDSEQ_ERRORS => self.ports[port].cmdseq.errors = Default::default(),
+                ext::I2C_ERRORS => self.ports[port].i2c.errors = Default::default(),
+                ext::I2C_LATE => self.ports[port].i2c.late_advances = 0,
+                _ => {}
+            }
+        }
+        self.regfile[word as usize] = value;
+        self.record(word, value, via);
+    }
+
+    fn i2c_word(&mut self, port: usize, page: u32, relative: bool, value: u32) {
+        let now = self.now_ns;
+        let p = &mut self.ports[port];
+        p.i2c.write(page, relative, value);
+        p.i2c.try_start(now, p.frame);
+    }
+
+    fn set_period(&mut self, port: usize, value: u32) {
+        let now = self.now_ns;
+        let p = &mut self.ports[port];
+        if !p.connected {
+            return;
+        }
+        match value {
+            0 => p.next_sync_ns = None,
+            1 => p.next_sync_ns = Some(now + p.delay as u64 * PERIOD_UNIT_NS),
+            2..=255 => return, // pulse width setting, no timing change
+            _ => {
+                let period = value as u64 * PERIOD_UNIT_NS;
+                // A running generator keeps its phase; a stopped one starts one period from now.
+                let next = if p.period >= 256 && p.next_sync_ns.is_some() {
+                    (p.last_sync_ns + period).max(now)
+                } else {
+                    now + period + p.delay as u64 * PERIOD_UNIT_NS
+                };
+                p.next_sync_ns = Some(next);
+            }
+        }
+        p.period = value;
+        self.timing_changed = true;
+    }
+
+    pub fn read_word(&self, word: u32) -> u32 {
+        let word = word & regmap::WORD_ADDR_MASK;
+        if word == status::CMDSEQMUX {
+            let frames = [0, 1, 2, 3].map(|p| self.ports[p].frame);
+            let mut pending = 0;
+            let mut mask = 0;
+            for (port, p) in self.ports.iter().enumerate() {
+                pending |= (p.cmdseq.irq_pending as u32) << port;
+                mask |= (p.cmdseq.irq_enabled as u32) << port;
+            }
+            return CmdSeqMuxStatus::encode(frames, pending, mask, self.mux_seq).0;
+        }
+        if let Some(port) = (0..PORTS).find(|&p| status::i2c(p) == word) {
+            let i2c = &self.ports[port].i2c;
+            return regmap::i2c::Status::encode(i2c.frame, i2c.busy(), i2c.waiting, i2c.running).0;
+        }
+        match word {
+            ext::ID => return (ext::ID_MAGIC << 16) | 1,
+            ext::CAPS => return ext::CAP_SIMULATED,
+            global::RTC_USEC => return (self.timestamp_us(self.now_ns) % 1_000_000) as u32,
+            global::RTC_SEC_SET => return (self.timestamp_us(self.now_ns) / 1_000_000) as u32,
+            _ => {}
+        }
+        if let Some((port, reg)) = Self::ext_location(word) {
+            let p = &self.ports[port];
+            let sync_us = self.timestamp_us(p.last_sync_ns);
+            match reg {
+                ext::FRAME_PERIOD => return p.period,
+                ext::SYNC_SEC => return (sync_us / 1_000_000) as u32,
+                ext::SYNC_USEC => return (sync_us % 1_000_000) as u32,
+                ext::CMDSEQ_ERRORS => return p.cmdseq.errors.0,
+                ext::I2C_ERRORS => return p.i2c.errors.0,
+                ext::I2C_LATE => return p.i2c.late_advances,
+                _ => {}
+            }
+        }
+        self.regfile[word as usize]
+    }
+
+    fn cmdseq_location(word: u32) -> Option<(usize, u32)> {
+        let first = cmdseq::base(0);
+        (first..cmdseq::base(PORTS)).contains(&word).then(|| {
+            let rel = word - first;
+            ((rel / 0x20) as usize, rel % 0x20)
+        })
+    }
+
+    fn sensor_location(word: u32) -> Option<(usize, u32)> {
+        let first = sensor::base(0);
+        (first..sensor::base(PORTS)).contains(&word).then(|| {
+            let rel = word - first;
+            ((rel / 0x40) as usize, rel % 0x40)
+        })
+    }
+
+    fn ext_location(word: u32) -> Option<(usize, u32)> {
+        let first = ext::port_base(0);
+        (first..ext::port_base(PORTS)).contains(&word).then(|| {
+            let rel = word - first;
+            ((rel / 0x10) as usize, rel % 0x10)
+        })
+    }
+}

@@ -1,0 +1,207 @@
+//! Model of one port's x393 I²C sequencer: a 256-entry transaction table, 16 pages × 64 data
+//! words with the command sequencer's paging, an ASAP queue, and a bus that takes real time
+//! per transaction. The sequencer sends one page per frame; if a page is still being sent when
+//! the next frame starts, the frame advance waits (as on the FPGA) and the lag is counted.
+
+use std::collections::VecDeque;
+
+use crate::hw::regmap::i2c::{self, TableEntry};
+use crate::hw::regmap::{SEQ_PAGES, SEQ_SLOTS, SeqErrors};
+
+/// A transaction decoded from the page words, ready to go on the bus.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Transaction {
+    pub slave: u8,
+    pub payload: Vec<u8>,
+    pub duration_ns: u64,
+}
+
+pub struct I2cSeq {
+    table: Vec<u32>,
+    table_addr: u8,
+    pages: Vec<Vec<u32>>,
+    asap: VecDeque<u32>,
+    /// Words of the page being sent.
+    sending: VecDeque<u32>,
+    /// The sequencer's own frame counter (full width; the status shows 4 bits).
+    pub frame: u32,
+    pub running: bool,
+    /// Transaction on the bus and the time it completes.
+    pub in_flight: Option<(u64, Transaction)>,
+    /// True while a frame sync has passed that the sequencer could not yet follow.
+    pub waiting: bool,
+    pub errors: SeqErrors,
+    pub late_advances: u32,
+    pub bad_words: u32,
+}
+
+impl Default for I2cSeq {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl I2cSeq {
+    pub fn new() -> Self {
+        I2cSeq {
+            table: vec![0; i2c::TABLE_ENTRIES],
+            table_addr: 0,
+            pages: (0..SEQ_PAGES).map(|_| Vec::with_capacity(SEQ_SLOTS)).collect(),
+            asap: VecDeque::new(),
+            sending: VecDeque::new(),
+            frame: 0,
+            running: false,
+            in_flight: None,
+            waiting: false,
+            errors: SeqErrors::default(),
+            late_advances: 0,
+            bad_words: 0,
+        }
+    }
+
+    /// Write to the I2C_CTRL register.
+    pub fn control(&mut self, value: u32) {
+        match value >> i2c::MODE_SHIFT {
+            i2c::MODE_TABLE_ADDR => self.table_addr = value as u8,
+            i2c::MODE_TABLE_DATA => {
+                self.table[self.table_addr as usize] = value;
+                self.table_addr = self.table_addr.wrapping_add(1);
+            }
+            i2c::MODE_CONTROL => {
+                if value & i2c::CTRL_RESET != 0 {
+                    self.pages.iter_mut().for_each(Vec::clear);
+                    self.asap.clear();
+                    self.sending.clear();
+                    self.running = false;
+                }
+                match value & (3 << 12) {
+                    i2c::CTRL_RUN => self.running = true,
+                    i2c::CTRL_STOP => self.running = false,
+                    _ => {}
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Write of a data word to absolute page `page` (`relative == false`) or relative
+    /// offset `page` (0 = ASAP).
+    pub fn write(&mut self, page: u32, relative: bool, word: u32) {
+        let current = self.frame % SEQ_PAGES;
+        let target = if relative {
+            (page != 0).then_some((current + page) % SEQ_PAGES)
+        } else {
+            // The page of the frame being sent has been loaded already: just missed → ASAP.
+            (page != current).then_some(page)
+        };
+        match target {
+            None => {
+                if self.asap.len() >= SEQ_SLOTS {
+                    self.errors.record(current);
+                } else {
+                    self.asap.push_back(word);
+                }
+            }
+            Some(page) => {
+                let words = &mut self.pages[page as usize];
+                if words.len() >= SEQ_SLOTS {
+                    self.errors.record(page);
+                } else {
+                    words.push(word);
+                }
+            }
+        }
+    }
+
+    /// Takes the next transaction from `queue`, decoding the table entry its first word
+    /// names; malformed words (empty table entries) are counted and skipped.
+    fn decode(table: &[u32], queue: &mut VecDeque<u32>, bad: &mut u32) -> Option<Transaction> {
+        while let Some(first) = queue.pop_front() {
+            let entry = TableEntry::decode(table[(first >> 24) as usize]);
+            if table[(first >> 24) as usize] >> i2c::MODE_SHIFT != i2c::MODE_TABLE_DATA
+                || !entry.valid()
+            {
+                *bad += 1;
+                continue;
+            }
+            let n = entry.payload_bytes as usize;
+            let mut payload = Vec::with_capacity(n);
+            let in_first = n.min(i2c::FIRST_WORD_BYTES as usize);
+            for k in (0..in_first).rev() {
+                payload.push((first >> (8 * k)) as u8);
+            }
+            let mut remaining = n - in_first;
+            while remaining > 0 {
+                let word = queue.pop_front().unwrap_or(0);
+                let here = remaining.min(4);
+                for k in (0..here).rev() {
+                    payload.push((word >> (8 * k)) as u8);
+                }
+                remaining -= here;
+            }
+            return Some(Transaction {
+                slave: entry.slave,
+                payload,
+                duration_ns: entry.transaction_ns(),
+            });
+        }
+        None
+    }
+
+    /// Starts the next transaction at `now` if the bus is free, advancing through frame
+    /// pages up to `port_frame` (the command sequencer's frame) as pages finish.
+    pub fn try_start(&mut self, now: u64, port_frame: u32) {
+        if self.in_flight.is_some() {
+            return;
+        }
+        if !self.running {
+            // A stopped sequencer follows the frame counter without sending anything.
+            while self.frame != port_frame {
+                self.frame = self.frame.wrapping_add(1);
+                self.pages[(self.frame % SEQ_PAGES) as usize].clear();
+            }
+            self.waiting = false;
+            return;
+        }
+        loop {
+            if let Some(tx) = Self::decode(&self.table, &mut self.asap, &mut self.bad_words) {
+                self.in_flight = Some((now + tx.duration_ns, tx));
+                return;
+            }
+            if let Some(tx) = Self::decode(&self.table, &mut self.sending, &mut self.bad_words) {
+                self.in_flight = Some((now + tx.duration_ns, tx));
+                return;
+            }
+            if self.frame == port_frame {
+                self.waiting = false;
+                return;
+            }
+            // Page done: follow the command sequencer's frame, one page at a time.
+            self.frame = self.frame.wrapping_add(1);
+            let page = (self.frame % SEQ_PAGES) as usize;
+            self.sending.extend(self.pages[page].drain(..));
+        }
+    }
+
+    /// The port's frame sync: note whether the sequencer can follow at once.
+    pub fn on_frame_sync(&mut self, now: u64, port_frame: u32) {
+        self.try_start(now, port_frame);
+        if self.frame != port_frame {
+            self.waiting = true;
+            self.late_advances += 1;
+        }
+    }
+
+    /// Completes the transaction on the bus (the caller delivers it to the slave).
+    pub fn complete(&mut self) -> Option<Transaction> {
+        self.in_flight.take().map(|(_, tx)| tx)
+    }
+
+    pub fn next_event(&self) -> Option<u64> {
+        self.in_flight.as_ref().map(|(t, _)| *t)
+    }
+
+    pub fn busy(&self) -> bool {
+        self.in_flight.is_some() || !self.sending.is_empty() || !self.asap.is_empty()
+    }
+}
