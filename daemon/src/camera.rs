@@ -164,7 +164,9 @@ impl FrameLoop {
         let shared = &self.status.ports[port];
         shared.frame.store(frame, Ordering::Relaxed);
         shared.last_sync_us.store(timestamp, Ordering::Relaxed);
-        shared.fps_milli.store((fps * 1000.0) as u64, Ordering::Relaxed);
+        shared
+            .fps_milli
+            .store((fps * 1000.0) as u64, Ordering::Relaxed);
         if event.missed > 0 {
             shared
                 .missed_irqs

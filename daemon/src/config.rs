@@ -331,7 +331,10 @@ impl Settings {
                 .control
                 .or(file.control.socket)
                 .unwrap_or_else(|| default_control_socket(backend)),
-            log_format: flags.log_format.or(file.log.format).unwrap_or(LogFormat::Text),
+            log_format: flags
+                .log_format
+                .or(file.log.format)
+                .unwrap_or(LogFormat::Text),
             log_level,
             sim_circbuf_bytes: circbuf,
             hw,

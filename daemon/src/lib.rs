@@ -10,7 +10,7 @@
 
 pub mod camera;
 pub mod config;
-pub mod hw;
 pub mod http;
+pub mod hw;
 pub mod sequencer;
 pub mod sim;

@@ -109,8 +109,8 @@ fn run(settings: Settings) -> Result<(), String> {
             .await
             .map_err(|e| format!("cannot listen on {}: {e}", settings.http))?;
         let local = listener.local_addr().map_err(|e| e.to_string())?;
-        let (frame_thread, status) =
-            FrameThread::start(hardware, settings.ports, settings.fps).map_err(|e| e.to_string())?;
+        let (frame_thread, status) = FrameThread::start(hardware, settings.ports, settings.fps)
+            .map_err(|e| e.to_string())?;
         let frame_thread_ended = Arc::new(tokio::sync::Notify::new());
         let watcher = {
             let ended = frame_thread_ended.clone();
@@ -148,7 +148,9 @@ fn run(settings: Settings) -> Result<(), String> {
         watcher.abort();
         let why = reason.lock().map(|r| *r).unwrap_or("");
         tracing::info!(reason = why, "shutting down");
-        let stopped = frame_thread.stop().map_err(|e| format!("frame thread: {e}"));
+        let stopped = frame_thread
+            .stop()
+            .map_err(|e| format!("frame thread: {e}"));
         if why == "frame thread ended" {
             return Err(match stopped {
                 Err(e) => e,

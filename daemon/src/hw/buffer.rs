@@ -14,7 +14,9 @@ use thiserror::Error;
 use super::mmio::Mapping;
 
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
-#[error("access of {len} bytes at offset {offset:#x} is outside buffer '{buffer}' ({size:#x} bytes)")]
+#[error(
+    "access of {len} bytes at offset {offset:#x} is outside buffer '{buffer}' ({size:#x} bytes)"
+)]
 pub struct BufferError {
     pub buffer: String,
     pub offset: usize,

@@ -29,6 +29,9 @@ pub enum BusError {
 /// `offset + 4 <= len()`.
 pub trait RegisterBackend: Send + Sync {
     fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
     fn read32(&self, offset: usize) -> u32;
     fn write32(&self, offset: usize, value: u32);
 }
@@ -138,7 +141,11 @@ mod tests {
         ));
         assert!(matches!(
             region.write32(16, 1),
-            Err(BusError::OutOfBounds { offset: 16, len: 16, .. })
+            Err(BusError::OutOfBounds {
+                offset: 16,
+                len: 16,
+                ..
+            })
         ));
         assert!(matches!(
             region.read32(usize::MAX - 3),

@@ -115,14 +115,20 @@ impl Mapping {
 
     /// Volatile 32-bit load. `offset` must be 4-aligned and `offset + 4 <= len`.
     pub fn load32(&self, offset: usize) -> u32 {
-        assert!(offset % 4 == 0 && offset + 4 <= self.len, "unchecked MMIO load");
+        assert!(
+            offset % 4 == 0 && offset + 4 <= self.len,
+            "unchecked MMIO load"
+        );
         // SAFETY: in bounds and aligned (assert above; mappings are page-aligned + 4-aligned start).
         unsafe { std::ptr::read_volatile(self.ptr(offset).cast::<u32>()) }
     }
 
     /// Volatile 32-bit store. `offset` must be 4-aligned and `offset + 4 <= len`.
     pub fn store32(&self, offset: usize, value: u32) {
-        assert!(offset % 4 == 0 && offset + 4 <= self.len, "unchecked MMIO store");
+        assert!(
+            offset % 4 == 0 && offset + 4 <= self.len,
+            "unchecked MMIO store"
+        );
         // SAFETY: as for load32.
         unsafe { std::ptr::write_volatile(self.ptr(offset).cast::<u32>(), value) }
     }

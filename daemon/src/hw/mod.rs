@@ -61,7 +61,11 @@ pub enum MapSource {
     /// Map `map` of a UIO device (`/dev/uioN`), geometry from sysfs.
     Uio { device: PathBuf, map: usize },
     /// A physical range through `/dev/mem` (opened `O_SYNC`).
-    DevMem { path: PathBuf, phys: u64, len: usize },
+    DevMem {
+        path: PathBuf,
+        phys: u64,
+        len: usize,
+    },
 }
 
 /// How to find the camera's hardware (from the `[hw]` config section).

@@ -182,9 +182,18 @@ mod tests {
 
     #[test]
     fn latencies_by_mode() {
-        assert_eq!(register_latency(reg::SHUTTER_WIDTH_LOWER, TriggerMode::Continuous), 2);
-        assert_eq!(register_latency(reg::SHUTTER_WIDTH_LOWER, TriggerMode::Snapshot), 1);
+        assert_eq!(
+            register_latency(reg::SHUTTER_WIDTH_LOWER, TriggerMode::Continuous),
+            2
+        );
+        assert_eq!(
+            register_latency(reg::SHUTTER_WIDTH_LOWER, TriggerMode::Snapshot),
+            1
+        );
         assert_eq!(register_latency(reg::RED_GAIN, TriggerMode::Grr), 1);
-        assert_eq!(TriggerMode::from_read_mode_1(0x4006 | READ_MODE_1_SNAPSHOT), TriggerMode::Snapshot);
+        assert_eq!(
+            TriggerMode::from_read_mode_1(0x4006 | READ_MODE_1_SNAPSHOT),
+            TriggerMode::Snapshot
+        );
     }
 }

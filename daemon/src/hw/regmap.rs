@@ -200,7 +200,9 @@ pub mod i2c {
 
     impl TableEntry {
         pub fn for_speed(slave: u8, payload_bytes: u8, scl_hz: u32) -> Self {
-            let div = (1_000_000_000 / 40 / scl_hz.max(1)).saturating_sub(1).min(255) as u8;
+            let div = (1_000_000_000 / 40 / scl_hz.max(1))
+                .saturating_sub(1)
+                .min(255) as u8;
             TableEntry {
                 slave,
                 payload_bytes,
@@ -281,10 +283,7 @@ pub mod i2c {
     impl Status {
         pub fn encode(frame: u32, busy: bool, waiting: bool, running: bool) -> Self {
             Status(
-                (frame & 0xf)
-                    | (busy as u32) << 4
-                    | (waiting as u32) << 5
-                    | (running as u32) << 6,
+                (frame & 0xf) | (busy as u32) << 4 | (waiting as u32) << 5 | (running as u32) << 6,
             )
         }
         /// The I²C sequencer's own 4-bit frame number (lags when a page overran its frame).

@@ -17,7 +17,7 @@ use mio::{Events, Interest, Poll, Token};
 use thiserror::Error;
 
 use super::irq::{CountTracker, InterruptController, InterruptSource, IrqError, IrqEvent, IrqKind};
-use super::mmio::{Mapping, MapError, page_size};
+use super::mmio::{MapError, Mapping, page_size};
 
 #[derive(Debug, Error)]
 pub enum UioError {
@@ -186,7 +186,8 @@ impl UioInterrupts {
             // Non-blocking reads: a spurious poll wake-up must not block the frame thread.
             let flags = nix::fcntl::fcntl(file, nix::fcntl::FcntlArg::F_GETFL)
                 .map_err(|e| io_err(&paths[line], e.into()))?;
-            let flags = nix::fcntl::OFlag::from_bits_truncate(flags) | nix::fcntl::OFlag::O_NONBLOCK;
+            let flags =
+                nix::fcntl::OFlag::from_bits_truncate(flags) | nix::fcntl::OFlag::O_NONBLOCK;
             nix::fcntl::fcntl(file, nix::fcntl::FcntlArg::F_SETFL(flags))
                 .map_err(|e| io_err(&paths[line], e.into()))?;
             poll.registry()
@@ -224,7 +225,10 @@ impl UioInterrupts {
             Ok(0) => Err(IrqError::Closed),
             Ok(n) => Err(IrqError::Io {
                 path: self.paths[line].clone(),
-                source: io::Error::new(io::ErrorKind::InvalidData, format!("short read of {n} bytes")),
+                source: io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!("short read of {n} bytes"),
+                ),
             }),
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(None),
             Err(e) if e.kind() == io::ErrorKind::Interrupted => Ok(None),
@@ -326,7 +330,10 @@ mod tests {
         let uio = UioDevice::with_sysfs(&dev, &sysfs).unwrap();
         assert_eq!(uio.name().unwrap(), "x393");
         let info = uio.map_info(1).unwrap();
-        assert_eq!((info.size, info.offset, info.name.as_str()), (0x80, 0x40, "circbuf"));
+        assert_eq!(
+            (info.size, info.offset, info.name.as_str()),
+            (0x80, 0x40, "circbuf")
+        );
         let regs = uio.map(0).unwrap();
         assert_eq!(regs.len(), 0x100);
         // Word k of map 0 holds bytes (k, k, k, k) by construction of the fake device.
@@ -355,26 +362,30 @@ mod tests {
         // A socket pair behaves like a UIO fd: readable 4-byte counts, writable re-enables.
         let (device_side, camd_side) = UnixStream::pair().unwrap();
         let file = File::from(std::os::fd::OwnedFd::from(camd_side));
-        let mut source = UioInterrupts::from_files(
-            vec![IrqKind::FrameSync(2)],
-            vec![file],
-            vec!["fake".into()],
-        )
-        .unwrap();
+        let mut source =
+            UioInterrupts::from_files(vec![IrqKind::FrameSync(2)], vec![file], vec!["fake".into()])
+                .unwrap();
         let mut device = device_side;
         let mut enable = [0u8; 4];
         device.read_exact(&mut enable).unwrap();
         assert_eq!(u32::from_ne_bytes(enable), 1, "enabled on open");
 
         let mut events = Vec::new();
-        assert_eq!(source.wait(Duration::from_millis(10), &mut events).unwrap(), 0);
+        assert_eq!(
+            source.wait(Duration::from_millis(10), &mut events).unwrap(),
+            0
+        );
 
         device.write_all(&5u32.to_ne_bytes()).unwrap();
         assert_eq!(source.wait(Duration::from_secs(5), &mut events).unwrap(), 1);
         assert_eq!(events[0].kind, IrqKind::FrameSync(2));
         assert_eq!((events[0].count, events[0].missed), (5, 0));
         device.read_exact(&mut enable).unwrap();
-        assert_eq!(u32::from_ne_bytes(enable), 1, "re-enabled after each interrupt");
+        assert_eq!(
+            u32::from_ne_bytes(enable),
+            1,
+            "re-enabled after each interrupt"
+        );
 
         device.write_all(&9u32.to_ne_bytes()).unwrap();
         events.clear();

@@ -203,10 +203,14 @@ impl PortSequencers {
         self.regs
             .write_word(cmd_ctrl, cmdseq::CTRL_RUN | cmdseq::CTRL_IRQ_ENABLE)?;
         let i2c_ctrl = sensor::base(self.port) + sensor::I2C_CTRL;
-        self.regs
-            .write_word(i2c_ctrl, (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RESET)?;
-        self.regs
-            .write_word(i2c_ctrl, (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RUN)?;
+        self.regs.write_word(
+            i2c_ctrl,
+            (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RESET,
+        )?;
+        self.regs.write_word(
+            i2c_ctrl,
+            (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RUN,
+        )?;
         self.clear_errors()?;
         self.cmd_slots = PageSlots::new();
         self.i2c_slots = PageSlots::new();
@@ -334,8 +338,10 @@ impl PortSequencers {
             )));
         }
         let ctrl = sensor::base(self.port) + sensor::I2C_CTRL;
-        self.regs
-            .write_word(ctrl, (i2c::MODE_TABLE_ADDR << i2c::MODE_SHIFT) | index as u32)?;
+        self.regs.write_word(
+            ctrl,
+            (i2c::MODE_TABLE_ADDR << i2c::MODE_SHIFT) | index as u32,
+        )?;
         self.regs.write_word(ctrl, entry.encode())?;
         self.table[index as usize] = Some(entry);
         Ok(())
@@ -373,7 +379,9 @@ impl PortSequencers {
         let mut words = std::mem::take(&mut self.words);
         words.clear();
         i2c::pack(index, entry, payload, &mut words);
-        let written = words.iter().try_for_each(|&w| self.regs.write_word(location, w));
+        let written = words
+            .iter()
+            .try_for_each(|&w| self.regs.write_word(location, w));
         self.words = words;
         written?;
         self.stats.i2c_transactions += 1;

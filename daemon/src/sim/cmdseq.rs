@@ -9,7 +9,10 @@ use crate::hw::regmap::{SEQ_PAGES, SEQ_SLOTS, SeqErrors, WORD_ADDR_MASK, cmdseq}
 pub enum CmdSeqAction {
     Nothing,
     /// Execute now (ASAP, or a write to the page of the frame that just started).
-    ExecuteNow { target: u32, data: u32 },
+    ExecuteNow {
+        target: u32,
+        data: u32,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,7 +67,8 @@ impl CmdSeq {
             Some((first_loc, _)) => {
                 // Address and data went to different locations: a driver bug. Drop the
                 // command visibly and take this write as the address of the next one.
-                self.errors.record(self.page_of(first_loc, frame).unwrap_or(0));
+                self.errors
+                    .record(self.page_of(first_loc, frame).unwrap_or(0));
                 self.pending_address = Some((loc, value & WORD_ADDR_MASK));
                 return CmdSeqAction::Nothing;
             }

@@ -88,7 +88,9 @@ impl Fpga {
     pub fn new(connected_ports: usize, epoch_us: u64, irq: Arc<SimIrqLines>) -> Self {
         Fpga {
             now_ns: 0,
-            ports: (0..PORTS).map(|p| PortState::new(p < connected_ports)).collect(),
+            ports: (0..PORTS)
+                .map(|p| PortState::new(p < connected_ports))
+                .collect(),
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
             epoch_us,
@@ -148,11 +150,7 @@ impl Fpga {
         let frame = p.frame;
         p.sensor.start_frame(frame, t);
         for command in p.cmdseq.take_page(frame) {
-            self.write_word(
-                command.target,
-                command.data,
-                WriteVia::Page { port, frame },
-            );
+            self.write_word(command.target, command.data, WriteVia::Page { port, frame });
         }
         let p = &mut self.ports[port];
         p.i2c.on_frame_sync(t, frame);

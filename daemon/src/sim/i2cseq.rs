@@ -46,7 +46,9 @@ impl I2cSeq {
         I2cSeq {
             table: vec![0; i2c::TABLE_ENTRIES],
             table_addr: 0,
-            pages: (0..SEQ_PAGES).map(|_| Vec::with_capacity(SEQ_SLOTS)).collect(),
+            pages: (0..SEQ_PAGES)
+                .map(|_| Vec::with_capacity(SEQ_SLOTS))
+                .collect(),
             asap: VecDeque::new(),
             sending: VecDeque::new(),
             frame: 0,

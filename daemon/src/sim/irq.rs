@@ -4,7 +4,9 @@
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use crate::hw::irq::{CountTracker, InterruptController, InterruptSource, IrqError, IrqEvent, IrqKind};
+use crate::hw::irq::{
+    CountTracker, InterruptController, InterruptSource, IrqError, IrqEvent, IrqKind,
+};
 use crate::hw::regmap::PORTS;
 
 const LINES: usize = 2 * PORTS + 1;

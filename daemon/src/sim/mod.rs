@@ -227,7 +227,10 @@ impl Simulator {
 
     /// Settings the sensor of `port` had in effect for `frame`, if still remembered.
     pub fn captured(&self, port: usize, frame: u32) -> Option<CapturedSettings> {
-        self.shared.lock().ports[port].sensor.captured(frame).cloned()
+        self.shared.lock().ports[port]
+            .sensor
+            .captured(frame)
+            .cloned()
     }
 
     /// Removes and returns all remembered captured settings of `port`.
@@ -237,7 +240,9 @@ impl Simulator {
 
     /// Value of a sensor register as written over I²C.
     pub fn sensor_register(&self, port: usize, register: u8) -> u16 {
-        self.shared.lock().ports[port].sensor.read_register(register)
+        self.shared.lock().ports[port]
+            .sensor
+            .read_register(register)
     }
 
     /// Register writes executed so far (CPU writes to plain registers and sequencer commands).

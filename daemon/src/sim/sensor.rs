@@ -242,16 +242,29 @@ mod tests {
         for frame in 11..=13 {
             sensor.start_frame(frame, 0);
         }
-        assert_eq!(sensor.captured(11).unwrap().gain_codes[0], 16, "gain: next frame");
+        assert_eq!(
+            sensor.captured(11).unwrap().gain_codes[0],
+            16,
+            "gain: next frame"
+        );
         assert_ne!(sensor.captured(11).unwrap().shutter_rows, 500);
-        assert_eq!(sensor.captured(12).unwrap().shutter_rows, 500, "exposure: two frames");
+        assert_eq!(
+            sensor.captured(12).unwrap().shutter_rows,
+            500,
+            "exposure: two frames"
+        );
         assert_eq!(sensor.captured(10).unwrap().gain_codes[0], 8);
     }
 
     #[test]
     fn snapshot_mode_shortens_exposure_latency_and_global_gain_sets_all() {
         let mut sensor = Mt9p006::new();
-        write(&mut sensor, 0, reg::READ_MODE_1, 0x4006 | mt9p006::READ_MODE_1_SNAPSHOT);
+        write(
+            &mut sensor,
+            0,
+            reg::READ_MODE_1,
+            0x4006 | mt9p006::READ_MODE_1_SNAPSHOT,
+        );
         sensor.start_frame(1, 0);
         assert_eq!(sensor.latest().unwrap().trigger, TriggerMode::Snapshot);
         write(&mut sensor, 1, reg::SHUTTER_WIDTH_LOWER, 77);
