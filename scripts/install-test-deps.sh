@@ -2,7 +2,7 @@
 # Installs what the test suite needs on a fresh Debian machine of this kind (idempotent).
 set -euo pipefail
 need_apt=()
-for tool in curl; do
+for tool in curl ffmpeg nginx wrk; do
   command -v "$tool" >/dev/null 2>&1 || need_apt+=("$tool")
 done
 if [ ${#need_apt[@]} -gt 0 ]; then
@@ -10,5 +10,9 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   apt-get update -qq
   apt-get install -y -qq "${need_apt[@]}"
 fi
+# Camera-target checks (scripts/ci-target.sh): systemd-analyze and oelint-adv. The armv7
+# toolchain is installed by cross/install-armv7-toolchain.sh when the target checks run.
+command -v systemd-analyze >/dev/null 2>&1 || { export DEBIAN_FRONTEND=noninteractive; apt-get update -qq; apt-get install -y -qq --no-install-recommends systemd; }
+python3 -m oelint_adv --version 2>/dev/null | grep -q '9.11.2' || python3 -m pip install --quiet --disable-pip-version-check 'oelint-adv==9.11.2'
 rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy

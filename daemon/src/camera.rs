@@ -14,9 +14,13 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use thiserror::Error;
 
-use crate::hw::regmap::{ext, global};
+use crate::framepars::params::{ParamId, p};
+use crate::framepars::sensor::{Mt9p006, Sensor};
+use crate::framepars::{FrameParams, ParamWrite, PortHandle, PortParams, TxnError};
+use crate::hw::regmap::ext;
 use crate::hw::{BackendKind, BusError, Hardware, IrqError, IrqEvent, IrqKind};
 use crate::sequencer::{PortSequencers, SeqError};
+use crate::service::FrameThreadSetup;
 
 #[derive(Debug, Error)]
 pub enum CameraError {
@@ -28,6 +32,43 @@ pub enum CameraError {
     Bus(#[from] BusError),
     #[error("cannot start the frame thread: {0}")]
     Spawn(std::io::Error),
+    #[error("start-up parameters of port {port}: {source}")]
+    Params { port: usize, source: TxnError },
+}
+
+/// What the camera starts with.
+#[derive(Debug, Clone)]
+pub struct CameraSetup {
+    pub ports: usize,
+    pub fps: f64,
+    /// Parameter values every port starts with (on top of the table's defaults and `fps`).
+    pub initial: Vec<(ParamId, u32)>,
+}
+
+/// The simulator's start-up window: the full field at 1/4 decimation (640×480 output), so four
+/// ports at 30 fps run comfortably on two cores.
+pub const SIM_INITIAL: [(ParamId, u32); 6] = [
+    (p::WOI_LEFT, 16),
+    (p::WOI_TOP, 8),
+    (p::WOI_WIDTH, 2560),
+    (p::WOI_HEIGHT, 1920),
+    (p::DCM_HOR, 4),
+    (p::DCM_VERT, 4),
+];
+
+impl CameraSetup {
+    /// The defaults for a backend: the small window on the simulator, the table's full-sensor
+    /// defaults on the camera.
+    pub fn for_backend(kind: BackendKind, ports: usize, fps: f64) -> Self {
+        CameraSetup {
+            ports,
+            fps,
+            initial: match kind {
+                BackendKind::Sim => SIM_INITIAL.to_vec(),
+                BackendKind::Hw => Vec::new(),
+            },
+        }
+    }
 }
 
 /// Frames per second from hardware sync timestamps over a sliding window.
@@ -73,7 +114,6 @@ pub struct PortStatus {
 }
 
 /// What the camera publishes for the servers; written by the frame thread only.
-#[derive(Debug)]
 pub struct CameraStatus {
     pub backend: BackendKind,
     pub configured_fps: f64,
@@ -81,6 +121,8 @@ pub struct CameraStatus {
     pub ports: Vec<PortStatus>,
     /// Frame-thread loop iterations: a watchdog sees it move while the thread is healthy.
     pub heartbeat: AtomicU64,
+    /// The frame parameters of all ports (the servers apply transactions to them).
+    pub params: Arc<FrameParams>,
 }
 
 #[derive(Debug, Serialize)]
@@ -129,13 +171,12 @@ impl CameraStatus {
     }
 }
 
-/// Frame-sync period register value (10 ns units) for a frame rate.
-pub fn period_for_fps(fps: f64) -> u32 {
-    (1e8 / fps).round().clamp(256.0, u32::MAX as f64) as u32
+/// FP1000SLIM (frames per second × 1000) for a frame rate.
+pub fn fp1000s_for_fps(fps: f64) -> u32 {
+    (fps * 1000.0).round().clamp(1.0, u32::MAX as f64) as u32
 }
 
 struct PortRuntime {
-    seq: PortSequencers,
     fps: FpsMeter,
 }
 
@@ -146,20 +187,42 @@ struct FrameLoop {
     status: Arc<CameraStatus>,
 }
 
-impl FrameLoop {
-    fn sync_timestamp_us(&self, port: usize) -> Result<u64, BusError> {
-        let base = ext::port_base(port);
-        let sec = self.hardware.regs.read_word(base + ext::SYNC_SEC)? as u64;
-        let usec = self.hardware.regs.read_word(base + ext::SYNC_USEC)? as u64;
-        Ok(sec * 1_000_000 + usec)
-    }
+/// Timestamp the FPGA latched at the last frame sync of `port`.
+fn sync_timestamp_us(regs: &crate::hw::Region, port: usize) -> Result<u64, BusError> {
+    let base = ext::port_base(port);
+    let sec = regs.read_word(base + ext::SYNC_SEC)? as u64;
+    let usec = regs.read_word(base + ext::SYNC_USEC)? as u64;
+    Ok(sec * 1_000_000 + usec)
+}
 
+/// The frame thread's work for one port after a frame sync (about `1 + missed` frames since
+/// the last): read the frame number and timestamp, advance the parameters (catching up over
+/// missed syncs), program what is due, wake the waiters. Also what a test driving a stepped
+/// simulator calls after stepping it.
+pub fn frame_sync_work(
+    regs: &crate::hw::Region,
+    handle: &PortHandle,
+    port: usize,
+    missed: u32,
+) -> Result<crate::framepars::waiters::FrameTick, CameraError> {
+    let frame = handle
+        .lock()
+        .sequencers()
+        .read_frame_with_hint(1 + missed)
+        .map_err(|source| CameraError::Sequencer { port, source })?;
+    let timestamp = sync_timestamp_us(regs, port)?;
+    Ok(handle.on_frame_sync(frame, timestamp))
+}
+
+impl FrameLoop {
     fn on_frame_sync(&mut self, port: usize, event: &IrqEvent) -> Result<(), CameraError> {
-        let frame = self.ports[port]
-            .seq
-            .read_frame_with_hint(1 + event.missed)
-            .map_err(|source| CameraError::Sequencer { port, source })?;
-        let timestamp = self.sync_timestamp_us(port)?;
+        let handle: &PortHandle = &self.status.params.ports[port];
+        let tick = frame_sync_work(&self.hardware.regs, handle, port, event.missed)?;
+        let (frame, timestamp) = (tick.frame, tick.timestamp_us);
+        let (stats, seq_late) = {
+            let mut params = handle.lock();
+            (params.stats(), params.sequencers().stats().late)
+        };
         let fps = self.ports[port].fps.add(frame, timestamp);
         let shared = &self.status.ports[port];
         shared.frame.store(frame, Ordering::Relaxed);
@@ -174,9 +237,29 @@ impl FrameLoop {
         }
         shared
             .late_commands
-            .store(self.ports[port].seq.stats().late, Ordering::Relaxed);
+            .store(stats.late.max(seq_late), Ordering::Relaxed);
         Ok(())
     }
+}
+
+/// Sets up one port: sequencers initialised, the sensor's I²C entry, the parameter ring with
+/// the start-up values, and everything programmed.
+pub fn start_port(
+    hardware: &Hardware,
+    port: usize,
+    initial: &[ParamWrite],
+) -> Result<PortHandle, CameraError> {
+    let sequencer = |source| CameraError::Sequencer { port, source };
+    let mut seq = PortSequencers::new(hardware.regs.clone(), port);
+    let this = seq.init().map_err(sequencer)?;
+    seq.set_i2c_entry(0, Mt9p006.i2c_entry())
+        .map_err(sequencer)?;
+    let mut params = PortParams::new(seq, this);
+    params
+        .set_initial(initial)
+        .map_err(|source| CameraError::Params { port, source })?;
+    params.program_all();
+    Ok(PortHandle::new(params))
 }
 
 pub struct FrameThread {
@@ -185,26 +268,45 @@ pub struct FrameThread {
 }
 
 impl FrameThread {
-    /// Initialises the sequencers of `ports` ports, programs the frame rate and starts the
-    /// frame thread.
+    /// Initialises the sequencers and frame parameters of `ports` ports (start-up values for
+    /// the backend), programs them and starts the frame thread.
     pub fn start(
         hardware: Hardware,
         ports: usize,
         fps: f64,
     ) -> Result<(Self, Arc<CameraStatus>), CameraError> {
-        let mut runtimes = Vec::with_capacity(ports);
-        for port in 0..ports {
-            let mut seq = PortSequencers::new(hardware.regs.clone(), port);
-            seq.init()
-                .map_err(|source| CameraError::Sequencer { port, source })?;
-            runtimes.push(PortRuntime {
-                seq,
+        let setup = CameraSetup::for_backend(hardware.kind, ports, fps);
+        Self::start_with(hardware, &setup, FrameThreadSetup::default())
+    }
+
+    /// [`start`](Self::start) with explicit start-up values, the frame thread's real-time
+    /// policy (applied by the thread to itself) and, on the simulator only, an injected fault.
+    pub fn start_with(
+        hardware: Hardware,
+        camera: &CameraSetup,
+        setup: FrameThreadSetup,
+    ) -> Result<(Self, Arc<CameraStatus>), CameraError> {
+        let (ports, fps) = (camera.ports, camera.fps);
+        // Fault injection is for tests of the simulator; real hardware never gets it.
+        let setup = match hardware.kind {
+            BackendKind::Sim => setup,
+            BackendKind::Hw => setup.without_faults(),
+        };
+        let mut initial: Vec<ParamWrite> = camera
+            .initial
+            .iter()
+            .map(|&(id, value)| ParamWrite::new(id, value))
+            .collect();
+        initial.push(ParamWrite::new(p::FP1000SLIM, fp1000s_for_fps(fps)));
+        let handles = (0..ports)
+            .map(|port| start_port(&hardware, port, &initial))
+            .collect::<Result<Vec<_>, _>>()?;
+        let params = Arc::new(FrameParams { ports: handles });
+        let runtimes: Vec<PortRuntime> = (0..ports)
+            .map(|_| PortRuntime {
                 fps: FpsMeter::new(),
-            });
-        }
-        hardware
-            .regs
-            .write_word(global::TRIG_PERIOD, period_for_fps(fps))?;
+            })
+            .collect();
         let kinds: Vec<IrqKind> = (0..ports).map(IrqKind::FrameSync).collect();
         let mut irq = hardware.interrupts.open(&kinds)?;
         let status = Arc::new(CameraStatus {
@@ -213,6 +315,7 @@ impl FrameThread {
             started: Instant::now(),
             ports: (0..ports).map(|_| PortStatus::default()).collect(),
             heartbeat: AtomicU64::new(0),
+            params,
         });
         let mut frame_loop = FrameLoop {
             hardware,
@@ -224,8 +327,12 @@ impl FrameThread {
         let handle = std::thread::Builder::new()
             .name("frame".into())
             .spawn(move || {
+                let fault = setup.enter_frame_thread();
                 let mut events = Vec::with_capacity(2 * ports);
                 while !stop_flag.load(Ordering::Acquire) {
+                    if fault.hold_if_stalled() {
+                        continue;
+                    }
                     events.clear();
                     irq.wait(Duration::from_millis(50), &mut events)?;
                     frame_loop.status.heartbeat.fetch_add(1, Ordering::Relaxed);
@@ -234,6 +341,10 @@ impl FrameThread {
                             frame_loop.on_frame_sync(port, event)?;
                         }
                     }
+                }
+                // Whoever still waits for a frame gets the last one rather than waiting forever.
+                for port in &frame_loop.status.params.ports {
+                    port.clock.close();
                 }
                 Ok(())
             })
@@ -271,5 +382,38 @@ impl Drop for FrameThread {
         if let Some(handle) = self.handle.take() {
             let _ = handle.join();
         }
+    }
+}
+
+/// The image path's metadata from the frame parameters: what was in effect for a frame, from
+/// the past ring.
+pub struct FrameParamsMeta(pub Arc<FrameParams>);
+
+impl crate::circbuf::meta::FrameMetaProvider for FrameParamsMeta {
+    fn frame_settings(
+        &self,
+        port: usize,
+        frame: u32,
+    ) -> Option<crate::circbuf::meta::FrameSettings> {
+        let past = self.0.port(port)?.lock().past(frame).ok()?;
+        let v = |id| past.get(id).unwrap_or(0);
+        let gain = |id| v(id) as f64 / crate::framepars::params::GAIN_ONE as f64;
+        Some(crate::circbuf::meta::FrameSettings {
+            exposure_us: v(p::ACTUAL_EXPOS) as f64,
+            gains: [
+                gain(p::GAINR),
+                gain(p::GAING),
+                gain(p::GAINGB),
+                gain(p::GAINB),
+            ],
+            window: crate::circbuf::meta::WindowSettings {
+                left: v(p::WOI_LEFT),
+                top: v(p::WOI_TOP),
+                width: v(p::WOI_WIDTH),
+                height: v(p::WOI_HEIGHT),
+                decimation_x: v(p::DCM_HOR),
+                decimation_y: v(p::DCM_VERT),
+            },
+        })
     }
 }

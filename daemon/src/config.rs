@@ -60,6 +60,8 @@ pub struct ConfigFile {
     #[serde(default)]
     pub sim: SimSection,
     pub hw: Option<HwSection>,
+    #[serde(default)]
+    pub realtime: RealtimeSection,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -74,6 +76,9 @@ pub struct DaemonSection {
 #[serde(deny_unknown_fields)]
 pub struct HttpSection {
     pub listen: Option<String>,
+    /// First TCP port of the Elphel-compatible imgsrv listeners (one per sensor port, on the
+    /// HTTP listen address); none if unset.
+    pub imgsrv_base: Option<u16>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -94,6 +99,56 @@ pub struct LogSection {
 pub struct SimSection {
     /// Bytes of each simulated circular buffer.
     pub circbuf_bytes: Option<usize>,
+    /// PNG replayed as every camera's scene (a path containing `{camera}` gives one file per
+    /// camera) instead of the synthetic 3-D scene.
+    pub scene: Option<PathBuf>,
+}
+
+/// Real-time settings (see `service::realtime`); absent keys keep normal scheduling.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// Lock all of camd's memory (`mlockall`) at start-up.
+    pub mlockall: Option<bool>,
+    /// SCHED_FIFO priority of the frame thread (1..=99).
+    pub priority: Option<i64>,
+    /// CPU the frame thread is pinned to.
+    pub cpu: Option<i64>,
+}
+
+impl RealtimeSection {
+    fn resolve(&self) -> Result<crate::service::RealtimeSettings, ConfigError> {
+        let fifo = crate::service::realtime::FIFO_PRIORITIES;
+        let fifo_priority = match self.priority {
+            None => None,
+            Some(p) => match u8::try_from(p) {
+                Ok(p) if fifo.contains(&p) => Some(p),
+                _ => {
+                    return Err(ConfigError::Invalid(format!(
+                        "[realtime] priority must be a SCHED_FIFO priority {}..={}, got {p}",
+                        fifo.start(),
+                        fifo.end()
+                    )));
+                }
+            },
+        };
+        let cpus = nix::sched::CpuSet::count();
+        let cpu = match self.cpu {
+            None => None,
+            Some(c) => match usize::try_from(c) {
+                Ok(c) if c < cpus => Some(c),
+                _ => {
+                    return Err(ConfigError::Invalid(format!(
+                        "[realtime] cpu must be a CPU number 0..{cpus}, got {c}"
+                    )));
+                }
+            },
+        };
+        Ok(crate::service::RealtimeSettings {
+            mlockall: self.mlockall.unwrap_or(false),
+            frame_thread: crate::service::ThreadPolicy { fifo_priority, cpu },
+        })
+    }
 }
 
 /// A device memory region on the camera: a UIO map, or a physical range of /dev/mem.
@@ -113,6 +168,9 @@ pub struct HwSection {
     pub regs: Option<MapConfig>,
     #[serde(default)]
     pub circbuf: Vec<MapConfig>,
+    /// Per-port histogram DMA areas (16 frames × 4 KiB each).
+    #[serde(default)]
+    pub histograms: Vec<MapConfig>,
     pub tile_mem: Option<MapConfig>,
     /// UIO device per port signalling its frame sync.
     #[serde(default)]
@@ -174,9 +232,13 @@ impl HwSection {
         if let Some(path) = &self.tile_irq {
             interrupts.insert(IrqKind::TileProcessor, path.clone());
         }
-        if self.frame_irq.len() > PORTS || self.circbuf.len() > PORTS {
+        if self.frame_irq.len() > PORTS
+            || self.circbuf.len() > PORTS
+            || self.histograms.len() > PORTS
+            || self.compressor_irq.len() > PORTS
+        {
             return Err(ConfigError::Invalid(format!(
-                "[hw]: at most {PORTS} ports have frame_irq / circbuf entries"
+                "[hw]: at most {PORTS} ports have frame_irq / compressor_irq / circbuf / histograms entries"
             )));
         }
         Ok(HwDescription {
@@ -186,6 +248,12 @@ impl HwSection {
                 .iter()
                 .enumerate()
                 .map(|(p, m)| m.resolve(&format!("circbuf[{p}]")))
+                .collect::<Result<_, _>>()?,
+            histograms: self
+                .histograms
+                .iter()
+                .enumerate()
+                .map(|(p, m)| m.resolve(&format!("histograms[{p}]")))
                 .collect::<Result<_, _>>()?,
             tile_mem: self
                 .tile_mem
@@ -239,6 +307,8 @@ pub struct Overrides {
     pub fps: Option<f64>,
     pub log_format: Option<LogFormat>,
     pub log_level: Option<String>,
+    pub imgsrv_base: Option<u16>,
+    pub scene: Option<PathBuf>,
 }
 
 /// What the daemon runs with.
@@ -252,7 +322,12 @@ pub struct Settings {
     pub log_format: LogFormat,
     pub log_level: String,
     pub sim_circbuf_bytes: usize,
+    /// First port of the imgsrv listeners (ports base..base+ports), if enabled.
+    pub imgsrv_base: Option<u16>,
+    /// Scene image(s) for the simulation, instead of the synthetic scene.
+    pub sim_scene: Option<PathBuf>,
     pub hw: HwDescription,
+    pub realtime: crate::service::RealtimeSettings,
 }
 
 fn default_control_socket(backend: BackendKind) -> PathBuf {
@@ -302,7 +377,7 @@ impl Settings {
             .http
             .or(file.http.listen)
             .unwrap_or_else(|| DEFAULT_HTTP.to_string());
-        let http = http_text.parse().map_err(|_| {
+        let http: SocketAddr = http_text.parse().map_err(|_| {
             ConfigError::Invalid(format!(
                 "HTTP address '{http_text}' is not an IP:port (e.g. {DEFAULT_HTTP})"
             ))
@@ -322,7 +397,28 @@ impl Settings {
                 "[sim] circbuf_bytes must be a multiple of 32 between 64 KiB and 1 GiB, got {circbuf}"
             )));
         }
+        let realtime = file.realtime.resolve()?;
+        let imgsrv_base = flags.imgsrv_base.or(file.http.imgsrv_base);
+        if let Some(base) = imgsrv_base {
+            if base == 0 || base as usize + ports > u16::MAX as usize + 1 {
+                return Err(ConfigError::Invalid(format!(
+                    "imgsrv base port must leave room for {ports} ports within 1..=65535, got {base}"
+                )));
+            }
+            if (base as usize..base as usize + ports).contains(&(http.port() as usize)) {
+                return Err(ConfigError::Invalid(format!(
+                    "imgsrv ports {base}..={} overlap the HTTP port {}",
+                    base as usize + ports - 1,
+                    http.port()
+                )));
+            }
+        }
+        let sim_scene = flags.scene.or(file.sim.scene);
+        if sim_scene.as_ref().is_some_and(|s| s.as_os_str().is_empty()) {
+            return Err(ConfigError::Invalid("[sim] scene path is empty".into()));
+        }
         Ok(Settings {
+            realtime,
             backend,
             ports,
             fps,
@@ -337,6 +433,8 @@ impl Settings {
                 .unwrap_or(LogFormat::Text),
             log_level,
             sim_circbuf_bytes: circbuf,
+            imgsrv_base,
+            sim_scene,
             hw,
         })
     }

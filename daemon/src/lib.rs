@@ -4,13 +4,20 @@
 //! - [`hw`]: register bus, MMIO/UIO backends, interrupts, shared buffers, the register map;
 //! - [`sim`]: the simulated FPGA and sensors behind the same bus (the default backend);
 //! - [`sequencer`]: drivers of the frame-synchronous command and I²C sequencers;
+//! - [`circbuf`]: readers of the compressor's circular buffers, JPEG headers, histograms, the
+//!   image thread;
 //! - [`camera`]: the assembled camera and its frame thread;
 //! - [`http`]: the HTTP server;
-//! - [`config`]: the TOML file and command-line settings.
+//! - [`config`]: the TOML file and command-line settings;
+//! - [`service`]: systemd integration (sd_notify, watchdog, socket activation) and real-time setup.
 
 pub mod camera;
+pub mod circbuf;
 pub mod config;
+pub mod framepars;
 pub mod http;
 pub mod hw;
 pub mod sequencer;
+pub mod service;
 pub mod sim;
+pub mod tileproc;

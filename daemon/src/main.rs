@@ -50,6 +50,21 @@ struct Cli {
     /// Log filter (tracing syntax: info, debug, camd=trace, ...).
     #[arg(long, value_name = "FILTER")]
     log_level: Option<String>,
+    /// Open Elphel-compatible imgsrv listeners on ports BASE..BASE+ports-1 (e.g. 2323).
+    #[arg(long, value_name = "BASE")]
+    imgsrv_base: Option<u16>,
+    /// Simulation: replay this PNG as every camera's scene ("{camera}" in the path: one file
+    /// per camera) instead of the synthetic 3-D scene.
+    #[arg(long, value_name = "FILE")]
+    scene: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Offline tile processor: images in, DSI (PFM), preview and summary out.
+    Process(camd::tileproc::cli::ProcessArgs),
 }
 
 fn fail(message: impl std::fmt::Display) -> ExitCode {
@@ -68,12 +83,20 @@ fn init_logging(settings: &Settings) {
     }
 }
 
-async fn wait_for_shutdown(frame_thread_ended: Arc<tokio::sync::Notify>) -> &'static str {
+/// SIGTERM and SIGINT handlers, installed before camd reports itself ready: a stop request
+/// right after READY=1 (or the "listening" log line) must shut down in order, not kill.
+fn stop_signals() -> Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)> {
     use tokio::signal::unix::{SignalKind, signal};
-    let (Ok(mut term), Ok(mut int)) = (
-        signal(SignalKind::terminate()),
-        signal(SignalKind::interrupt()),
-    ) else {
+    let term = signal(SignalKind::terminate()).ok()?;
+    let int = signal(SignalKind::interrupt()).ok()?;
+    Some((term, int))
+}
+
+async fn wait_for_shutdown(
+    signals: Option<(tokio::signal::unix::Signal, tokio::signal::unix::Signal)>,
+    frame_thread_ended: Arc<tokio::sync::Notify>,
+) -> &'static str {
+    let Some((mut term, mut int)) = signals else {
         return "signal handlers unavailable";
     };
     tokio::select! {
@@ -95,6 +118,18 @@ fn run(settings: Settings) -> Result<(), String> {
                 circbuf_bytes: settings.sim_circbuf_bytes,
             })
             .map_err(|e| format!("cannot start the simulation: {e}"))?;
+            if let Some(scene) = &settings.sim_scene {
+                let files = camd::sim::imaging::ImageFiles::load(
+                    scene,
+                    settings.ports,
+                    (
+                        camd::hw::mt9p006::ACTIVE_WIDTH,
+                        camd::hw::mt9p006::ACTIVE_HEIGHT,
+                    ),
+                )
+                .map_err(|e| e.to_string())?;
+                simulator.set_radiance_source(Arc::new(files));
+            }
             simulator.hardware()
         }
         BackendKind::Hw => hw::open(&settings.hw).map_err(|e| e.to_string())?,
@@ -104,13 +139,57 @@ fn run(settings: Settings) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    let service = camd::service::ServiceManager::from_env();
+    let fault = camd::service::fault::for_backend(settings.backend).map_err(|e| e.to_string())?;
+    camd::service::lock_memory_if_requested(&settings.realtime);
     let result = runtime.block_on(async {
-        let listener = camd::http::bind(settings.http)
-            .await
-            .map_err(|e| format!("cannot listen on {}: {e}", settings.http))?;
+        // camd.socket may have passed the HTTP socket in (socket activation).
+        let listener = match camd::service::activation::take_http_listener()
+            .map_err(|e| format!("socket activation: {e}"))?
+        {
+            Some(passed) => passed
+                .set_nonblocking(true)
+                .and_then(|()| tokio::net::TcpListener::from_std(passed))
+                .map_err(|e| format!("socket activation: {e}"))?,
+            None => camd::http::bind(settings.http)
+                .await
+                .map_err(|e| format!("cannot listen on {}: {e}", settings.http))?,
+        };
         let local = listener.local_addr().map_err(|e| e.to_string())?;
-        let (frame_thread, status) = FrameThread::start(hardware, settings.ports, settings.fps)
-            .map_err(|e| e.to_string())?;
+        let setup = camd::service::FrameThreadSetup {
+            policy: settings.realtime.frame_thread,
+            fault,
+        };
+        let image_hardware = hardware.clone();
+        let camera =
+            camd::camera::CameraSetup::for_backend(settings.backend, settings.ports, settings.fps);
+        let (frame_thread, status) =
+            FrameThread::start_with(hardware, &camera, setup).map_err(|e| e.to_string())?;
+        // Frame metadata (exposure, gains, window) comes from the frame parameters' past ring.
+        let meta = Arc::new(camd::circbuf::store::MetaSlot::new(Arc::new(
+            camd::camera::FrameParamsMeta(status.params.clone()),
+        )));
+        let images = camd::http::images::ImageService::start(
+            &image_hardware,
+            settings.ports,
+            meta,
+            Duration::from_secs_f64(1.0 / settings.fps),
+        )
+        .map_err(|e| format!("image thread: {e}"))?;
+        let mut imgsrv_tasks = Vec::new();
+        if let Some(base) = settings.imgsrv_base {
+            let listeners = camd::http::imgsrv::bind(local.ip(), base, settings.ports)
+                .await
+                .map_err(|e| format!("cannot open imgsrv listeners from port {base}: {e}"))?;
+            for (port, listener) in listeners {
+                imgsrv_tasks.push(tokio::spawn(camd::http::imgsrv::serve(
+                    listener,
+                    port,
+                    images.service.clone(),
+                )));
+            }
+            tracing::info!(base, ports = settings.ports, "imgsrv listeners open");
+        }
         let frame_thread_ended = Arc::new(tokio::sync::Notify::new());
         let watcher = {
             let ended = frame_thread_ended.clone();
@@ -129,6 +208,7 @@ fn run(settings: Settings) -> Result<(), String> {
                 }
             })
         };
+        let signals = stop_signals();
         tracing::info!(
             backend = settings.backend.as_str(),
             ports = settings.ports,
@@ -136,16 +216,36 @@ fn run(settings: Settings) -> Result<(), String> {
             addr = %local,
             "camd running; HTTP server listening"
         );
-        let state = Arc::new(camd::http::HttpState { status });
+        service.ready(&format!(
+            "{} backend, {} ports, HTTP on {local}",
+            settings.backend.as_str(),
+            settings.ports
+        ));
+        let watchdog = service.spawn_watchdog({
+            let status = status.clone();
+            move || status.heartbeat.load(std::sync::atomic::Ordering::Relaxed)
+        });
+        let state = Arc::new(camd::http::HttpState {
+            status,
+            images: Some(images.service.clone()),
+        });
         let reason = std::sync::Mutex::new("");
         camd::http::serve(listener, state, async {
-            let why = wait_for_shutdown(frame_thread_ended).await;
+            let why = wait_for_shutdown(signals, frame_thread_ended).await;
             if let Ok(mut r) = reason.lock() {
                 *r = why;
             }
         })
         .await;
         watcher.abort();
+        for task in imgsrv_tasks {
+            task.abort();
+        }
+        images.stop();
+        service.stopping();
+        if let Some(watchdog) = watchdog {
+            watchdog.abort();
+        }
         let why = reason.lock().map(|r| *r).unwrap_or("");
         tracing::info!(reason = why, "shutting down");
         let stopped = frame_thread
@@ -178,6 +278,15 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Some(Command::Process(args)) = &cli.command {
+        return match camd::tileproc::cli::run(args) {
+            Ok(line) => {
+                println!("{line}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => fail(e),
+        };
+    }
     let file = match &cli.config {
         Some(path) => match ConfigFile::load(path) {
             Ok(file) => file,
@@ -199,6 +308,8 @@ fn main() -> ExitCode {
         fps: cli.fps,
         log_format: cli.log_format,
         log_level: cli.log_level,
+        imgsrv_base: cli.imgsrv_base,
+        scene: cli.scene,
     };
     let settings = match Settings::resolve(file, overrides) {
         Ok(settings) => settings,

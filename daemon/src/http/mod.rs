@@ -1,8 +1,13 @@
-//! The HTTP server (hyper on tokio): the JSON API and, later, images and DSI.
+//! The HTTP server (hyper on tokio): the JSON API, images ([`images`]), the Elphel-compatible
+//! imgsrv listeners ([`imgsrv`]) and, later, DSI.
 //!
-//! It holds no camera logic: handlers read what the frame thread publishes and format it.
+//! It holds no camera logic: handlers read what the frame and image threads publish and format
+//! it.
 //! Connections are bounded in number, header size and header read time, so a slow or hostile
 //! client costs a socket, not the daemon.
+
+pub mod images;
+pub mod imgsrv;
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -11,7 +16,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use bytes::Bytes;
-use http_body_util::Full;
+use http_body_util::{BodyExt, Full};
 use hyper::body::Incoming;
 use hyper::header::{CACHE_CONTROL, CONTENT_TYPE, HeaderValue};
 use hyper::server::conn::http1;
@@ -32,13 +37,25 @@ pub const MAX_HEADER_BYTES: usize = 16 * 1024;
 /// What the handlers can see.
 pub struct HttpState {
     pub status: Arc<CameraStatus>,
+    /// The image routes (`/ports/{p}/...`); `None` without an image path.
+    pub images: Option<Arc<images::ImageService>>,
 }
 
-pub type HttpResponse = Response<Full<Bytes>>;
+pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
+/// Response bodies: whole buffers, or streams (MJPEG, frames read from the ring).
+pub type HttpBody = http_body_util::combinators::UnsyncBoxBody<Bytes, BoxError>;
+pub type HttpResponse = Response<HttpBody>;
+
+/// A body of one buffer.
+pub fn full_body(bytes: impl Into<Bytes>) -> HttpBody {
+    Full::new(bytes.into())
+        .map_err(|never| match never {})
+        .boxed_unsync()
+}
 
 pub fn json_response<T: Serialize>(status: StatusCode, value: &T) -> HttpResponse {
     let body = serde_json::to_vec_pretty(value).unwrap_or_else(|_| b"{}".to_vec());
-    let mut response = Response::new(Full::new(Bytes::from(body)));
+    let mut response = Response::new(full_body(body));
     *response.status_mut() = status;
     let headers = response.headers_mut();
     headers.insert(CONTENT_TYPE, HeaderValue::from_static("application/json"));
@@ -62,8 +79,22 @@ pub fn error_response(status: StatusCode, code: &str, message: impl Into<String>
     )
 }
 
-fn route(request: &Request<Incoming>, state: &HttpState) -> HttpResponse {
+async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpResponse {
     let path = request.uri().path();
+    if let Some(images) = &state.images {
+        if path.starts_with("/ports/") {
+            if request.method() != Method::GET && request.method() != Method::HEAD {
+                return error_response(
+                    StatusCode::METHOD_NOT_ALLOWED,
+                    "method_not_allowed",
+                    format!("{} is not supported on {path}", request.method()),
+                );
+            }
+            if let Some(response) = images::route(images, path, request.uri().query()).await {
+                return response;
+            }
+        }
+    }
     match (request.method(), path) {
         (&Method::GET, "/api/v1/status") => json_response(StatusCode::OK, &state.status.report()),
         (_, "/api/v1/status") => error_response(
@@ -116,8 +147,8 @@ pub async fn serve(
         tokio::spawn(async move {
             let _permit = permit;
             let service = service_fn(move |request: Request<Incoming>| {
-                let response = route(&request, &state);
-                async move { Ok::<_, Infallible>(response) }
+                let state = state.clone();
+                async move { Ok::<_, Infallible>(route(request, state).await) }
             });
             let connection = http1::Builder::new()
                 .timer(TokioTimer::new())

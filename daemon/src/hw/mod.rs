@@ -8,6 +8,7 @@
 
 pub mod buffer;
 pub mod bus;
+pub mod cmprs;
 pub mod irq;
 pub mod mmio;
 pub mod mt9p006;
@@ -50,6 +51,8 @@ pub struct Hardware {
     pub regs: Region,
     /// Per-port circular image buffers (64 MiB each on the camera).
     pub circbuf: Vec<SharedBuffer>,
+    /// Per-port histogram DMA areas (16 frames × 4 KiB, layout in [`cmprs`]); empty if none.
+    pub histograms: Vec<SharedBuffer>,
     /// Tile-processor memory, if the bitstream has one.
     pub tile_mem: Option<SharedBuffer>,
     pub interrupts: Arc<dyn InterruptController>,
@@ -73,6 +76,7 @@ pub enum MapSource {
 pub struct HwDescription {
     pub regs: Option<MapSource>,
     pub circbuf: Vec<MapSource>,
+    pub histograms: Vec<MapSource>,
     pub tile_mem: Option<MapSource>,
     pub interrupts: HashMap<IrqKind, PathBuf>,
 }
@@ -126,6 +130,15 @@ pub fn open(desc: &HwDescription) -> Result<Hardware, HwError> {
             open_mapping(&name, source).map(|m| SharedBuffer::new(&name, m))
         })
         .collect::<Result<Vec<_>, _>>()?;
+    let histograms = desc
+        .histograms
+        .iter()
+        .enumerate()
+        .map(|(port, source)| {
+            let name = format!("histograms{port}");
+            open_mapping(&name, source).map(|m| SharedBuffer::new(&name, m))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     let tile_mem = desc
         .tile_mem
         .as_ref()
@@ -140,6 +153,7 @@ pub fn open(desc: &HwDescription) -> Result<Hardware, HwError> {
         kind: BackendKind::Hw,
         regs,
         circbuf,
+        histograms,
         tile_mem,
         interrupts: Arc::new(uio::UioInterruptController {
             devices: desc.interrupts.clone(),

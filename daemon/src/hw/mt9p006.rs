@@ -100,18 +100,34 @@ impl TriggerMode {
 }
 
 /// Frames between the frame during which a register is written and the first frame that
-/// shows it. The sensor double-buffers its registers at frame start; exposure in ERS
-/// continuous mode is one frame further ahead because the next frame's rows start integrating
-/// while the current one is read out.
-pub fn register_latency(register: u8, mode: TriggerMode) -> u32 {
+/// shows it. The sensor double-buffers its registers and latches them at the next frame start,
+/// so a write during frame N shows from frame N + 1 — except exposure (see
+/// [`exposure_latency`]) and restart/reset, which act at once.
+pub fn register_latency(register: u8) -> u32 {
     match register {
-        reg::SHUTTER_WIDTH_UPPER | reg::SHUTTER_WIDTH_LOWER | reg::SHUTTER_DELAY => match mode {
-            TriggerMode::Continuous => 2,
-            TriggerMode::Snapshot | TriggerMode::Grr => 1,
-        },
-        // Restart and reset act on the current frame.
         reg::RESTART | reg::RESET => 0,
         _ => 1,
+    }
+}
+
+/// Whether a register sets the exposure (shutter width or delay).
+pub fn is_exposure_register(register: u8) -> bool {
+    matches!(
+        register,
+        reg::SHUTTER_WIDTH_UPPER | reg::SHUTTER_WIDTH_LOWER | reg::SHUTTER_DELAY
+    )
+}
+
+/// Frames between writing the shutter width and the frame whose exposure it sets, by the
+/// trigger mode *of that frame*. The width is latched at a frame start and governs the frame
+/// whose integration starts during that frame: in snapshot/GRR modes the frame itself (its
+/// exposure starts at its trigger), in ERS continuous mode the next one (its rows start
+/// integrating while the current frame is read out). Consequence: around a snapshot →
+/// continuous switch two consecutive frames share one latched width.
+pub fn exposure_latency(mode_of_exposed_frame: TriggerMode) -> u32 {
+    match mode_of_exposed_frame {
+        TriggerMode::Continuous => 2,
+        TriggerMode::Snapshot | TriggerMode::Grr => 1,
     }
 }
 
@@ -182,15 +198,10 @@ mod tests {
 
     #[test]
     fn latencies_by_mode() {
-        assert_eq!(
-            register_latency(reg::SHUTTER_WIDTH_LOWER, TriggerMode::Continuous),
-            2
-        );
-        assert_eq!(
-            register_latency(reg::SHUTTER_WIDTH_LOWER, TriggerMode::Snapshot),
-            1
-        );
-        assert_eq!(register_latency(reg::RED_GAIN, TriggerMode::Grr), 1);
+        assert_eq!(exposure_latency(TriggerMode::Continuous), 2);
+        assert_eq!(exposure_latency(TriggerMode::Snapshot), 1);
+        assert_eq!(register_latency(reg::RED_GAIN), 1);
+        assert_eq!(register_latency(reg::RESTART), 0);
         assert_eq!(
             TriggerMode::from_read_mode_1(0x4006 | READ_MODE_1_SNAPSHOT),
             TriggerMode::Snapshot

@@ -47,22 +47,153 @@ pub mod sensor {
     pub const GAMMA_CTRL: u32 = 0x38;
 }
 
-/// Compressor channel block (x393 0x600 + 0x10 per channel).
+/// Compressor channel block (x393 0x600 + 0x10 per channel). Write-only, like x393's; what the
+/// compressor did is read back in the status block ([`super::status::cmprs`] and neighbours).
+/// The compressor acts on the values in effect at each frame's sync (so a command-sequencer
+/// write for frame F, executed at F's sync, governs frame F). docs/registers.md, "Compressor
+/// and circular buffer", has the table.
 pub mod cmprs {
+    pub use crate::hw::cmprs::ColorMode;
+
     pub const fn base(port: usize) -> u32 {
         0x600 + 0x10 * port as u32
     }
-    /// Run mode in bits [1:0] (0 stop, 1 single, 2 run, 3 reset), see docs/registers.md.
+    /// Run mode in bits [1:0], see [`RunMode`].
     pub const CONTROL: u32 = 0x00;
     pub const STATUS_CTRL: u32 = 0x01;
-    /// Frame format: colour mode and quality (camd layout, docs/registers.md).
+    /// Frame format, see [`Format`] (camd layout).
     pub const FORMAT: u32 = 0x02;
     pub const COLOR_SAT: u32 = 0x03;
     pub const CORING: u32 = 0x04;
     /// Interrupt control: 1 clear, 2 disable, 3 enable (x393).
     pub const INTERRUPTS: u32 = 0x05;
+    /// Table memory (quantisation, Huffman) in x393. camd's compressor derives its tables from
+    /// the quality in [`FORMAT`] (the same function the reader uses), so these are ignored.
     pub const TABLES_DATA: u32 = 0x06;
     pub const TABLES_ADDR: u32 = 0x07;
+
+    pub const IRQ_CLEAR: u32 = 1;
+    pub const IRQ_DISABLE: u32 = 2;
+    pub const IRQ_ENABLE: u32 = 3;
+
+    /// Compressor run mode (CONTROL bits 1:0), as Elphel's COMPRESSOR_RUN parameter.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum RunMode {
+        /// Compress nothing (a frame in progress is finished).
+        Stop,
+        /// Compress the next frame, then stop (re-armed by each write of `Single`).
+        Single,
+        /// Compress every frame.
+        Run,
+        /// Stop and reset the write pointer and the frame counter to 0.
+        Reset,
+    }
+
+    impl RunMode {
+        pub const fn encode(self) -> u32 {
+            match self {
+                RunMode::Stop => 0,
+                RunMode::Single => 1,
+                RunMode::Run => 2,
+                RunMode::Reset => 3,
+            }
+        }
+        pub const fn decode(word: u32) -> Self {
+            match word & 3 {
+                0 => RunMode::Stop,
+                1 => RunMode::Single,
+                2 => RunMode::Run,
+                _ => RunMode::Reset,
+            }
+        }
+    }
+
+    /// Lowest and highest JPEG quality.
+    pub const QUALITY_MIN: u8 = 1;
+    pub const QUALITY_MAX: u8 = 100;
+
+    /// FORMAT: [3:0] colour mode ([`ColorMode::code`]), [5:4] Bayer shift, [14:8] quality
+    /// (clamped to 1..=100), bits above reserved (0).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Format {
+        pub color: ColorMode,
+        pub bayer_shift: u8,
+        pub quality: u8,
+    }
+
+    impl Format {
+        pub const fn encode(self) -> u32 {
+            self.color.code() as u32
+                | ((self.bayer_shift as u32 & 3) << 4)
+                | ((self.quality as u32 & 0x7f) << 8)
+        }
+
+        /// What the compressor makes of a FORMAT word: `None` for an unknown colour mode (the
+        /// compressor then skips the frame and counts it), quality clamped to 1..=100.
+        pub const fn decode(word: u32) -> Option<Self> {
+            let Some(color) = ColorMode::from_code((word & 0xf) as u8) else {
+                return None;
+            };
+            let q = ((word >> 8) & 0x7f) as u8;
+            let quality = if q < QUALITY_MIN {
+                QUALITY_MIN
+            } else if q > QUALITY_MAX {
+                QUALITY_MAX
+            } else {
+                q
+            };
+            Some(Format {
+                color,
+                bayer_shift: ((word >> 4) & 3) as u8,
+                quality,
+            })
+        }
+    }
+
+    /// Compressor status word (read at [`super::status::cmprs`]): [0] running (run mode or a
+    /// single frame armed), [1] busy (a frame is being compressed), [2] IRQ pending, [3] IRQ
+    /// enabled, [7:4] 4-bit frame number of the last compressed frame, [31:16] frames skipped
+    /// (compressor busy, bad format or frame too large for the ring; saturating).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Status(pub u32);
+
+    impl Status {
+        pub fn encode(
+            running: bool,
+            busy: bool,
+            irq_pending: bool,
+            irq_enabled: bool,
+            last_frame: u32,
+            skipped: u32,
+        ) -> Self {
+            Status(
+                running as u32
+                    | (busy as u32) << 1
+                    | (irq_pending as u32) << 2
+                    | (irq_enabled as u32) << 3
+                    | (last_frame & 0xf) << 4
+                    | skipped.min(0xffff) << 16,
+            )
+        }
+        pub fn running(self) -> bool {
+            self.0 & 1 != 0
+        }
+        pub fn busy(self) -> bool {
+            self.0 & 2 != 0
+        }
+        pub fn irq_pending(self) -> bool {
+            self.0 & 4 != 0
+        }
+        pub fn irq_enabled(self) -> bool {
+            self.0 & 8 != 0
+        }
+        pub fn last_frame4(self) -> u32 {
+            (self.0 >> 4) & 0xf
+        }
+        pub fn skipped(self) -> u32 {
+            self.0 >> 16
+        }
+    }
 }
 
 /// Global block at word 0x700 (x393 byte 0x1c00): RTC and camsync.
@@ -99,9 +230,19 @@ pub mod cmdseq {
 
 /// Read-only status block at word 0x800 (x393 byte 0x2000).
 pub mod status {
-    /// Compressor status per channel (x393 0x2040 + 4·chn).
+    /// Compressor status per channel (x393 0x2040 + 4·chn), see [`super::cmprs::Status`].
     pub const fn cmprs(port: usize) -> u32 {
         0x810 + port as u32
+    }
+    /// Circular-buffer write pointer per channel in 32-byte units (x393 `CMPRS_AFIMUX` 0x2060):
+    /// where the record after the last *complete* frame starts.
+    pub const fn cmprs_pointer(port: usize) -> u32 {
+        0x818 + port as u32
+    }
+    /// Compressed-frame counter per channel (camd; x393 has the second AFIMUX here): frames
+    /// completed since the last reset, 32 bits, wrapping.
+    pub const fn cmprs_frames(port: usize) -> u32 {
+        0x81c + port as u32
     }
     /// I²C sequencer status per port (x393 0x2080 + 8·port), see [`super::i2c::Status`].
     pub const fn i2c(port: usize) -> u32 {
@@ -127,6 +268,9 @@ pub mod ext {
     }
     /// Per-port frame-sync period in 10 ns units (the camsync period sets all four).
     pub const FRAME_PERIOD: u32 = 0x0;
+    /// Full 32-bit frame counter of the port (x393 shows 4 bits): lets a restarted camd
+    /// number frames as the compressor's records do. Read-only.
+    pub const FRAME_COUNT: u32 = 0x1;
     /// Timestamp latched at the last frame sync: seconds, microseconds.
     pub const SYNC_SEC: u32 = 0x2;
     pub const SYNC_USEC: u32 = 0x3;

@@ -214,8 +214,14 @@ impl PortSequencers {
         self.clear_errors()?;
         self.cmd_slots = PageSlots::new();
         self.i2c_slots = PageSlots::new();
-        let hw4 = self.read_hw_frame()?;
-        self.frame = FrameCounter::new(hw4);
+        // A bitstream with camd's extensions says the full frame count; x393 only 4 bits.
+        let full = if self.regs.read_word(ext::ID)? >> 16 == ext::ID_MAGIC {
+            self.regs
+                .read_word(ext::port_base(self.port) + ext::FRAME_COUNT)?
+        } else {
+            self.read_hw_frame()?
+        };
+        self.frame = FrameCounter::new(full);
         Ok(self.frame.get())
     }
 

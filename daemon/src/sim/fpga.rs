@@ -8,12 +8,13 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use super::cmdseq::{CmdSeq, CmdSeqAction};
+use super::compressor::{CompressorRegs, ImagePath};
 use super::i2cseq::I2cSeq;
 use super::irq::SimIrqLines;
 use super::sensor::Mt9p006;
 use crate::hw::irq::IrqKind;
 use crate::hw::regmap::{
-    self, CmdSeqMuxStatus, PORTS, SEQ_PAGES, cmdseq, ext, global, sensor, status,
+    self, CmdSeqMuxStatus, PORTS, SEQ_PAGES, cmdseq, cmprs, ext, global, sensor, status,
 };
 
 /// Register writes remembered for inspection.
@@ -80,6 +81,8 @@ pub struct Fpga {
     irq: Arc<SimIrqLines>,
     /// Set when a write changed the sync timing (the free-running clock must re-plan).
     pub timing_changed: bool,
+    /// Compressor channels, circular buffers and histograms (`sim::compressor`).
+    pub image: ImagePath,
 }
 
 const PERIOD_UNIT_NS: u64 = 10;
@@ -97,6 +100,7 @@ impl Fpga {
             mux_seq: 0,
             irq,
             timing_changed: false,
+            image: ImagePath::default(),
         }
     }
 
@@ -106,12 +110,14 @@ impl Fpga {
 
     // ---- time ----------------------------------------------------------------------------
 
-    /// Earliest pending event: a frame sync or an I²C transaction completing.
+    /// Earliest pending event: a frame sync, an I²C transaction completing or a compressor
+    /// step (data chunk or frame done).
     pub fn next_event_ns(&self) -> Option<u64> {
         self.ports
             .iter()
             .flat_map(|p| [p.next_sync_ns, p.i2c.next_event()])
             .flatten()
+            .chain(self.image.next_event_ns())
             .min()
     }
 
@@ -134,6 +140,10 @@ impl Fpga {
                     self.i2c_complete(port, next);
                 }
             }
+            if self.image.next_event_ns() == Some(next) {
+                let epoch_us = self.epoch_us;
+                self.image.process(next, |t| epoch_us + t / 1000);
+            }
         }
         self.now_ns = self.now_ns.max(t);
     }
@@ -151,6 +161,18 @@ impl Fpga {
         p.sensor.start_frame(frame, t);
         for command in p.cmdseq.take_page(frame) {
             self.write_word(command.target, command.data, WriteVia::Page { port, frame });
+        }
+        // The compressor acts on its registers as the page for this frame left them.
+        if let Some(settings) = self.ports[port].sensor.latest().cloned() {
+            let base = cmprs::base(port);
+            let regs = CompressorRegs {
+                control: self.regfile[(base + cmprs::CONTROL) as usize],
+                format: self.regfile[(base + cmprs::FORMAT) as usize],
+            };
+            let period_ns = self.ports[port].period as u64 * PERIOD_UNIT_NS;
+            let timestamp_us = self.timestamp_us(t);
+            self.image
+                .frame_sync(port, t, period_ns, timestamp_us, &settings, regs);
         }
         let p = &mut self.ports[port];
         p.i2c.on_frame_sync(t, frame);
@@ -227,6 +249,11 @@ impl Fpga {
                 self.ports[(w - global::trig_delay(0)) as usize].delay = value;
             }
             w if (0x800..0x840).contains(&w) => return, // read-only status block
+            w if (cmprs::base(0)..cmprs::base(PORTS)).contains(&w) => {
+                let rel = w - cmprs::base(0);
+                self.image
+                    .on_write((rel / 0x10) as usize, rel % 0x10, value);
+            }
             _ => {}
         }
         if let Some((port, reg)) = Self::ext_location(word) {
@@ -286,6 +313,9 @@ impl Fpga {
             }
             return CmdSeqMuxStatus::encode(frames, pending, mask, self.mux_seq).0;
         }
+        if let Some(value) = self.image.read_status(word) {
+            return value;
+        }
         if let Some(port) = (0..PORTS).find(|&p| status::i2c(p) == word) {
             let i2c = &self.ports[port].i2c;
             return regmap::i2c::Status::encode(i2c.frame, i2c.busy(), i2c.waiting, i2c.running).0;
@@ -302,6 +332,7 @@ impl Fpga {
             let sync_us = self.timestamp_us(p.last_sync_ns);
             match reg {
                 ext::FRAME_PERIOD => return p.period,
+                ext::FRAME_COUNT => return p.frame,
                 ext::SYNC_SEC => return (sync_us / 1_000_000) as u32,
                 ext::SYNC_USEC => return (sync_us % 1_000_000) as u32,
                 ext::CMDSEQ_ERRORS => return p.cmdseq.errors.0,

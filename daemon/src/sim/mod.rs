@@ -12,9 +12,13 @@
 //! analyser: they read the model's state directly and are never used by camd itself.
 
 pub mod cmdseq;
+pub mod compressor;
 pub mod fpga;
+pub mod histogram;
 pub mod i2cseq;
+pub mod imaging;
 pub mod irq;
+pub mod scene;
 pub mod sensor;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -113,6 +117,7 @@ pub struct Simulator {
     shared: Arc<Shared>,
     irq: Arc<irq::SimIrqLines>,
     circbuf: Vec<SharedBuffer>,
+    histograms: Vec<SharedBuffer>,
     clock_thread: Option<JoinHandle<()>>,
 }
 
@@ -138,6 +143,23 @@ impl Simulator {
             );
         }
         fpga.history.clear();
+        let circbuf = (0..ports)
+            .map(|p| SharedBuffer::anonymous(&format!("circbuf{p}"), config.circbuf_bytes))
+            .collect::<Result<Vec<_>, _>>()?;
+        let histograms = (0..ports)
+            .map(|p| {
+                SharedBuffer::anonymous(
+                    &format!("histograms{p}"),
+                    crate::hw::cmprs::HIST_BUFFER_BYTES,
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        fpga.image.attach(
+            &circbuf,
+            &histograms,
+            irq.clone(),
+            config.clock == ClockMode::Stepped,
+        );
         let shared = Arc::new(Shared {
             fpga: Mutex::new(fpga),
             clock: config.clock,
@@ -145,9 +167,6 @@ impl Simulator {
             replan: Condvar::new(),
             stop: AtomicBool::new(false),
         });
-        let circbuf = (0..ports)
-            .map(|p| SharedBuffer::anonymous(&format!("circbuf{p}"), config.circbuf_bytes))
-            .collect::<Result<Vec<_>, _>>()?;
         let clock_thread = match config.clock {
             ClockMode::Stepped => None,
             ClockMode::FreeRunning => {
@@ -163,6 +182,7 @@ impl Simulator {
             shared,
             irq,
             circbuf,
+            histograms,
             clock_thread,
         })
     }
@@ -173,6 +193,7 @@ impl Simulator {
             kind: BackendKind::Sim,
             regs: Region::new("regs", Arc::new(SimRegisters(self.shared.clone()))),
             circbuf: self.circbuf.clone(),
+            histograms: self.histograms.clone(),
             tile_mem: None,
             interrupts: Arc::new(irq::SimInterruptController {
                 lines: self.irq.clone(),
@@ -257,6 +278,58 @@ impl Simulator {
     /// Commands waiting in a command-sequencer page.
     pub fn cmdseq_page_len(&self, port: usize, page: u32) -> usize {
         self.shared.lock().ports[port].cmdseq.page_len(page)
+    }
+
+    // ---- image path (sim::compressor, sim::imaging) ------------------------------------
+
+    /// Replaces the scene every camera sees (before the first frame is compressed); `false`
+    /// if the compressor already used the default scene.
+    pub fn set_radiance_source(&self, source: Arc<dyn imaging::RadianceSource>) -> bool {
+        self.shared.lock().image.setup.set_source(source)
+    }
+
+    /// The scene the cameras see (the synthetic one unless replaced): ground truth of the
+    /// virtual centre camera via `depth_center` / `disparity_center`.
+    pub fn radiance_source(&self) -> Arc<dyn imaging::RadianceSource> {
+        let setup = self.shared.lock().image.setup.clone();
+        setup.source()
+    }
+
+    /// Keeps the pixel pipeline's intermediate images of the last `n` compressed frames of
+    /// each port, for [`Self::source_frame`] (0, the default, keeps none).
+    pub fn keep_source_frames(&self, n: usize) {
+        self.shared.lock().image.setup.set_keep_sources(n);
+    }
+
+    /// What the compressor of `port` encoded for `frame`, if kept.
+    pub fn source_frame(&self, port: usize, frame: u32) -> Option<compressor::SourceFrame> {
+        self.shared.lock().image.source_frame(port, frame)
+    }
+
+    /// Frames compressed and frames skipped by the compressor of `port`.
+    pub fn compressor_counts(&self, port: usize) -> (u32, u32) {
+        self.shared.lock().image.counts(port).unwrap_or((0, 0))
+    }
+
+    /// Stepped clock: processes events until the compressor of `port` has completed `n` more
+    /// frames (or `max_syncs` frame syncs passed); returns the frames completed.
+    pub fn run_until_compressed(&self, port: usize, n: u32, max_syncs: u32) -> u32 {
+        let start = self.compressor_counts(port).0;
+        let mut syncs = 0;
+        loop {
+            let done = self.compressor_counts(port).0.wrapping_sub(start);
+            if done >= n || syncs > max_syncs {
+                return done;
+            }
+            let mut fpga = self.shared.lock();
+            let Some(t) = fpga.next_event_ns() else {
+                return done;
+            };
+            if fpga.next_sync_ns() == Some(t) {
+                syncs += 1;
+            }
+            fpga.advance_to(t);
+        }
     }
 
     /// The I²C sequencer's own frame counter (lags the port's when a page overran).

@@ -57,8 +57,10 @@ struct PendingWrite {
 pub struct Mt9p006 {
     /// Register values as written (what an I²C read returns).
     written: [u16; 256],
-    /// Registers in effect for the frame being produced.
+    /// Registers latched at the start of the frame being produced.
     active: [u16; 256],
+    /// Shutter width latched at the previous frame start (continuous mode exposes with it).
+    previous_shutter: u32,
     pending: VecDeque<PendingWrite>,
     captured: VecDeque<CapturedSettings>,
     i2c_writes: u64,
@@ -79,6 +81,7 @@ impl Mt9p006 {
         Mt9p006 {
             written: regs,
             active: regs,
+            previous_shutter: shutter_width(&regs),
             pending: VecDeque::new(),
             captured: VecDeque::new(),
             i2c_writes: 0,
@@ -96,7 +99,6 @@ impl Mt9p006 {
         let Some((&first, data)) = payload.split_first() else {
             return;
         };
-        let mode = self.trigger_mode();
         for (i, pair) in data.chunks_exact(2).enumerate() {
             let register = first.wrapping_add(i as u8);
             let value = u16::from_be_bytes([pair[0], pair[1]]);
@@ -119,8 +121,7 @@ impl Mt9p006 {
                 }
                 self.written[target as usize] = value;
                 self.pending.push_back(PendingWrite {
-                    effective_frame: current_frame
-                        .wrapping_add(mt9p006::register_latency(target, mode)),
+                    effective_frame: current_frame.wrapping_add(mt9p006::register_latency(target)),
                     register: target,
                     value,
                 });
@@ -152,6 +153,8 @@ impl Mt9p006 {
 
     /// A new frame starts: latch the writes due for it and record what is in effect.
     pub fn start_frame(&mut self, frame: u32, time_ns: u64) {
+        let previous = shutter_width(&self.active);
+        self.previous_shutter = previous;
         self.apply_due(frame);
         let settings = self.settings(frame, time_ns);
         if self.captured.len() == CAPTURED_HISTORY {
@@ -175,8 +178,13 @@ impl Mt9p006 {
         let hblank = r(reg::HORIZONTAL_BLANK) as u32;
         let vblank = r(reg::VERTICAL_BLANK) as u32 + 1;
         let row_time_ns = mt9p006::row_time_ns(window.width, col_skip, row_bin, hblank);
-        let shutter_rows =
-            ((r(reg::SHUTTER_WIDTH_UPPER) as u32) << 16) | r(reg::SHUTTER_WIDTH_LOWER) as u32;
+        let trigger = self.trigger_mode();
+        // The width latched now exposes this frame in snapshot modes; in ERS continuous mode
+        // this frame's rows started integrating during the previous frame, with its width.
+        let shutter_rows = match trigger {
+            TriggerMode::Continuous => self.previous_shutter,
+            TriggerMode::Snapshot | TriggerMode::Grr => shutter_width(&self.active),
+        };
         let gain_codes = [
             r(reg::RED_GAIN),
             r(reg::GREEN1_GAIN),
@@ -199,7 +207,7 @@ impl Mt9p006 {
             exposure_us: shutter_rows as f64 * row_time_ns as f64 / 1000.0,
             gain_codes,
             gains: gain_codes.map(mt9p006::gain_from_code),
-            trigger: self.trigger_mode(),
+            trigger,
             hblank,
             vblank,
             sensor_frame_ns: mt9p006::frame_time_ns(window.height, row_skip, vblank, row_time_ns),
@@ -222,6 +230,11 @@ impl Mt9p006 {
     pub fn drain_captured(&mut self) -> Vec<CapturedSettings> {
         self.captured.drain(..).collect()
     }
+}
+
+fn shutter_width(regs: &[u16; 256]) -> u32 {
+    ((regs[reg::SHUTTER_WIDTH_UPPER as usize] as u32) << 16)
+        | regs[reg::SHUTTER_WIDTH_LOWER as usize] as u32
 }
 
 #[cfg(test)]

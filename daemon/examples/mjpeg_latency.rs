@@ -1,0 +1,148 @@
+//! MJPEG latency probe (used by scripts/bench-http.sh): opens N clients on a camd MJPEG URL
+//! and, for each part, measures the time from the compressor-done interrupt (the part's
+//! `X-Compressed-Us`, camera clock = this machine's clock in the simulation) to the arrival of
+//! the part's last byte. Prints p50/p99/max over all clients. Bounded by frame count and time.
+//!
+//! usage: mjpeg_latency HOST:PORT PATH CLIENTS FRAMES
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+fn now_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+/// Strips HTTP/1.1 chunked coding.
+struct Dechunk<R> {
+    inner: R,
+    left: usize,
+}
+
+impl<R: BufRead> Read for Dechunk<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            let mut line = String::new();
+            loop {
+                line.clear();
+                if self.inner.read_line(&mut line)? == 0 {
+                    return Ok(0);
+                }
+                if !line.trim().is_empty() {
+                    break;
+                }
+            }
+            self.left = usize::from_str_radix(line.trim(), 16).map_err(std::io::Error::other)?;
+            if self.left == 0 {
+                return Ok(0);
+            }
+        }
+        let n = buf.len().min(self.left);
+        let got = self.inner.read(&mut buf[..n])?;
+        self.left -= got;
+        Ok(got)
+    }
+}
+
+fn client(addr: String, path: String, frames: usize) -> Result<Vec<u64>, String> {
+    let mut stream = TcpStream::connect(&addr).map_err(|e| format!("connect {addr}: {e}"))?;
+    stream
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .map_err(|e| e.to_string())?;
+    write!(stream, "GET {path} HTTP/1.1\r\nHost: bench\r\n\r\n").map_err(|e| e.to_string())?;
+    let mut head = BufReader::new(stream);
+    let mut line = String::new();
+    loop {
+        line.clear();
+        head.read_line(&mut line).map_err(|e| e.to_string())?;
+        if line.trim().is_empty() {
+            break;
+        }
+    }
+    let mut body = BufReader::with_capacity(
+        256 * 1024,
+        Dechunk {
+            inner: head,
+            left: 0,
+        },
+    );
+    let mut out = Vec::with_capacity(frames);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut skip_first = true;
+    while out.len() < frames && Instant::now() < deadline {
+        let (mut length, mut done_us) = (None, None);
+        loop {
+            line.clear();
+            if body.read_line(&mut line).map_err(|e| e.to_string())? == 0 {
+                return Ok(out);
+            }
+            let l = line.trim_end();
+            if l.is_empty() && length.is_some() {
+                break;
+            }
+            if let Some((k, v)) = l.split_once(':') {
+                match k.to_ascii_lowercase().as_str() {
+                    "content-length" => length = v.trim().parse::<usize>().ok(),
+                    "x-compressed-us" => done_us = v.trim().parse::<u64>().ok(),
+                    _ => {}
+                }
+            }
+        }
+        let mut part = vec![0u8; length.unwrap_or(0)];
+        body.read_exact(&mut part).map_err(|e| e.to_string())?;
+        let arrived = now_us();
+        // The first part is the frame that was newest at connect time: not a live delivery.
+        if std::mem::take(&mut skip_first) {
+            continue;
+        }
+        if let Some(done) = done_us {
+            out.push(arrived.saturating_sub(done));
+        }
+    }
+    Ok(out)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() != 5 {
+        eprintln!("usage: mjpeg_latency HOST:PORT PATH CLIENTS FRAMES");
+        std::process::exit(2);
+    }
+    let (clients, frames) = match (args[3].parse::<usize>(), args[4].parse::<usize>()) {
+        (Ok(c), Ok(f)) if (1..=256).contains(&c) && (1..=100_000).contains(&f) => (c, f),
+        _ => {
+            eprintln!("CLIENTS must be 1..=256 and FRAMES 1..=100000");
+            std::process::exit(2);
+        }
+    };
+    let handles: Vec<_> = (0..clients)
+        .map(|_| {
+            let (addr, path) = (args[1].clone(), args[2].clone());
+            std::thread::spawn(move || client(addr, path, frames))
+        })
+        .collect();
+    let mut all = Vec::new();
+    for h in handles {
+        match h.join() {
+            Ok(Ok(v)) => all.extend(v),
+            Ok(Err(e)) => eprintln!("client error: {e}"),
+            Err(_) => eprintln!("client panicked"),
+        }
+    }
+    if all.is_empty() {
+        eprintln!("no samples");
+        std::process::exit(1);
+    }
+    all.sort_unstable();
+    let pct = |p: f64| all[((all.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
+    println!(
+        "mjpeg latency (compressor-done -> last byte), {clients} clients, {} samples: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+        all.len(),
+        pct(0.5),
+        pct(0.99),
+        pct(1.0)
+    );
+}

@@ -1,0 +1,471 @@
+//! The image thread and the per-port frame stores it fills.
+//!
+//! The image thread (not the frame thread: it must never be delayed by image work) blocks on
+//! the compressor-done interrupts. For each, it walks back from the port's write pointer to the
+//! frames it has not seen yet (several, if interrupts were missed), copies each new frame out of
+//! the ring with the before/after checks of [`CircbufReader::copy_data`], reads its histograms
+//! while the FPGA still holds them, and publishes an immutable [`FrameSnapshot`]: the entropy
+//! data (+EOI), the shared header tables for its format, its Exif block and settings. Servers
+//! clone snapshots (reference-counted, no copy) for any number of clients; a snapshot can never
+//! be overwritten, so what they send is always a complete, valid frame.
+//!
+//! Older frames, whose snapshots were evicted (bounded by bytes), stay in the index and are
+//! read from the ring on demand, checked again (see `http::images`).
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, RwLock};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use bytes::Bytes;
+use serde::Serialize;
+
+use super::histogram::Histogram;
+use super::jpeg::{self, EOI, ExifFields, HeaderKey};
+use super::meta::{FrameMetaProvider, FrameSettings};
+use super::{CircbufReader, FrameError, FrameInfo, Pointers};
+use crate::hw::regmap::cmprs;
+use crate::hw::{Hardware, IrqError, IrqEvent, IrqKind};
+
+/// Frames kept in the index per port (pointers only).
+pub const INDEX_FRAMES: usize = 4096;
+/// Bytes of snapshots kept per port (at least [`MIN_SNAPSHOTS`] frames whatever their size).
+pub const SNAPSHOT_BYTES: usize = 16 << 20;
+pub const MIN_SNAPSHOTS: usize = 4;
+/// Frames looked at per walk back from the write pointer.
+const WALK_FRAMES: usize = 64;
+
+/// A complete, validated frame, ready to send.
+#[derive(Debug)]
+pub struct FrameSnapshot {
+    pub info: FrameInfo,
+    pub key: HeaderKey,
+    /// DQT..SOS for the frame's format (shared between frames of the same format).
+    pub tables: Bytes,
+    /// Entropy-coded data followed by EOI.
+    pub data: Bytes,
+    /// APP1 Exif segment.
+    pub exif: Bytes,
+    pub histogram: Option<Arc<Histogram>>,
+    pub settings: Option<FrameSettings>,
+}
+
+impl FrameSnapshot {
+    pub fn frame(&self) -> u32 {
+        self.info.frame()
+    }
+
+    /// The file's pieces in order: SOI, Exif (or nothing), tables, data + EOI.
+    pub fn parts(&self, exif: bool) -> [Bytes; 4] {
+        [
+            Bytes::from_static(&jpeg::SOI),
+            if exif {
+                self.exif.clone()
+            } else {
+                Bytes::new()
+            },
+            self.tables.clone(),
+            self.data.clone(),
+        ]
+    }
+
+    pub fn file_len(&self, exif: bool) -> usize {
+        self.parts(exif).iter().map(Bytes::len).sum()
+    }
+
+    /// The whole file in one buffer (a copy).
+    pub fn to_vec(&self, exif: bool) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.file_len(exif));
+        for part in self.parts(exif) {
+            out.extend_from_slice(&part);
+        }
+        out
+    }
+}
+
+/// Counters of one port's store.
+#[derive(Debug, Default, Clone, Copy, Serialize)]
+pub struct StoreStats {
+    /// Frames indexed and snapshotted.
+    pub frames: u64,
+    /// Frames whose copy was found overwritten afterwards (never delivered).
+    pub overrun: u64,
+    /// Frame numbers the compressor skipped or that were overwritten before being seen.
+    pub missed: u64,
+}
+
+struct Inner {
+    index: VecDeque<FrameInfo>,
+    snapshots: VecDeque<Arc<FrameSnapshot>>,
+    snapshot_bytes: usize,
+    stats: StoreStats,
+}
+
+/// What the servers see of one port's ring.
+pub struct PortStore {
+    reader: CircbufReader,
+    inner: Mutex<Inner>,
+    headers: Mutex<HashMap<HeaderKey, Bytes>>,
+}
+
+impl PortStore {
+    pub fn new(reader: CircbufReader) -> Self {
+        PortStore {
+            reader,
+            inner: Mutex::new(Inner {
+                index: VecDeque::with_capacity(INDEX_FRAMES),
+                snapshots: VecDeque::new(),
+                snapshot_bytes: 0,
+                stats: StoreStats::default(),
+            }),
+            headers: Mutex::new(HashMap::new()),
+        }
+    }
+
+    fn inner(&self) -> std::sync::MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub fn reader(&self) -> &CircbufReader {
+        &self.reader
+    }
+
+    pub fn port(&self) -> usize {
+        self.reader.port()
+    }
+
+    pub fn pointers(&self) -> Result<Pointers, FrameError> {
+        self.reader.pointers()
+    }
+
+    /// Header tables for a format (cached).
+    pub fn tables(&self, key: HeaderKey) -> Bytes {
+        let mut headers = self.headers.lock().unwrap_or_else(|e| e.into_inner());
+        if headers.len() > 64 {
+            headers.clear();
+        }
+        headers
+            .entry(key)
+            .or_insert_with(|| Bytes::from(jpeg::tables(key)))
+            .clone()
+    }
+
+    pub fn stats(&self) -> StoreStats {
+        self.inner().stats
+    }
+
+    pub fn newest(&self) -> Option<Arc<FrameSnapshot>> {
+        self.inner().snapshots.back().cloned()
+    }
+
+    pub fn snapshot(&self, frame: u32) -> Option<Arc<FrameSnapshot>> {
+        let inner = self.inner();
+        inner
+            .snapshots
+            .iter()
+            .rev()
+            .find(|s| s.frame() == frame)
+            .cloned()
+    }
+
+    /// The indexed record of `frame` (it may have been overwritten since: validate before use).
+    pub fn info(&self, frame: u32) -> Option<FrameInfo> {
+        let inner = self.inner();
+        inner
+            .index
+            .iter()
+            .rev()
+            .find(|i| i.frame() == frame)
+            .copied()
+    }
+
+    /// Indexed frames, oldest first.
+    pub fn index(&self) -> Vec<FrameInfo> {
+        self.inner().index.iter().copied().collect()
+    }
+
+    pub fn newest_frame(&self) -> Option<u32> {
+        self.inner().index.back().map(FrameInfo::frame)
+    }
+
+    /// Builds a snapshot of an indexed frame straight from the ring (checked before and after).
+    pub fn snapshot_from_ring(
+        &self,
+        info: &FrameInfo,
+        meta: &dyn FrameMetaProvider,
+    ) -> Result<FrameSnapshot, FrameError> {
+        let mut data = Vec::with_capacity(info.length() + EOI.len());
+        self.reader.copy_data(info, &mut data)?;
+        data.extend_from_slice(&EOI);
+        Ok(self.make_snapshot(info, Bytes::from(data), None, meta))
+    }
+
+    fn make_snapshot(
+        &self,
+        info: &FrameInfo,
+        data: Bytes,
+        histogram: Option<Arc<Histogram>>,
+        meta: &dyn FrameMetaProvider,
+    ) -> FrameSnapshot {
+        let key = HeaderKey {
+            color: info
+                .header
+                .color_mode()
+                .unwrap_or(crate::hw::cmprs::ColorMode::Jpeg),
+            quality: info.header.quality,
+            width: info.header.width,
+            height: info.header.height,
+        };
+        let settings = meta.frame_settings(self.port(), info.frame());
+        let exif = jpeg::exif_segment(&ExifFields {
+            port: self.port(),
+            frame: info.frame(),
+            timestamp_us: info.timestamp_us,
+            exposure_us: settings.map(|s| s.exposure_us),
+            gains: settings.map(|s| s.gains),
+        });
+        FrameSnapshot {
+            info: *info,
+            key,
+            tables: self.tables(key),
+            data,
+            exif: Bytes::from(exif),
+            histogram,
+            settings,
+        }
+    }
+
+    /// Indexes the frames completed since the last call and snapshots them; returns the new
+    /// snapshots, oldest first. Called by the image thread only.
+    pub fn update(
+        &self,
+        meta: &dyn FrameMetaProvider,
+    ) -> Result<Vec<Arc<FrameSnapshot>>, FrameError> {
+        let pointers = self.reader.pointers()?;
+        let newest_known = self.newest_frame();
+        let mut found = Vec::with_capacity(8);
+        self.reader
+            .walk_back(pointers.write_pointer, WALK_FRAMES, &mut found);
+        found.retain(|f| newest_known.is_none_or(|n| (f.frame().wrapping_sub(n) as i32) > 0));
+        let mut fresh = Vec::with_capacity(found.len());
+        let mut overrun = 0;
+        let mut missed = 0u64;
+        let mut previous = newest_known;
+        for info in found.iter().rev() {
+            if let Some(p) = previous {
+                missed += info.frame().wrapping_sub(p).saturating_sub(1) as u64;
+            }
+            previous = Some(info.frame());
+            let histogram = self.reader.histograms(info.frame()).map(Arc::new);
+            let mut data = Vec::with_capacity(info.length() + EOI.len());
+            match self.reader.copy_data(info, &mut data) {
+                Ok(()) => {
+                    data.extend_from_slice(&EOI);
+                    // Histograms are kept for 16 frames: re-check they are this frame's.
+                    let still = self
+                        .reader
+                        .pointers()
+                        .map(|p| p.frames.wrapping_sub(pointers.frames) < 8);
+                    let histogram = histogram.filter(|_| still.unwrap_or(false));
+                    fresh.push(Arc::new(self.make_snapshot(
+                        info,
+                        Bytes::from(data),
+                        histogram,
+                        meta,
+                    )));
+                }
+                Err(e) if e.is_overrun() => overrun += 1,
+                Err(e) => return Err(e),
+            }
+        }
+        let mut inner = self.inner();
+        inner.stats.overrun += overrun;
+        inner.stats.missed += missed;
+        for info in found.iter().rev() {
+            if inner.index.len() == INDEX_FRAMES {
+                inner.index.pop_front();
+            }
+            inner.index.push_back(*info);
+        }
+        for snap in &fresh {
+            inner.stats.frames += 1;
+            inner.snapshot_bytes += snap.data.len();
+            inner.snapshots.push_back(snap.clone());
+        }
+        // Snapshots outlive their ring records only briefly: at most half a ring's worth.
+        let budget = SNAPSHOT_BYTES.min(self.reader.ring_bytes() / 2);
+        while inner.snapshots.len() > MIN_SNAPSHOTS && inner.snapshot_bytes > budget {
+            if let Some(old) = inner.snapshots.pop_front() {
+                inner.snapshot_bytes -= old.data.len();
+            }
+        }
+        Ok(fresh)
+    }
+}
+
+/// Where the image thread delivers new frames (the servers' fan-out).
+pub trait FrameListener: Send + Sync {
+    fn frame_ready(&self, port: usize, snapshot: &Arc<FrameSnapshot>);
+}
+
+/// A replaceable metadata provider (framepars plugs itself in when it starts).
+pub struct MetaSlot(RwLock<Arc<dyn FrameMetaProvider>>);
+
+impl MetaSlot {
+    pub fn new(provider: Arc<dyn FrameMetaProvider>) -> Self {
+        MetaSlot(RwLock::new(provider))
+    }
+    pub fn set(&self, provider: Arc<dyn FrameMetaProvider>) {
+        *self.0.write().unwrap_or_else(|e| e.into_inner()) = provider;
+    }
+    pub fn get(&self) -> Arc<dyn FrameMetaProvider> {
+        self.0.read().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+impl FrameMetaProvider for MetaSlot {
+    fn frame_settings(&self, port: usize, frame: u32) -> Option<FrameSettings> {
+        self.get().frame_settings(port, frame)
+    }
+}
+
+/// Counters of the image thread.
+#[derive(Debug, Default)]
+pub struct ImageThreadStats {
+    pub interrupts: AtomicU64,
+    pub missed_interrupts: AtomicU64,
+    pub errors: AtomicU64,
+}
+
+pub struct ImageThread {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<()>>,
+    pub stores: Arc<Vec<Arc<PortStore>>>,
+    pub stats: Arc<ImageThreadStats>,
+}
+
+/// How often the thread looks at the pointers without an interrupt (missed interrupts, or
+/// hardware without a compressor interrupt line).
+const POLL: Duration = Duration::from_millis(20);
+
+impl ImageThread {
+    /// Starts the image thread for `ports` ports.
+    pub fn start(
+        hardware: &Hardware,
+        ports: usize,
+        meta: Arc<MetaSlot>,
+        listener: Arc<dyn FrameListener>,
+    ) -> Result<Self, IrqError> {
+        let stores: Arc<Vec<Arc<PortStore>>> = Arc::new(
+            (0..ports)
+                .filter_map(|p| CircbufReader::new(hardware, p))
+                .map(|r| Arc::new(PortStore::new(r)))
+                .collect(),
+        );
+        let kinds: Vec<IrqKind> = stores
+            .iter()
+            .map(|s| IrqKind::CompressorDone(s.port()))
+            .collect();
+        let irq = match hardware.interrupts.open(&kinds) {
+            Ok(irq) => Some(irq),
+            Err(IrqError::NotConfigured(kind)) => {
+                tracing::warn!(?kind, "no compressor interrupt; polling the write pointers");
+                None
+            }
+            Err(e) => return Err(e),
+        };
+        let regs = hardware.regs.clone();
+        let stop = Arc::new(AtomicBool::new(false));
+        let stats = Arc::new(ImageThreadStats::default());
+        let handle = {
+            let (stop, stores, stats) = (stop.clone(), stores.clone(), stats.clone());
+            std::thread::Builder::new()
+                .name("image".into())
+                .spawn(move || {
+                    let mut irq = irq;
+                    let mut events: Vec<IrqEvent> = Vec::with_capacity(8);
+                    while !stop.load(Ordering::Acquire) {
+                        events.clear();
+                        let woke = match irq.as_mut() {
+                            Some(irq) => irq.wait(POLL, &mut events),
+                            None => {
+                                std::thread::sleep(Duration::from_millis(2));
+                                Ok(0)
+                            }
+                        };
+                        if let Err(e) = woke {
+                            tracing::error!(error = %e, "compressor interrupts failed; polling");
+                            irq = None;
+                            continue;
+                        }
+                        let meta = meta.get();
+                        let due: Vec<usize> = if events.is_empty() {
+                            (0..stores.len()).collect()
+                        } else {
+                            events
+                                .iter()
+                                .filter_map(|e| match e.kind {
+                                    IrqKind::CompressorDone(p) => {
+                                        stats.interrupts.fetch_add(1, Ordering::Relaxed);
+                                        stats
+                                            .missed_interrupts
+                                            .fetch_add(e.missed as u64, Ordering::Relaxed);
+                                        stores.iter().position(|s| s.port() == p)
+                                    }
+                                    _ => None,
+                                })
+                                .collect()
+                        };
+                        for i in due {
+                            let store = &stores[i];
+                            if !events.is_empty() {
+                                let _ = regs.write_word(
+                                    cmprs::base(store.port()) + cmprs::INTERRUPTS,
+                                    cmprs::IRQ_CLEAR,
+                                );
+                            }
+                            match store.update(meta.as_ref()) {
+                                Ok(fresh) => {
+                                    for snap in &fresh {
+                                        listener.frame_ready(store.port(), snap);
+                                    }
+                                }
+                                Err(e) => {
+                                    stats.errors.fetch_add(1, Ordering::Relaxed);
+                                    tracing::debug!(port = store.port(), error = %e, "ring update failed");
+                                }
+                            }
+                        }
+                    }
+                })
+                .map_err(|e| IrqError::Io {
+                    path: "image thread".into(),
+                    source: e,
+                })?
+        };
+        Ok(ImageThread {
+            stop,
+            handle: Some(handle),
+            stores,
+            stats,
+        })
+    }
+
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(handle) = self.handle.take() {
+            let _ = handle.join();
+        }
+    }
+}
+
+impl Drop for ImageThread {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}

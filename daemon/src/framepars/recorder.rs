@@ -1,0 +1,94 @@
+//! A [`Sequencers`] that records what the functions ask for instead of driving hardware:
+//! for benchmarks of the parameter logic alone and for tests that check what was scheduled.
+
+use super::Sequencers;
+use crate::sequencer::{FrameTarget, Scheduled, SeqError};
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Recorded {
+    Command {
+        target: FrameTarget,
+        register: u32,
+        data: u32,
+    },
+    I2c {
+        target: FrameTarget,
+        index: u8,
+        payload: Vec<u8>,
+    },
+}
+
+#[derive(Debug, Default)]
+pub struct Recorder {
+    pub port: usize,
+    /// The frame `hardware_frame` reports.
+    pub frame: u32,
+    /// Keep the recorded writes (off: count only, for benchmarks).
+    pub keep: bool,
+    pub recorded: Vec<Recorded>,
+    pub count: u64,
+}
+
+impl Recorder {
+    pub fn new(port: usize, frame: u32, keep: bool) -> Self {
+        Recorder {
+            port,
+            frame,
+            keep,
+            recorded: Vec::new(),
+            count: 0,
+        }
+    }
+
+    fn scheduled(&self, target: FrameTarget) -> Scheduled {
+        match target {
+            FrameTarget::Asap => Scheduled::Asap,
+            FrameTarget::Absolute(frame) => Scheduled::OnFrame(frame),
+            FrameTarget::Relative(n) => Scheduled::OnFrame(self.frame.wrapping_add(n)),
+        }
+    }
+}
+
+impl Sequencers for Recorder {
+    fn command(
+        &mut self,
+        target: FrameTarget,
+        register: u32,
+        data: u32,
+    ) -> Result<Scheduled, SeqError> {
+        self.count += 1;
+        if self.keep {
+            self.recorded.push(Recorded::Command {
+                target,
+                register,
+                data,
+            });
+        }
+        Ok(self.scheduled(target))
+    }
+
+    fn i2c(
+        &mut self,
+        target: FrameTarget,
+        index: u8,
+        payload: &[u8],
+    ) -> Result<Scheduled, SeqError> {
+        self.count += 1;
+        if self.keep {
+            self.recorded.push(Recorded::I2c {
+                target,
+                index,
+                payload: payload.to_vec(),
+            });
+        }
+        Ok(self.scheduled(target))
+    }
+
+    fn hardware_frame(&mut self) -> Result<u32, SeqError> {
+        Ok(self.frame)
+    }
+
+    fn port(&self) -> usize {
+        self.port
+    }
+}

@@ -1,0 +1,692 @@
+//! Image routes: `/ports/{p}/img`, `/ports/{p}/mjpeg`, `/ports/{p}/meta`, `/ports/{p}/histogram`.
+//!
+//! Frames come from the image thread's snapshots (`circbuf::store`): immutable, validated
+//! copies shared by reference, so any number of clients get the newest frame without another
+//! copy and without touching the ring. A frame that is no longer snapshotted but still indexed
+//! is streamed from the ring in pieces and validated again before its last byte: if the writer
+//! overtook it meanwhile, the connection is aborted (the client sees a short body, never a
+//! complete corrupt image). MJPEG clients each have a small bounded queue fed from a `watch`
+//! channel that holds only the newest frame, so a slow client skips frames and never holds up
+//! others or the image thread.
+
+use std::pin::Pin;
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use std::time::Duration;
+
+use bytes::Bytes;
+use hyper::body::{Body, Frame, SizeHint};
+use hyper::header::{
+    ACCESS_CONTROL_ALLOW_ORIGIN, CACHE_CONTROL, CONTENT_LENGTH, CONTENT_TYPE, HeaderValue,
+};
+use hyper::{Response, StatusCode};
+use serde::Serialize;
+use tokio::sync::{mpsc, watch};
+
+use super::{BoxError, HttpBody, HttpResponse, error_response, json_response};
+use crate::circbuf::jpeg::{EOI, SOI};
+use crate::circbuf::meta::{FrameMetaProvider, FrameSettings};
+use crate::circbuf::store::{FrameListener, FrameSnapshot, ImageThread, MetaSlot, PortStore};
+use crate::circbuf::{CircbufReader, FrameInfo};
+use crate::hw::Hardware;
+use crate::hw::cmprs::{FLAG_FLIP_H, FLAG_FLIP_V, HIST_COLOR_NAMES, HIST_COLORS};
+
+/// Multipart boundary of MJPEG streams.
+pub const BOUNDARY: &str = "camdframe";
+/// How far ahead of the newest frame `?frame=N` waits, and for how long at most.
+pub const MAX_FRAMES_AHEAD: u32 = 16;
+pub const MAX_WAIT: Duration = Duration::from_secs(5);
+/// Pieces a ring-streamed body is sent in.
+const RING_PIECE: usize = 64 * 1024;
+/// Parts queued per MJPEG client (a part is a few reference-counted buffers).
+const MJPEG_QUEUE: usize = 8;
+
+/// The fan-out of new frames to the async side: one `watch` per port holding the newest.
+pub struct ImageHub {
+    ports: Vec<watch::Sender<Option<Arc<FrameSnapshot>>>>,
+}
+
+impl ImageHub {
+    pub fn new(ports: usize) -> Self {
+        ImageHub {
+            ports: (0..ports).map(|_| watch::Sender::new(None)).collect(),
+        }
+    }
+
+    pub fn subscribe(&self, port: usize) -> Option<watch::Receiver<Option<Arc<FrameSnapshot>>>> {
+        self.ports.get(port).map(watch::Sender::subscribe)
+    }
+}
+
+impl FrameListener for ImageHub {
+    fn frame_ready(&self, port: usize, snapshot: &Arc<FrameSnapshot>) {
+        if let Some(tx) = self.ports.get(port) {
+            // Never blocks: receivers see the newest value when they look.
+            tx.send_replace(Some(snapshot.clone()));
+        }
+    }
+}
+
+/// What the image routes need.
+pub struct ImageService {
+    pub hub: Arc<ImageHub>,
+    pub stores: Arc<Vec<Arc<PortStore>>>,
+    pub meta: Arc<MetaSlot>,
+    /// Nominal frame period, for wait timeouts.
+    pub frame_period: Duration,
+}
+
+/// The running image path: the image thread and the service the routes use.
+pub struct ImagePathHandle {
+    pub service: Arc<ImageService>,
+    thread: ImageThread,
+}
+
+impl ImagePathHandle {
+    pub fn stop(self) {
+        self.thread.stop();
+    }
+}
+
+impl ImageService {
+    /// Starts the image thread for `ports` ports and the fan-out to HTTP clients.
+    pub fn start(
+        hardware: &Hardware,
+        ports: usize,
+        meta: Arc<MetaSlot>,
+        frame_period: Duration,
+    ) -> Result<ImagePathHandle, crate::hw::IrqError> {
+        let hub = Arc::new(ImageHub::new(ports));
+        let thread = ImageThread::start(hardware, ports, meta.clone(), hub.clone())?;
+        let service = Arc::new(ImageService {
+            hub,
+            stores: thread.stores.clone(),
+            meta,
+            frame_period,
+        });
+        Ok(ImagePathHandle { service, thread })
+    }
+
+    pub fn store(&self, port: usize) -> Option<&Arc<PortStore>> {
+        self.stores.iter().find(|s| s.port() == port)
+    }
+}
+
+/// Query parameters of image routes.
+#[derive(Debug, Default)]
+pub struct ImageQuery {
+    pub frame: Option<u32>,
+    pub every: Option<u32>,
+    pub exif: Option<bool>,
+}
+
+pub fn parse_query(query: Option<&str>) -> Result<ImageQuery, String> {
+    let mut q = ImageQuery::default();
+    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        let number = |what: &str| -> Result<u32, String> {
+            value
+                .parse::<u32>()
+                .map_err(|_| format!("{what} must be a non-negative integer, got '{value}'"))
+        };
+        match key {
+            "frame" => q.frame = Some(number("frame")?),
+            "every" => {
+                let n = number("every")?;
+                if !(1..=1000).contains(&n) {
+                    return Err(format!("every must be 1..=1000, got {n}"));
+                }
+                q.every = Some(n);
+            }
+            "exif" => {
+                q.exif = Some(match value {
+                    "1" | "true" | "" => true,
+                    "0" | "false" => false,
+                    _ => return Err(format!("exif must be 0 or 1, got '{value}'")),
+                })
+            }
+            _ => return Err(format!("unknown parameter '{key}'")),
+        }
+    }
+    Ok(q)
+}
+
+/// A body made of ready buffers.
+struct Parts {
+    parts: std::collections::VecDeque<Bytes>,
+    remaining: u64,
+}
+
+impl Body for Parts {
+    type Data = Bytes;
+    type Error = BoxError;
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        _cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
+        while let Some(part) = self.parts.pop_front() {
+            if !part.is_empty() {
+                self.remaining -= part.len() as u64;
+                return Poll::Ready(Some(Ok(Frame::data(part))));
+            }
+        }
+        Poll::Ready(None)
+    }
+    fn is_end_stream(&self) -> bool {
+        self.remaining == 0
+    }
+    fn size_hint(&self) -> SizeHint {
+        SizeHint::with_exact(self.remaining)
+    }
+}
+
+pub fn parts_body(parts: impl IntoIterator<Item = Bytes>) -> HttpBody {
+    let parts: std::collections::VecDeque<Bytes> = parts.into_iter().collect();
+    let remaining = parts.iter().map(|p| p.len() as u64).sum();
+    HttpBody::new(Parts { parts, remaining })
+}
+
+/// A frame streamed from the ring: header pieces, data in pieces, and a validation before the
+/// last piece. If the record was overwritten meanwhile, the body fails and hyper aborts the
+/// connection.
+struct RingBody {
+    reader: CircbufReader,
+    info: FrameInfo,
+    head: Vec<Bytes>,
+    sent: usize,
+    remaining: u64,
+}
+
+impl Body for RingBody {
+    type Data = Bytes;
+    type Error = BoxError;
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        _cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
+        let this = &mut *self;
+        if !this.head.is_empty() {
+            let part = this.head.remove(0);
+            this.remaining -= part.len() as u64;
+            return Poll::Ready(Some(Ok(Frame::data(part))));
+        }
+        let length = this.info.length();
+        if this.sent >= length {
+            if this.remaining == 0 {
+                return Poll::Ready(None);
+            }
+            // The data went out; only EOI is left. Before completing, check the record.
+            if let Err(e) = this.reader.validate(&this.info) {
+                tracing::info!(frame = this.info.frame(), error = %e, "frame overwritten while sent; aborting");
+                return Poll::Ready(Some(Err(Box::new(e))));
+            }
+            this.remaining = 0;
+            return Poll::Ready(Some(Ok(Frame::data(Bytes::from_static(&EOI)))));
+        }
+        let n = (length - this.sent).min(RING_PIECE);
+        let mut piece = vec![0u8; n];
+        if let Err(e) = this
+            .reader
+            .copy_data_range(&this.info, this.sent, &mut piece)
+        {
+            return Poll::Ready(Some(Err(Box::new(e))));
+        }
+        // Check as we go too, so an overtaken frame stops early.
+        if let Err(e) = this.reader.validate(&this.info) {
+            return Poll::Ready(Some(Err(Box::new(e))));
+        }
+        this.sent += n;
+        this.remaining -= n as u64;
+        Poll::Ready(Some(Ok(Frame::data(Bytes::from(piece)))))
+    }
+    fn is_end_stream(&self) -> bool {
+        self.remaining == 0
+    }
+    fn size_hint(&self) -> SizeHint {
+        SizeHint::with_exact(self.remaining)
+    }
+}
+
+/// A body fed by a task through a bounded queue (MJPEG).
+pub struct ChannelBody(mpsc::Receiver<Bytes>);
+
+impl Body for ChannelBody {
+    type Data = Bytes;
+    type Error = BoxError;
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
+        self.0.poll_recv(cx).map(|b| b.map(|b| Ok(Frame::data(b))))
+    }
+}
+
+fn image_headers(response: &mut HttpResponse, info: &FrameInfo, len: usize) {
+    let h = response.headers_mut();
+    h.insert(CONTENT_TYPE, HeaderValue::from_static("image/jpeg"));
+    h.insert(CONTENT_LENGTH, HeaderValue::from(len));
+    h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    h.insert(ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
+    h.insert("x-frame-number", HeaderValue::from(info.frame()));
+    h.insert(
+        "x-timestamp",
+        HeaderValue::from_str(&timestamp_text(info.timestamp_us))
+            .unwrap_or(HeaderValue::from_static("0")),
+    );
+    h.insert("x-compressed-us", HeaderValue::from(info.header.done_us()));
+}
+
+/// `seconds.microseconds`, as Elphel prints timestamps.
+pub fn timestamp_text(us: u64) -> String {
+    format!("{}.{:06}", us / 1_000_000, us % 1_000_000)
+}
+
+/// A snapshot as a complete response.
+pub fn snapshot_response(snap: &FrameSnapshot, exif: bool) -> HttpResponse {
+    let parts = snap.parts(exif);
+    let len = parts.iter().map(Bytes::len).sum();
+    let mut response = Response::new(parts_body(parts));
+    image_headers(&mut response, &snap.info, len);
+    response
+}
+
+/// Where to find a frame.
+pub enum Located {
+    Snapshot(Arc<FrameSnapshot>),
+    Ring(FrameInfo),
+}
+
+/// Finds frame `frame` (or the newest), waiting up to the timeout if it is a few frames ahead.
+pub async fn locate(
+    service: &ImageService,
+    port: usize,
+    frame: Option<u32>,
+) -> Result<Located, HttpResponse> {
+    let store = service.store(port).ok_or_else(|| {
+        error_response(
+            StatusCode::NOT_FOUND,
+            "no_such_port",
+            format!("port {port} has no image buffer"),
+        )
+    })?;
+    let Some(frame) = frame else {
+        if let Some(snap) = store.newest() {
+            return Ok(Located::Snapshot(snap));
+        }
+        // Nothing compressed yet: wait a little for the first frame.
+        let mut rx = service
+            .hub
+            .subscribe(port)
+            .ok_or_else(|| not_found(port, None))?;
+        let first = tokio::time::timeout(MAX_WAIT, rx.wait_for(Option::is_some)).await;
+        return match first {
+            Ok(Ok(snap)) => snap
+                .clone()
+                .map(Located::Snapshot)
+                .ok_or_else(|| not_found(port, None)),
+            _ => Err(error_response(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "no_frame",
+                format!("port {port} has not compressed a frame yet"),
+            )),
+        };
+    };
+    if let Some(snap) = store.snapshot(frame) {
+        return Ok(Located::Snapshot(snap));
+    }
+    let newest = store.newest_frame();
+    let ahead = newest.map(|n| frame.wrapping_sub(n) as i32).unwrap_or(1);
+    if ahead > 0 {
+        if ahead as u32 > MAX_FRAMES_AHEAD {
+            return Err(error_response(
+                StatusCode::NOT_FOUND,
+                "too_far_ahead",
+                format!(
+                    "frame {frame} is more than {MAX_FRAMES_AHEAD} frames after the newest ({newest:?})"
+                ),
+            ));
+        }
+        let mut rx = service
+            .hub
+            .subscribe(port)
+            .ok_or_else(|| not_found(port, Some(frame)))?;
+        let limit = (service.frame_period * (ahead as u32 + 2))
+            .min(MAX_WAIT)
+            .max(Duration::from_millis(200));
+        let waited = tokio::time::timeout(
+            limit,
+            rx.wait_for(|s| {
+                s.as_ref()
+                    .is_some_and(|s| (s.frame().wrapping_sub(frame) as i32) >= 0)
+            }),
+        )
+        .await;
+        if waited.is_err() {
+            return Err(error_response(
+                StatusCode::GATEWAY_TIMEOUT,
+                "timeout",
+                format!(
+                    "frame {frame} did not arrive within {} ms",
+                    limit.as_millis()
+                ),
+            ));
+        }
+        if let Some(snap) = store.snapshot(frame) {
+            return Ok(Located::Snapshot(snap));
+        }
+        return Err(error_response(
+            StatusCode::NOT_FOUND,
+            "not_compressed",
+            format!("frame {frame} of port {port} was not compressed (compressor skipped it)"),
+        ));
+    }
+    match store.info(frame) {
+        Some(info) if store.reader().validate(&info).is_ok() => Ok(Located::Ring(info)),
+        _ => Err(not_found(port, Some(frame))),
+    }
+}
+
+fn not_found(port: usize, frame: Option<u32>) -> HttpResponse {
+    match frame {
+        Some(frame) => error_response(
+            StatusCode::NOT_FOUND,
+            "overwritten",
+            format!("frame {frame} of port {port} is no longer in the circular buffer"),
+        ),
+        None => error_response(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!("no frame on port {port}"),
+        ),
+    }
+}
+
+/// The response for a located frame.
+pub fn frame_response(
+    service: &ImageService,
+    port: usize,
+    located: Located,
+    exif: bool,
+) -> HttpResponse {
+    match located {
+        Located::Snapshot(snap) => snapshot_response(&snap, exif),
+        Located::Ring(info) => {
+            let Some(store) = service.store(port) else {
+                return not_found(port, Some(info.frame()));
+            };
+            // Header pieces from a metadata-only snapshot of the record.
+            let meta = service.meta.get();
+            let key = crate::circbuf::jpeg::HeaderKey {
+                color: info
+                    .header
+                    .color_mode()
+                    .unwrap_or(crate::hw::cmprs::ColorMode::Jpeg),
+                quality: info.header.quality,
+                width: info.header.width,
+                height: info.header.height,
+            };
+            let mut head = vec![Bytes::from_static(&SOI)];
+            if exif {
+                let settings = meta.frame_settings(port, info.frame());
+                head.push(Bytes::from(crate::circbuf::jpeg::exif_segment(
+                    &crate::circbuf::jpeg::ExifFields {
+                        port,
+                        frame: info.frame(),
+                        timestamp_us: info.timestamp_us,
+                        exposure_us: settings.map(|s| s.exposure_us),
+                        gains: settings.map(|s| s.gains),
+                    },
+                )));
+            }
+            head.push(store.tables(key));
+            let len = head.iter().map(Bytes::len).sum::<usize>() + info.length() + EOI.len();
+            let mut response = Response::new(HttpBody::new(RingBody {
+                reader: store.reader().clone(),
+                info,
+                head,
+                sent: 0,
+                remaining: len as u64,
+            }));
+            image_headers(&mut response, &info, len);
+            response
+        }
+    }
+}
+
+pub async fn img(service: &ImageService, port: usize, query: &ImageQuery) -> HttpResponse {
+    match locate(service, port, query.frame).await {
+        Ok(located) => frame_response(service, port, located, query.exif.unwrap_or(true)),
+        Err(response) => response,
+    }
+}
+
+/// One MJPEG part's header.
+pub fn part_header(snap: &FrameSnapshot, len: usize) -> Bytes {
+    Bytes::from(format!(
+        "--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len}\r\nX-Frame-Number: {}\r\nX-Timestamp: {}\r\nX-Compressed-Us: {}\r\n\r\n",
+        snap.frame(),
+        timestamp_text(snap.info.timestamp_us),
+        snap.info.header.done_us()
+    ))
+}
+
+/// A multipart/x-mixed-replace stream of every `every`-th frame of `port`.
+pub fn mjpeg_stream(service: &ImageService, port: usize, every: u32, exif: bool) -> HttpResponse {
+    let Some(mut rx) = service.hub.subscribe(port) else {
+        return error_response(
+            StatusCode::NOT_FOUND,
+            "no_such_port",
+            format!("port {port} has no image buffer"),
+        );
+    };
+    let (tx, body_rx) = mpsc::channel::<Bytes>(MJPEG_QUEUE);
+    tokio::spawn(async move {
+        let mut next_due: Option<u32> = None;
+        // The newest frame at once, then each new one.
+        let mut first = true;
+        loop {
+            if !first && rx.changed().await.is_err() {
+                return;
+            }
+            first = false;
+            let Some(snap) = rx.borrow_and_update().clone() else {
+                continue;
+            };
+            if next_due.is_some_and(|due| (snap.frame().wrapping_sub(due) as i32) < 0) {
+                continue;
+            }
+            next_due = Some(snap.frame().wrapping_add(every));
+            let parts = snap.parts(exif);
+            let len = parts.iter().map(Bytes::len).sum();
+            // A slow client blocks only this task; the watch keeps just the newest frame.
+            if tx.send(part_header(&snap, len)).await.is_err() {
+                return;
+            }
+            for part in parts {
+                if !part.is_empty() && tx.send(part).await.is_err() {
+                    return;
+                }
+            }
+            if tx.send(Bytes::from_static(b"\r\n")).await.is_err() {
+                return;
+            }
+        }
+    });
+    let mut response = Response::new(HttpBody::new(ChannelBody(body_rx)));
+    let h = response.headers_mut();
+    h.insert(
+        CONTENT_TYPE,
+        HeaderValue::from_static("multipart/x-mixed-replace; boundary=camdframe"),
+    );
+    h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    h.insert(ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
+    response
+}
+
+#[derive(Serialize)]
+struct MetaReply {
+    port: usize,
+    frame: u32,
+    timestamp_us: u64,
+    timestamp: String,
+    compressed_us: u64,
+    color: &'static str,
+    quality: u8,
+    width: u16,
+    height: u16,
+    bayer_shift: u8,
+    flip_h: bool,
+    flip_v: bool,
+    /// Entropy-coded bytes in the ring.
+    data_bytes: usize,
+    /// Bytes of the JPEG file (with Exif).
+    file_bytes: usize,
+    ring_offset: usize,
+    settings: Option<FrameSettings>,
+    histogram: Option<Vec<crate::circbuf::histogram::ColorSummary>>,
+}
+
+pub async fn meta(service: &ImageService, port: usize, query: &ImageQuery) -> HttpResponse {
+    let located = match locate(service, port, query.frame).await {
+        Ok(l) => l,
+        Err(response) => return response,
+    };
+    let (info, snap) = match &located {
+        Located::Snapshot(s) => (s.info, Some(s.clone())),
+        Located::Ring(i) => (*i, None),
+    };
+    let settings = snap
+        .as_ref()
+        .and_then(|s| s.settings)
+        .or_else(|| service.meta.frame_settings(port, info.frame()));
+    let file_bytes = snap
+        .as_ref()
+        .map(|s| s.file_len(true))
+        .unwrap_or(info.length() + 700);
+    let reply = MetaReply {
+        port,
+        frame: info.frame(),
+        timestamp_us: info.timestamp_us,
+        timestamp: timestamp_text(info.timestamp_us),
+        compressed_us: info.header.done_us(),
+        color: info
+            .header
+            .color_mode()
+            .map(|c| c.as_str())
+            .unwrap_or("unknown"),
+        quality: info.header.quality,
+        width: info.header.width,
+        height: info.header.height,
+        bayer_shift: info.header.bayer_shift(),
+        flip_h: info.header.flags & FLAG_FLIP_H != 0,
+        flip_v: info.header.flags & FLAG_FLIP_V != 0,
+        data_bytes: info.length(),
+        file_bytes,
+        ring_offset: info.offset,
+        settings,
+        histogram: snap
+            .as_ref()
+            .and_then(|s| s.histogram.as_ref())
+            .map(|h| h.summary()),
+    };
+    json_response(StatusCode::OK, &reply)
+}
+
+#[derive(Serialize)]
+struct ColorHistogram {
+    color: &'static str,
+    bins: Vec<u32>,
+    cumulative: Vec<u64>,
+    percentiles: Vec<f64>,
+}
+
+#[derive(Serialize)]
+struct HistogramReply {
+    port: usize,
+    frame: u32,
+    colors: Vec<ColorHistogram>,
+    summary: Vec<crate::circbuf::histogram::ColorSummary>,
+}
+
+pub async fn histogram(service: &ImageService, port: usize, query: &ImageQuery) -> HttpResponse {
+    let located = match locate(service, port, query.frame).await {
+        Ok(l) => l,
+        Err(response) => return response,
+    };
+    let Located::Snapshot(snap) = located else {
+        return error_response(
+            StatusCode::NOT_FOUND,
+            "no_histogram",
+            "histograms are kept for recent frames only",
+        );
+    };
+    let Some(hist) = snap.histogram.as_ref() else {
+        return error_response(
+            StatusCode::NOT_FOUND,
+            "no_histogram",
+            format!("frame {} has no histogram", snap.frame()),
+        );
+    };
+    let reply = HistogramReply {
+        port,
+        frame: snap.frame(),
+        colors: (0..HIST_COLORS)
+            .map(|c| ColorHistogram {
+                color: HIST_COLOR_NAMES[c],
+                bins: hist.bins[c].to_vec(),
+                cumulative: hist.cumulative(c).to_vec(),
+                percentiles: hist.percentiles(c),
+            })
+            .collect(),
+        summary: hist.summary(),
+    };
+    json_response(StatusCode::OK, &reply)
+}
+
+/// Routes `/ports/{p}/{what}`; `None` if the path is not an image route.
+pub async fn route(
+    service: &ImageService,
+    path: &str,
+    query: Option<&str>,
+) -> Option<HttpResponse> {
+    let rest = path.strip_prefix("/ports/")?;
+    let (port_text, what) = rest.split_once('/')?;
+    if !matches!(what, "img" | "mjpeg" | "meta" | "histogram") {
+        return None;
+    }
+    let Ok(port) = port_text.parse::<usize>() else {
+        return Some(error_response(
+            StatusCode::BAD_REQUEST,
+            "bad_port",
+            format!("port must be a number, got '{port_text}'"),
+        ));
+    };
+    let query = match parse_query(query) {
+        Ok(q) => q,
+        Err(message) => {
+            return Some(error_response(
+                StatusCode::BAD_REQUEST,
+                "bad_query",
+                message,
+            ));
+        }
+    };
+    if service.store(port).is_none() {
+        return Some(error_response(
+            StatusCode::NOT_FOUND,
+            "no_such_port",
+            format!("port {port} has no image buffer"),
+        ));
+    }
+    Some(match what {
+        "img" => img(service, port, &query).await,
+        "mjpeg" => mjpeg_stream(
+            service,
+            port,
+            query.every.unwrap_or(1),
+            query.exif.unwrap_or(false),
+        ),
+        "meta" => meta(service, port, &query).await,
+        _ => histogram(service, port, &query).await,
+    })
+}

@@ -1,0 +1,465 @@
+//! The software backend: runs a task list over in-memory frames on all cores.
+//!
+//! Per task: tile centres from the rig geometry (or the task's overrides) → for each camera the
+//! integer window and the fractional remainder → Bayer (or mono/RGB) MCLT with the shifted
+//! window and phase rotator → optional aberration kernels → pair correlation → DSI entry, and
+//! optionally the texture tile. Tasks are split into chunks that a crossbeam worker pool takes
+//! from a channel; each worker owns its scratch. On x86_64 with AVX2+FMA the per-task body is
+//! compiled a second time with those features and chosen at run time; on armv7 the 2-D
+//! transforms run the fixed-point NEON kernels.
+
+use std::time::Instant;
+
+use super::aberration::AberrationKernels;
+use super::correlation::{self, CorrelationConfig, Prepared};
+use super::dsi::{Dsi, DsiEntry};
+use super::geometry::{Mat3, Rig, TileCentre, tile_grid};
+use super::image::{Frame, FrameKind};
+use super::kernels::corr::{Corr15, Peak};
+use super::kernels::dtt::{Block8, Simd, simd};
+use super::kernels::mclt::{self, Clt};
+use super::tasks::{Task, TaskError, TaskList, ops};
+use super::texture::{self, TextureConfig, TextureTile};
+
+/// Backend settings.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ProcessorConfig {
+    pub correlation: CorrelationConfig,
+    pub texture: TextureConfig,
+    /// Worker threads (0 = all cores).
+    pub threads: usize,
+}
+
+impl Default for ProcessorConfig {
+    fn default() -> Self {
+        ProcessorConfig {
+            correlation: CorrelationConfig::default(),
+            texture: TextureConfig::default(),
+            threads: 0,
+        }
+    }
+}
+
+/// Why a run was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum BackendError {
+    #[error("{got} images for a rig of {cameras} cameras")]
+    ImageCount { got: usize, cameras: usize },
+    #[error("image {index} is {kind:?}, image 0 is {first:?}: all images must be of one kind")]
+    MixedKinds {
+        index: usize,
+        kind: FrameKind,
+        first: FrameKind,
+    },
+    #[error("more than {max} cameras are not supported (rig has {got})")]
+    TooManyCameras { got: usize, max: usize },
+    #[error("kernel set is for {got} cameras, the rig has {cameras}")]
+    KernelCameras { got: usize, cameras: usize },
+    #[error(transparent)]
+    Tasks(#[from] TaskError),
+}
+
+/// Most cameras a rig may have.
+pub const MAX_CAMERAS: usize = 16;
+
+/// What one task produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TileResult {
+    pub tile_x: u16,
+    pub tile_y: u16,
+    /// Filled when the task had [`ops::CORRELATE`].
+    pub dsi: DsiEntry,
+    /// Per pair (rig order), with [`ops::PER_PAIR`]: x = residual disparity of the pair.
+    pub pairs: Vec<Peak>,
+    /// With [`ops::KEEP_CORRELATION`].
+    pub correlation: Option<Box<Corr15>>,
+    /// With [`ops::TEXTURE`].
+    pub texture: Option<Box<TextureTile>>,
+}
+
+impl Default for TileResult {
+    fn default() -> Self {
+        TileResult {
+            tile_x: 0,
+            tile_y: 0,
+            dsi: DsiEntry::EMPTY,
+            pairs: Vec::new(),
+            correlation: None,
+            texture: None,
+        }
+    }
+}
+
+/// Results of a run, in task order, with the wall time.
+#[derive(Debug, Clone)]
+pub struct RunResults {
+    pub tiles: Vec<TileResult>,
+    pub seconds: f64,
+}
+
+impl RunResults {
+    /// The DSI of the run's correlate tasks (later tasks of the same tile win).
+    pub fn dsi(&self, tiles_x: usize, tiles_y: usize) -> Dsi {
+        let mut dsi = Dsi::new(tiles_x, tiles_y);
+        for t in &self.tiles {
+            if t.dsi.target.is_finite()
+                && (t.tile_x as usize) < tiles_x
+                && (t.tile_y as usize) < tiles_y
+            {
+                *dsi.at_mut(t.tile_x as usize, t.tile_y as usize) = t.dsi;
+            }
+        }
+        dsi
+    }
+}
+
+/// The software tile processor.
+#[derive(Debug, Clone)]
+pub struct SoftwareBackend {
+    rig: Rig,
+    rotations: Vec<Mat3>,
+    config: ProcessorConfig,
+    prepared: Prepared,
+    kernels: Option<AberrationKernels>,
+}
+
+/// Per-worker scratch: every camera's colour components of the current tile.
+struct Scratch {
+    clts: Vec<[Clt; 3]>,
+    /// Window-weighted mean of each camera's colour, removed before the transform.
+    means: Vec<[f32; 3]>,
+}
+
+impl SoftwareBackend {
+    pub fn new(rig: Rig, config: ProcessorConfig) -> SoftwareBackend {
+        SoftwareBackend {
+            rotations: rig.rotations(),
+            prepared: Prepared::new(config.correlation),
+            rig,
+            config,
+            kernels: None,
+        }
+    }
+
+    /// Adds per-tile aberration kernels (identity when none).
+    pub fn with_kernels(
+        mut self,
+        kernels: AberrationKernels,
+    ) -> Result<SoftwareBackend, BackendError> {
+        if kernels.cameras != self.rig.cameras.len() {
+            return Err(BackendError::KernelCameras {
+                got: kernels.cameras,
+                cameras: self.rig.cameras.len(),
+            });
+        }
+        self.kernels = Some(kernels);
+        Ok(self)
+    }
+
+    /// The same backend with other correlation settings.
+    pub fn with_correlation(&self, correlation: CorrelationConfig) -> SoftwareBackend {
+        let mut b = self.clone();
+        b.config.correlation = correlation;
+        b.prepared = Prepared::new(correlation);
+        b
+    }
+
+    pub fn rig(&self) -> &Rig {
+        &self.rig
+    }
+
+    pub fn config(&self) -> &ProcessorConfig {
+        &self.config
+    }
+
+    /// Tiles across and down of the reference grid.
+    pub fn grid(&self) -> (usize, usize) {
+        tile_grid(self.rig.reference.width, self.rig.reference.height)
+    }
+
+    /// An empty task list for this backend's rig and grid.
+    pub fn task_list(&self) -> Result<TaskList, TaskError> {
+        let (tx, ty) = self.grid();
+        TaskList::new(self.rig.cameras.len(), tx, ty)
+    }
+
+    fn check(&self, tasks: &TaskList, frames: &[Frame]) -> Result<(), BackendError> {
+        let cameras = self.rig.cameras.len();
+        if cameras > MAX_CAMERAS {
+            return Err(BackendError::TooManyCameras {
+                got: cameras,
+                max: MAX_CAMERAS,
+            });
+        }
+        if frames.len() != cameras {
+            return Err(BackendError::ImageCount {
+                got: frames.len(),
+                cameras,
+            });
+        }
+        let first = frames[0].kind;
+        for (index, f) in frames.iter().enumerate() {
+            if std::mem::discriminant(&f.kind) != std::mem::discriminant(&first) {
+                return Err(BackendError::MixedKinds {
+                    index,
+                    kind: f.kind,
+                    first,
+                });
+            }
+        }
+        let (tx, ty) = self.grid();
+        tasks.check_against(cameras, tx, ty)?;
+        Ok(())
+    }
+
+    /// Runs a task list over one frame per camera.
+    pub fn run(&self, tasks: &TaskList, frames: &[Frame]) -> Result<RunResults, BackendError> {
+        self.check(tasks, frames)?;
+        let start = Instant::now();
+        let mut results = vec![TileResult::default(); tasks.tasks.len()];
+        let threads = match self.config.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        };
+        const CHUNK: usize = 64;
+        if threads <= 1 || tasks.tasks.len() <= CHUNK {
+            let mut scratch = self.scratch();
+            for (task, out) in tasks.tasks.iter().zip(results.iter_mut()) {
+                *out = self.process(task, frames, &mut scratch);
+            }
+        } else {
+            let (tx, rx) = crossbeam::channel::unbounded();
+            for item in tasks.tasks.chunks(CHUNK).zip(results.chunks_mut(CHUNK)) {
+                // The receiver lives until the scope ends, so sending cannot fail.
+                let _ = tx.send(item);
+            }
+            drop(tx);
+            crossbeam::scope(|scope| {
+                for _ in 0..threads {
+                    let rx = rx.clone();
+                    scope.spawn(move |_| {
+                        let mut scratch = self.scratch();
+                        while let Ok((chunk, out)) = rx.recv() {
+                            for (task, slot) in chunk.iter().zip(out.iter_mut()) {
+                                *slot = self.process(task, frames, &mut scratch);
+                            }
+                        }
+                    });
+                }
+            })
+            .unwrap_or_else(|_| unreachable_worker_panic());
+        }
+        Ok(RunResults {
+            tiles: results,
+            seconds: start.elapsed().as_secs_f64(),
+        })
+    }
+
+    fn scratch(&self) -> Scratch {
+        Scratch {
+            clts: vec![[Clt::default(); 3]; self.rig.cameras.len()],
+            means: vec![[0.0; 3]; self.rig.cameras.len()],
+        }
+    }
+
+    /// One task (run-time dispatch to the AVX2 build of the body).
+    fn process(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
+        #[cfg(target_arch = "x86_64")]
+        if simd() == Simd::Avx2Fma {
+            // SAFETY: AVX2 and FMA were detected at run time.
+            return unsafe { self.process_avx2(task, frames, scratch) };
+        }
+        let _ = simd();
+        self.process_body(task, frames, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn process_avx2(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
+        self.process_body(task, frames, scratch)
+    }
+
+    #[inline(always)]
+    fn process_body(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
+        let mut result = TileResult {
+            tile_x: task.tile_x,
+            tile_y: task.tile_y,
+            ..TileResult::default()
+        };
+        let [cx, cy] = task.reference_centre();
+        let Some(mut centres) =
+            self.rig
+                .tile_centres_with(&self.rotations, cx, cy, task.disparity as f64)
+        else {
+            return result; // behind a camera: nothing to measure
+        };
+        for (c, o) in centres.iter_mut().zip(&task.centres) {
+            if o[0].is_finite() && o[1].is_finite() {
+                c.centre = [o[0] as f64, o[1] as f64];
+            }
+        }
+        let colours = self.transform_cameras(task, frames, &centres, scratch);
+        let cameras = self.rig.cameras.len();
+        let mut views: [&[Clt]; MAX_CAMERAS] = [&[]; MAX_CAMERAS];
+        for (v, c) in views.iter_mut().zip(scratch.clts.iter()) {
+            *v = &c[..colours];
+        }
+        let views = &views[..cameras];
+        if task.ops & ops::CORRELATE != 0 {
+            let mut scales = [1.0f32; 64];
+            for (s, pair) in scales.iter_mut().zip(&self.rig.pairs) {
+                *s = correlation::pair_scale(pair, &centres);
+            }
+            let corr = correlation::correlate(
+                &self.prepared,
+                &self.rig.pairs,
+                views,
+                &scales[..self.rig.pairs.len().min(64)],
+                task.ops & ops::PER_PAIR != 0,
+                task.ops & ops::KEEP_CORRELATION != 0,
+            );
+            result.dsi = DsiEntry {
+                disparity: task.disparity + corr.residual,
+                strength: corr.strength,
+                disparity_h: task.disparity + corr.residual_h,
+                strength_h: corr.strength_h,
+                disparity_v: task.disparity + corr.residual_v,
+                strength_v: corr.strength_v,
+                target: task.disparity,
+            };
+            result.pairs = corr.pairs;
+            for p in result.pairs.iter_mut() {
+                p.x += task.disparity;
+            }
+            result.correlation = corr.tile;
+        }
+        if task.ops & ops::TEXTURE != 0 {
+            result.texture = Some(Box::new(texture::texture_tile(
+                &self.config.texture,
+                frames[0].kind,
+                views,
+                &scratch.means,
+            )));
+        }
+        result
+    }
+
+    /// Transforms every camera's tile into `scratch`; returns the number of colour components.
+    #[inline(always)]
+    fn transform_cameras(
+        &self,
+        task: &Task,
+        frames: &[Frame],
+        centres: &[TileCentre],
+        scratch: &mut Scratch,
+    ) -> usize {
+        let mut colours = 1;
+        for (cam, (frame, tc)) in frames.iter().zip(centres).enumerate() {
+            // Window of 16 pixels whose centre (x0 + 7.5) is nearest the tile centre.
+            let fx = tc.centre[0] - 7.5;
+            let fy = tc.centre[1] - 7.5;
+            let (ix, iy) = (fx.round(), fy.round());
+            let frac = [(fx - ix) as f32, (fy - iy) as f32];
+            let (x0, y0) = (ix as i64 - frame.origin[0], iy as i64 - frame.origin[1]);
+            let out = &mut scratch.clts[cam];
+            let means = &mut scratch.means[cam];
+            let (wx, wy) = (mclt::sine_window(frac[0]), mclt::sine_window(frac[1]));
+            colours = match frame.kind {
+                FrameKind::Bayer(pattern) => {
+                    let mut lat = frame.lattices(x0, y0);
+                    let mut sum = [0.0f32; 3];
+                    let mut count = [0.0f32; 3];
+                    for (l, block) in lat.iter_mut().enumerate() {
+                        let (py, px) = (l / 2, l % 2);
+                        let colour = pattern.colour_of_parity(
+                            (y0 + py as i64).rem_euclid(2) as usize,
+                            (x0 + px as i64).rem_euclid(2) as usize,
+                        );
+                        let m = remove_lattice_mean(block, &wx, &wy, py, px);
+                        sum[colour] += m;
+                        count[colour] += 1.0;
+                    }
+                    for c in 0..3 {
+                        means[c] = sum[c] / count[c].max(1.0);
+                    }
+                    *out = mclt::mclt_bayer_inline(&lat, pattern, x0, y0, frac);
+                    3
+                }
+                FrameKind::Mono => {
+                    let mut t = frame.tile(0, x0, y0);
+                    means[0] = remove_tile_mean(&mut t, &wx, &wy);
+                    out[0] = mclt::mclt_mono_inline(&t, frac);
+                    1
+                }
+                FrameKind::Rgb => {
+                    for (c, o) in out.iter_mut().enumerate() {
+                        let mut t = frame.tile(c, x0, y0);
+                        means[c] = remove_tile_mean(&mut t, &wx, &wy);
+                        *o = mclt::mclt_mono_inline(&t, frac);
+                    }
+                    3
+                }
+            };
+            if let Some(k) = &self.kernels {
+                for (c, o) in out.iter_mut().take(colours).enumerate() {
+                    mclt::apply_kernel(
+                        o,
+                        k.get(cam, task.tile_x as usize, task.tile_y as usize, c),
+                    );
+                }
+            }
+        }
+        colours
+    }
+}
+
+/// Removes the window-weighted mean of a lattice (its samples sit at window rows `py + 2r`,
+/// columns `px + 2c`); returns the mean. A tile's mean carries no disparity but its windowed
+/// transform is the same in every camera: left in, it would "match" at zero residual — a pull
+/// toward the probe, and confident strength on untextured tiles.
+#[inline(always)]
+fn remove_lattice_mean(
+    block: &mut Block8,
+    wx: &[f32; 16],
+    wy: &[f32; 16],
+    py: usize,
+    px: usize,
+) -> f32 {
+    let (mut sw, mut sv) = (0.0f32, 0.0f32);
+    for r in 0..8 {
+        for c in 0..8 {
+            let w = wy[py + 2 * r] * wx[px + 2 * c];
+            sw += w;
+            sv += w * block.0[r][c];
+        }
+    }
+    let m = sv / sw;
+    for v in block.0.iter_mut().flatten() {
+        *v -= m;
+    }
+    m
+}
+
+/// [`remove_lattice_mean`] for a full tile.
+#[inline(always)]
+fn remove_tile_mean(t: &mut mclt::Tile16, wx: &[f32; 16], wy: &[f32; 16]) -> f32 {
+    let (mut sw, mut sv) = (0.0f32, 0.0f32);
+    for y in 0..16 {
+        for x in 0..16 {
+            let w = wy[y] * wx[x];
+            sw += w;
+            sv += w * t[y][x];
+        }
+    }
+    let m = sv / sw;
+    for v in t.iter_mut().flatten() {
+        *v -= m;
+    }
+    m
+}
+
+#[cold]
+fn unreachable_worker_panic() {
+    // A worker can only panic on a bug (all inputs were validated); re-raise it.
+    panic!("tile processor worker panicked");
+}

@@ -1,0 +1,26 @@
+//! The tile processor (issue 6): software plans at the level of tiles, the kernels work at the
+//! level of pixels.
+//!
+//! A task list ([`tasks`]) names, per tile of the reference view (16×16 pixels, stride 8), the
+//! disparity to probe and the operations to run. For each camera the tile centre follows from
+//! rig geometry, disparity and distortion ([`geometry`]); the integer part selects the source
+//! pixels, the fractional remainder (±½ px) is applied in the transform domain by a shifted
+//! window and a phase rotator ([`kernels::mclt`]) — images are never resampled. Camera pairs are
+//! phase-correlated in the transform domain ([`kernels::corr`], [`correlation`]) into a DSI
+//! ([`dsi`]); textures combine all cameras ([`texture`]). [`backend`] runs a task list on all
+//! cores, [`planner`] sweeps and refines disparities, [`cli`] is `camd process`.
+//! docs/tileproc.md has the formats, the accuracy and the benchmark figures.
+
+pub mod aberration;
+pub mod backend;
+pub mod cli;
+pub mod correlation;
+pub mod dsi;
+pub mod geometry;
+pub mod image;
+pub mod kernels;
+pub mod planner;
+pub mod tasks;
+pub mod texture;
+
+pub use kernels::mclt::BayerPattern;

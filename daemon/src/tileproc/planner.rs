@@ -1,0 +1,306 @@
+//! The pass planner: software decisions at tile level.
+//!
+//! - **Sweep**: probe every tile at disparities `min, min+step, …, max` with `step` small enough
+//!   that every disparity lies within ±step/2 of a probe — well inside the ±4 px correlation
+//!   window of one pass — and keep the strongest result per tile.
+//! - **Refine**: probe each tile again at its measured disparity. The integer part of the new
+//!   offset moves the source windows, the fraction goes to the phase rotator, and the residual
+//!   left for the peak fit shrinks to a fraction of a pixel — which removes the peak fit's
+//!   bias toward integer positions and the windowing bias toward zero.
+//! - **Follow**: start from a previous DSI instead of sweeping (video): tiles that were strong
+//!   are refined at their previous disparity, the others are swept.
+
+use std::ops::Range;
+
+use serde::Serialize;
+
+use super::backend::{BackendError, SoftwareBackend};
+use super::correlation::CorrelationConfig;
+use super::dsi::{Dsi, DsiEntry};
+use super::image::Frame;
+use super::tasks::{Task, TaskList, ops};
+
+/// Planner settings.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanConfig {
+    /// Disparity range to sweep (px).
+    pub disparity_range: [f32; 2],
+    /// Sweep step (px); ≤ 4 keeps every disparity within ±2 px of a probe.
+    pub sweep_step: f32,
+    /// Refine passes after the sweep (or after following).
+    pub refine_passes: usize,
+    /// Tiles weaker than this are not refined (and are swept again in follow mode).
+    pub min_strength: f32,
+    /// Restrict to a rectangle of tiles (default: the whole grid).
+    pub tiles: Option<(Range<u16>, Range<u16>)>,
+    /// Correlation settings of the sweep passes (default: [`CorrelationConfig::discriminative`]);
+    /// `None` = the backend's own. Refine passes always use the backend's settings.
+    pub sweep_correlation: Option<CorrelationConfig>,
+}
+
+impl Default for PlanConfig {
+    fn default() -> Self {
+        PlanConfig {
+            disparity_range: [0.0, 32.0],
+            sweep_step: 4.0,
+            refine_passes: 3,
+            min_strength: 0.2,
+            tiles: None,
+            sweep_correlation: Some(CorrelationConfig::discriminative()),
+        }
+    }
+}
+
+/// One pass of a plan.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PassReport {
+    /// "sweep", "refine" or "follow".
+    pub kind: &'static str,
+    /// The probed disparity of a sweep pass.
+    pub disparity: Option<f32>,
+    pub tasks: usize,
+    pub seconds: f64,
+}
+
+/// What a plan did.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct PlanReport {
+    pub passes: Vec<PassReport>,
+    pub seconds: f64,
+}
+
+fn region(backend: &SoftwareBackend, plan: &PlanConfig) -> (Range<u16>, Range<u16>) {
+    let (tx, ty) = backend.grid();
+    let full = (
+        0..tx.min(u16::MAX as usize) as u16,
+        0..ty.min(u16::MAX as usize) as u16,
+    );
+    match &plan.tiles {
+        Some((x, y)) => (
+            x.start.min(full.0.end)..x.end.min(full.0.end),
+            y.start.min(full.1.end)..y.end.min(full.1.end),
+        ),
+        None => full,
+    }
+}
+
+/// Runs one pass over `(tile_x, tile_y, disparity)` targets.
+fn pass(
+    backend: &SoftwareBackend,
+    frames: &[Frame],
+    targets: &[(u16, u16, f32)],
+) -> Result<(Vec<DsiEntry>, f64), BackendError> {
+    let mut list = backend.task_list()?;
+    list.tasks.reserve(targets.len());
+    for &(x, y, d) in targets {
+        list.push(Task {
+            ops: ops::CORRELATE,
+            tile_x: x,
+            tile_y: y,
+            disparity: d,
+            centres: Vec::new(),
+        })?;
+    }
+    let results = backend.run(&list, frames)?;
+    Ok((
+        results.tiles.iter().map(|t| t.dsi).collect(),
+        results.seconds,
+    ))
+}
+
+fn tiles_of(x: &Range<u16>, y: &Range<u16>) -> Vec<(u16, u16)> {
+    y.clone()
+        .flat_map(|ty| x.clone().map(move |tx| (tx, ty)))
+        .collect()
+}
+
+/// Sweeps the disparity range over the given tiles into `dsi` (strongest result wins).
+fn sweep_into(
+    backend: &SoftwareBackend,
+    frames: &[Frame],
+    plan: &PlanConfig,
+    tiles: &[(u16, u16)],
+    dsi: &mut Dsi,
+    report: &mut PlanReport,
+) -> Result<(), BackendError> {
+    let sweeper = plan.sweep_correlation.map(|c| backend.with_correlation(c));
+    let backend = sweeper.as_ref().unwrap_or(backend);
+    let step = plan.sweep_step.clamp(0.25, 8.0);
+    let [lo, hi] = plan.disparity_range;
+    let mut d = lo.min(hi);
+    // Plausible results: the residual must stay inside the part of the window this probe owns.
+    let reach = 0.5 * step + 1.0;
+    while d <= hi.max(lo) + 1e-3 {
+        let targets: Vec<_> = tiles.iter().map(|&(x, y)| (x, y, d)).collect();
+        let (entries, seconds) = pass(backend, frames, &targets)?;
+        for (&(x, y), e) in tiles.iter().zip(entries) {
+            let cur = dsi.at_mut(x as usize, y as usize);
+            let plausible = (e.disparity - d).abs() <= reach;
+            if e.disparity.is_finite()
+                && plausible
+                && (!cur.disparity.is_finite() || e.strength > cur.strength)
+            {
+                *cur = e;
+            }
+        }
+        report.passes.push(PassReport {
+            kind: "sweep",
+            disparity: Some(d),
+            tasks: targets.len(),
+            seconds,
+        });
+        d += step;
+    }
+    Ok(())
+}
+
+/// Refine passes. One pass measures `m = g·(d_true − t)` with a gain g a little below 1 (the
+/// windowed correlation pulls the maximum toward the probe); each pass after the first
+/// estimates g from the last two passes (a secant step) and probes at `t + m/g`, which
+/// converges in two or three passes where plain re-centring needs many.
+fn refine_into(
+    backend: &SoftwareBackend,
+    frames: &[Frame],
+    plan: &PlanConfig,
+    tiles: &[(u16, u16)],
+    dsi: &mut Dsi,
+    report: &mut PlanReport,
+    kind: &'static str,
+) -> Result<(), BackendError> {
+    let tiles_x = dsi.tiles_x;
+    // Per tile: the previous (target, residual) and the current gain estimate.
+    let mut history: Vec<Option<(f32, f32)>> = vec![None; dsi.entries.len()];
+    // Prior: the gain measured on textured tiles with the default settings (≈ 0.75).
+    let mut gain = vec![0.75f32; dsi.entries.len()];
+    for _ in 0..plan.refine_passes {
+        let targets: Vec<_> = tiles
+            .iter()
+            .filter_map(|&(x, y)| {
+                let i = y as usize * tiles_x + x as usize;
+                let e = dsi.at(x as usize, y as usize);
+                if !(e.disparity.is_finite() && e.strength >= plan.min_strength) {
+                    return None;
+                }
+                let (t, m) = (e.target, e.disparity - e.target);
+                if let Some((t0, m0)) = history[i] {
+                    let (dt, dm) = (t - t0, m0 - m);
+                    // Steps shorter than ~⅓ px give a slope dominated by noise.
+                    if dt.abs() > 0.3 {
+                        gain[i] = (dm / dt).clamp(0.6, 1.1);
+                    }
+                }
+                history[i] = Some((t, m));
+                Some((x, y, t + m / gain[i]))
+            })
+            .collect();
+        if targets.is_empty() {
+            break;
+        }
+        let (entries, seconds) = pass(backend, frames, &targets)?;
+        for (&(x, y, d), e) in targets.iter().zip(entries) {
+            // A refine keeps a measurement that stays near its target (a jump means the tile
+            // lost its match at the new offset). Raw measurements are kept for the next step.
+            if e.disparity.is_finite() && (e.disparity - d).abs() <= 2.0 {
+                *dsi.at_mut(x as usize, y as usize) = e;
+            }
+        }
+        report.passes.push(PassReport {
+            kind,
+            disparity: None,
+            tasks: targets.len(),
+            seconds,
+        });
+    }
+    // Report the gain-corrected estimate.
+    for &(x, y) in tiles {
+        let i = y as usize * tiles_x + x as usize;
+        let e = dsi.at_mut(x as usize, y as usize);
+        if e.disparity.is_finite() && history[i].is_some() {
+            let g = gain[i];
+            e.disparity = e.target + (e.disparity - e.target) / g;
+            e.disparity_h = e.target + (e.disparity_h - e.target) / g;
+            e.disparity_v = e.target + (e.disparity_v - e.target) / g;
+        }
+    }
+    Ok(())
+}
+
+/// Full sweep then refine passes.
+pub fn sweep_and_refine(
+    backend: &SoftwareBackend,
+    frames: &[Frame],
+    plan: &PlanConfig,
+) -> Result<(Dsi, PlanReport), BackendError> {
+    let start = std::time::Instant::now();
+    let (tx, ty) = backend.grid();
+    let mut dsi = Dsi::new(tx, ty);
+    let mut report = PlanReport::default();
+    let (xr, yr) = region(backend, plan);
+    let tiles = tiles_of(&xr, &yr);
+    sweep_into(backend, frames, plan, &tiles, &mut dsi, &mut report)?;
+    refine_into(
+        backend,
+        frames,
+        plan,
+        &tiles,
+        &mut dsi,
+        &mut report,
+        "refine",
+    )?;
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok((dsi, report))
+}
+
+/// Follows a previous DSI: strong tiles are refined from their previous disparity, the rest
+/// are swept and refined.
+pub fn follow(
+    backend: &SoftwareBackend,
+    frames: &[Frame],
+    previous: &Dsi,
+    plan: &PlanConfig,
+) -> Result<(Dsi, PlanReport), BackendError> {
+    let start = std::time::Instant::now();
+    let (tx, ty) = backend.grid();
+    let mut dsi = Dsi::new(tx, ty);
+    let mut report = PlanReport::default();
+    let (xr, yr) = region(backend, plan);
+    let mut known = Vec::new();
+    let mut unknown = Vec::new();
+    for (x, y) in tiles_of(&xr, &yr) {
+        let prev = if (x as usize) < previous.tiles_x && (y as usize) < previous.tiles_y {
+            *previous.at(x as usize, y as usize)
+        } else {
+            DsiEntry::EMPTY
+        };
+        if prev.disparity.is_finite() && prev.strength >= plan.min_strength {
+            *dsi.at_mut(x as usize, y as usize) = prev;
+            known.push((x, y));
+        } else {
+            unknown.push((x, y));
+        }
+    }
+    if !unknown.is_empty() {
+        sweep_into(backend, frames, plan, &unknown, &mut dsi, &mut report)?;
+    }
+    let mut all = known;
+    all.extend(unknown);
+    refine_into(backend, frames, plan, &all, &mut dsi, &mut report, "follow")?;
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok((dsi, report))
+}
+
+/// A task list probing every tile of the grid at one disparity (one full pass).
+pub fn full_pass(
+    backend: &SoftwareBackend,
+    disparity: f32,
+    op_bits: u32,
+) -> Result<TaskList, BackendError> {
+    let (tx, ty) = backend.grid();
+    Ok(TaskList::full(
+        backend.rig().cameras.len(),
+        tx,
+        ty,
+        op_bits,
+        disparity,
+    )?)
+}

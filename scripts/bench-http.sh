@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# HTTP image benchmark (docs/images.md, "Figures"): requests/s of camd's /ports/0/img with 1, 16
+# and 64 concurrent clients (wrk), beside nginx serving the same JPEG as a static file in the
+# same run, with the ratio; then MJPEG latency from the compressor-done interrupt to the last
+# byte at 16 local clients at 30 fps (p50/p99). Loopback only; every load is bounded in time.
+#
+# usage: scripts/bench-http.sh [SECONDS_PER_RUN]   (default 5)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+secs="${1:-5}"
+for tool in wrk nginx curl; do
+  command -v "$tool" >/dev/null || { echo "bench-http: $tool is missing (scripts/install-test-deps.sh)"; exit 1; }
+done
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}"
+cargo build --release -q -p camd --bin camd --example mjpeg_latency
+bin="$CARGO_TARGET_DIR/release"
+work="$(mktemp -d)"
+camd_port=18493
+nginx_port=18494
+cleanup() {
+  [ -n "${camd_pid:-}" ] && kill "$camd_pid" 2>/dev/null || true
+  [ -f "$work/nginx.pid" ] && kill "$(cat "$work/nginx.pid")" 2>/dev/null || true
+  rm -rf "$work"
+}
+trap cleanup EXIT
+
+"$bin/camd" --http "127.0.0.1:$camd_port" --fps 30 --log-format json 2>"$work/camd.log" &
+camd_pid=$!
+for _ in $(seq 100); do
+  grep -q 'HTTP server listening' "$work/camd.log" 2>/dev/null && break
+  sleep 0.1
+done
+curl -sf -o "$work/frame.jpg" "http://127.0.0.1:$camd_port/ports/0/img?exif=1"
+size=$(stat -c %s "$work/frame.jpg")
+
+mkdir -p "$work/www"
+cp "$work/frame.jpg" "$work/www/frame.jpg"
+cat >"$work/nginx.conf" <<CONF
+worker_processes 2;
+pid $work/nginx.pid;
+error_log $work/nginx-error.log;
+events { worker_connections 1024; }
+http {
+  access_log off;
+  sendfile on;
+  tcp_nopush on;
+  keepalive_requests 1000000;
+  client_body_temp_path $work/tmp; proxy_temp_path $work/tmp; fastcgi_temp_path $work/tmp;
+  uwsgi_temp_path $work/tmp; scgi_temp_path $work/tmp;
+  server {
+    listen 127.0.0.1:$nginx_port;
+    root $work/www;
+    add_header Cache-Control no-store;
+  }
+}
+CONF
+mkdir -p "$work/tmp"
+nginx -c "$work/nginx.conf"
+sleep 0.5
+
+rps() { wrk -t "$1" -c "$2" -d "${secs}s" "$3" 2>/dev/null | awk '/Requests\/sec/ {print $2}'; }
+echo "JPEG of $size bytes (camd: newest frame of port 0, 640x480 q90, with Exif)"
+printf '%-8s %14s %14s %8s\n' clients camd_req/s nginx_req/s ratio
+for c in 1 16 64; do
+  t=$(( c < 2 ? 1 : 2 ))
+  a=$(rps "$t" "$c" "http://127.0.0.1:$camd_port/ports/0/img")
+  b=$(rps "$t" "$c" "http://127.0.0.1:$nginx_port/frame.jpg")
+  printf '%-8s %14s %14s %8s\n' "$c" "$a" "$b" "$(awk -v a="$a" -v b="$b" 'BEGIN {printf "%.2f", a/b}')"
+done
+"$bin/examples/mjpeg_latency" "127.0.0.1:$camd_port" /ports/0/mjpeg 16 150

@@ -1,0 +1,532 @@
+//! The image server with real clients: `curl` for `/ports/{p}/img` and imgsrv URLs, `ffmpeg`
+//! reading 100 frames from `/mjpeg`, and a deliberately slow MJPEG reader of a ring that is
+//! overwritten faster than it reads. Served JPEGs are decoded (jpeg-decoder) and compared with
+//! the frame the simulation encoded.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use camd::camera::{CameraSetup, FrameParamsMeta, FrameThread};
+use camd::circbuf::store::MetaSlot;
+use camd::framepars::params::p;
+use camd::http::HttpState;
+use camd::http::images::ImageService;
+use camd::hw::cmprs::ColorMode;
+use camd::sim::{ClockMode, SimConfig, Simulator};
+
+fn psnr(a: &[u8], b: &[u8]) -> f64 {
+    let mse = a
+        .iter()
+        .zip(b)
+        .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
+        .sum::<f64>()
+        / a.len().max(1) as f64;
+    10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10()
+}
+
+fn tool(name: &str) -> &str {
+    let found = Command::new("sh")
+        .args(["-c", &format!("command -v {name}")])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        found,
+        "{name} is not installed (scripts/install-test-deps.sh installs it)"
+    );
+    name
+}
+
+/// An in-process camera (free-running sim, one port) with its HTTP server.
+struct Camera {
+    sim: Simulator,
+    addr: SocketAddr,
+    _runtime: tokio::runtime::Runtime,
+    _frame_thread: FrameThread,
+    images: Option<camd::http::images::ImagePathHandle>,
+}
+
+impl Drop for Camera {
+    fn drop(&mut self) {
+        if let Some(images) = self.images.take() {
+            images.stop();
+        }
+    }
+}
+
+fn camera(ring_bytes: usize, fps: f64) -> Camera {
+    let sim = Simulator::new(SimConfig {
+        ports: 1,
+        clock: ClockMode::FreeRunning,
+        circbuf_bytes: ring_bytes,
+        ..Default::default()
+    })
+    .expect("simulator");
+    sim.keep_source_frames(200);
+    let hw = sim.hardware();
+    let setup = CameraSetup {
+        ports: 1,
+        fps,
+        initial: vec![
+            (p::WOI_LEFT, 640),
+            (p::WOI_TOP, 480),
+            (p::WOI_WIDTH, 1280),
+            (p::WOI_HEIGHT, 960),
+            (p::DCM_HOR, 4),
+            (p::DCM_VERT, 4),
+        ],
+    };
+    let (frame_thread, status) =
+        FrameThread::start_with(hw.clone(), &setup, Default::default()).expect("frame thread");
+    let meta = FrameParamsMeta(status.params.clone());
+    let images = ImageService::start(
+        &hw,
+        1,
+        Arc::new(MetaSlot::new(Arc::new(meta))),
+        Duration::from_secs_f64(1.0 / fps),
+    )
+    .expect("image thread");
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let state = Arc::new(HttpState {
+        status,
+        images: Some(images.service.clone()),
+    });
+    let listener = runtime
+        .block_on(camd::http::bind("127.0.0.1:0".parse().unwrap()))
+        .expect("bind");
+    let addr = listener.local_addr().unwrap();
+    runtime.spawn(camd::http::serve(listener, state, std::future::pending()));
+    Camera {
+        sim,
+        addr,
+        _runtime: runtime,
+        _frame_thread: frame_thread,
+        images: Some(images),
+    }
+}
+
+/// Decodes `file` and compares it with the source the sim kept for `frame`.
+fn check(sim: &Simulator, frame: u32, file: &[u8]) -> f64 {
+    let source = sim
+        .source_frame(0, frame)
+        .unwrap_or_else(|| panic!("source of frame {frame} kept"));
+    let mut decoder = jpeg_decoder::Decoder::new(file);
+    let pixels = decoder
+        .decode()
+        .unwrap_or_else(|e| panic!("frame {frame} does not decode: {e}"));
+    let info = decoder.info().unwrap();
+    assert_eq!(
+        (info.width as usize, info.height as usize),
+        (source.encoded_width, source.encoded_height)
+    );
+    assert_eq!(source.color, ColorMode::Jpeg);
+    psnr(&pixels, &source.encoder_input)
+}
+
+/// `curl -D -` of a URL: (status, headers lower-cased, body).
+fn curl(url: &str) -> (u16, Vec<(String, String)>, Vec<u8>) {
+    let dir = tempfile::tempdir().unwrap();
+    let (head, body) = (dir.path().join("h"), dir.path().join("b"));
+    let out = Command::new(tool("curl"))
+        .args(["-s", "--max-time", "10", "-D"])
+        .arg(&head)
+        .arg("-o")
+        .arg(&body)
+        .arg(url)
+        .status()
+        .expect("curl runs");
+    assert!(out.success(), "curl {url}: {out}");
+    let head = std::fs::read_to_string(head).unwrap();
+    let mut lines = head.lines();
+    let status = lines
+        .next()
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let headers = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    (status, headers, std::fs::read(body).unwrap())
+}
+
+fn header<'a>(headers: &'a [(String, String)], name: &str) -> Option<&'a str> {
+    headers
+        .iter()
+        .find(|(k, _)| k == name)
+        .map(|(_, v)| v.as_str())
+}
+
+#[test]
+fn curl_gets_frames_that_match_the_source() {
+    // A 256 KiB ring: old frames are overwritten within a second.
+    let cam = camera(256 << 10, 30.0);
+    let base = format!("http://{}", cam.addr);
+    // The first frame waits for the scene render; let the stream settle.
+    curl(&format!("{base}/ports/0/img"));
+    std::thread::sleep(Duration::from_millis(500));
+    let (status, headers, body) = curl(&format!("{base}/ports/0/img"));
+    assert_eq!(status, 200);
+    assert_eq!(header(&headers, "content-type"), Some("image/jpeg"));
+    assert_eq!(header(&headers, "cache-control"), Some("no-store"));
+    assert_eq!(
+        header(&headers, "content-length"),
+        Some(body.len().to_string().as_str())
+    );
+    assert!(header(&headers, "x-timestamp").is_some_and(|t| t.contains('.')));
+    let frame: u32 = header(&headers, "x-frame-number").unwrap().parse().unwrap();
+    let q = check(&cam.sim, frame, &body);
+    assert!(q >= 35.0, "PSNR {q:.1}");
+
+    // A frame a few ahead: the request waits for it.
+    let ahead = frame + 3;
+    let (status, headers, body) = curl(&format!("{base}/ports/0/img?frame={ahead}"));
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+    assert_eq!(
+        header(&headers, "x-frame-number"),
+        Some(ahead.to_string().as_str())
+    );
+    assert!(check(&cam.sim, ahead, &body) >= 35.0);
+
+    // Older frames: from snapshots, or streamed from the ring and checked; all match.
+    let mut served = 0;
+    for back in 1..=12 {
+        let (status, _, body) = curl(&format!("{base}/ports/0/img?frame={}&exif=0", ahead - back));
+        if status == 200 {
+            assert!(check(&cam.sim, ahead - back, &body) >= 35.0);
+            served += 1;
+        } else {
+            assert_eq!(status, 404);
+        }
+    }
+    // How many are still in the ring depends on timing; the newest of them always is.
+    assert!(served >= 1, "served {served} of 12 recent frames");
+
+    // Long gone: JSON 404.
+    let (status, headers, body) = curl(&format!("{base}/ports/0/img?frame=1"));
+    assert_eq!(status, 404);
+    assert_eq!(header(&headers, "content-type"), Some("application/json"));
+    let error: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(error["error"], "overwritten");
+    // Bad input: JSON 400 / 404.
+    assert_eq!(curl(&format!("{base}/ports/0/img?frame=abc")).0, 400);
+    assert_eq!(curl(&format!("{base}/ports/7/img")).0, 404);
+    assert_eq!(
+        curl(&format!("{base}/ports/0/img?frame={}", ahead + 1000)).0,
+        404
+    );
+
+    // Metadata and histograms.
+    let (status, _, body) = curl(&format!("{base}/ports/0/meta"));
+    assert_eq!(status, 200);
+    let meta: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    assert!(meta["frame"].as_u64().unwrap() > ahead as u64);
+    assert_eq!(meta["width"], 320);
+    assert_eq!(meta["quality"], 90);
+    assert_eq!(meta["histogram"].as_array().map(Vec::len), Some(4));
+    let (status, _, body) = curl(&format!("{base}/ports/0/histogram"));
+    assert_eq!(status, 200);
+    let hist: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    let bins = hist["colors"][0]["bins"].as_array().unwrap();
+    assert_eq!(bins.len(), 256);
+    let total: u64 = bins.iter().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(total, 320 * 240 / 4);
+}
+
+/// Reads one multipart part: (frame, body).
+fn read_part(reader: &mut impl BufRead) -> Option<(u32, Vec<u8>)> {
+    let mut line = String::new();
+    let mut length = None;
+    let mut frame = None;
+    loop {
+        line.clear();
+        if reader.read_line(&mut line).ok()? == 0 {
+            return None;
+        }
+        let l = line.trim_end();
+        if l.is_empty() && length.is_some() {
+            break;
+        }
+        if let Some((k, v)) = l.split_once(':') {
+            match k.to_ascii_lowercase().as_str() {
+                "content-length" => length = v.trim().parse::<usize>().ok(),
+                "x-frame-number" => frame = v.trim().parse::<u32>().ok(),
+                _ => {}
+            }
+        }
+    }
+    let mut body = vec![0u8; length?];
+    reader.read_exact(&mut body).ok()?;
+    Some((frame?, body))
+}
+
+fn mjpeg_connect(addr: SocketAddr, query: &str) -> BufReader<TcpStream> {
+    let mut stream = TcpStream::connect(addr).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    write!(
+        stream,
+        "GET /ports/0/mjpeg{query} HTTP/1.1\r\nHost: x\r\n\r\n"
+    )
+    .unwrap();
+    let mut reader = BufReader::new(stream);
+    let mut line = String::new();
+    reader.read_line(&mut line).unwrap();
+    assert!(line.starts_with("HTTP/1.1 200"), "{line}");
+    loop {
+        line.clear();
+        reader.read_line(&mut line).unwrap();
+        if line.trim().is_empty() {
+            break;
+        }
+        if line.to_ascii_lowercase().starts_with("content-type") {
+            assert!(line.contains("multipart/x-mixed-replace"), "{line}");
+        }
+    }
+    reader
+}
+
+/// Chunked transfer coding wraps the parts: strip it.
+struct Dechunk<R> {
+    inner: R,
+    left: usize,
+}
+
+impl<R: BufRead> Read for Dechunk<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.left == 0 {
+            let mut line = String::new();
+            loop {
+                line.clear();
+                if self.inner.read_line(&mut line)? == 0 {
+                    return Ok(0);
+                }
+                if !line.trim().is_empty() {
+                    break;
+                }
+            }
+            self.left = usize::from_str_radix(line.trim(), 16)
+                .map_err(|e| std::io::Error::other(format!("chunk size '{line}': {e}")))?;
+            if self.left == 0 {
+                return Ok(0);
+            }
+        }
+        let n = buf.len().min(self.left);
+        let got = self.inner.read(&mut buf[..n])?;
+        self.left -= got;
+        Ok(got)
+    }
+}
+
+#[test]
+fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
+    // A 128 KiB ring at 60 fps is overwritten several times a second.
+    let cam = camera(128 << 10, 60.0);
+    let fast = std::thread::spawn({
+        let addr = cam.addr;
+        move || {
+            let reader = mjpeg_connect(addr, "");
+            let mut parts = BufReader::new(Dechunk {
+                inner: reader,
+                left: 0,
+            });
+            let mut frames = Vec::new();
+            let deadline = Instant::now() + Duration::from_secs(20);
+            while frames.len() < 60 && Instant::now() < deadline {
+                let Some((frame, body)) = read_part(&mut parts) else {
+                    break;
+                };
+                frames.push((frame, body));
+            }
+            frames
+        }
+    });
+    // The slow client reads 2 KiB every 5 ms (≈ 400 KB/s, below the stream's rate).
+    let reader = mjpeg_connect(cam.addr, "?every=1");
+    let mut slow = BufReader::with_capacity(
+        2048,
+        Dechunk {
+            inner: reader,
+            left: 0,
+        },
+    );
+    let (mut received, mut skipped) = (0u32, 0u32);
+    let mut last: Option<u32> = None;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let mut checked = Vec::new();
+    while received < 10 && Instant::now() < deadline {
+        let Some((frame, body)) = read_part(&mut SlowRead(&mut slow)) else {
+            break;
+        };
+        if let Some(l) = last {
+            assert!(frame > l, "frames in order");
+            skipped += frame - l - 1;
+        }
+        last = Some(frame);
+        received += 1;
+        checked.push((frame, body));
+    }
+    for (frame, body) in &checked {
+        let q = check(&cam.sim, *frame, body);
+        assert!(q >= 35.0, "slow client frame {frame}: {q:.1} dB");
+    }
+    let fast_frames = fast.join().unwrap();
+    for (frame, body) in fast_frames.iter().step_by(10) {
+        assert!(check(&cam.sim, *frame, body) >= 35.0);
+    }
+    eprintln!(
+        "slow MJPEG client: {received} frames, {skipped} skipped; fast client: {} frames",
+        fast_frames.len()
+    );
+    assert_eq!(received, 10);
+    assert!(skipped > 0, "the slow client should have skipped frames");
+    assert!(
+        fast_frames.len() >= 60,
+        "the fast client was held up: {}",
+        fast_frames.len()
+    );
+}
+
+/// Reads through with a pause per read (a slow network).
+struct SlowRead<'a, R>(&'a mut R);
+
+impl<R: BufRead> Read for SlowRead<'_, R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        std::thread::sleep(Duration::from_millis(5));
+        let n = buf.len().min(2048);
+        self.0.read(&mut buf[..n])
+    }
+}
+
+impl<R: BufRead> BufRead for SlowRead<'_, R> {
+    fn fill_buf(&mut self) -> std::io::Result<&[u8]> {
+        self.0.fill_buf()
+    }
+    fn consume(&mut self, amt: usize) {
+        if amt > 0 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        self.0.consume(amt)
+    }
+}
+
+/// The real binary, with imgsrv listeners; waits for its "listening" log line.
+struct Daemon {
+    child: Child,
+    addr: SocketAddr,
+    imgsrv: u16,
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn daemon() -> Daemon {
+    let imgsrv = 20000 + (std::process::id() % 2000) as u16 * 4;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_camd"))
+        .args([
+            "--http",
+            "127.0.0.1:0",
+            "--log-format",
+            "json",
+            "--ports",
+            "2",
+        ])
+        .args(["--imgsrv-base", &imgsrv.to_string()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("camd starts");
+    let stderr = child.stderr.take().unwrap();
+    let mut lines = BufReader::new(stderr).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("camd logs before exiting")
+            .expect("log line");
+        if line.contains("\"message\":\"camd running; HTTP server listening\"") {
+            let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+            break v["addr"].as_str().unwrap().parse().unwrap();
+        }
+    };
+    // Keep draining the log so the daemon never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    Daemon {
+        child,
+        addr,
+        imgsrv,
+    }
+}
+
+#[test]
+fn ffmpeg_reads_100_mjpeg_frames_and_imgsrv_urls_work() {
+    let d = daemon();
+    let url = format!("http://{}/ports/0/mjpeg", d.addr);
+    let out = Command::new(tool("ffmpeg"))
+        .args([
+            "-nostdin",
+            "-loglevel",
+            "error",
+            "-rw_timeout",
+            "10000000",
+            "-i",
+            &url,
+        ])
+        .args(["-frames:v", "100", "-f", "null", "-"])
+        .output()
+        .expect("ffmpeg runs");
+    assert!(
+        out.status.success() && out.stderr.is_empty(),
+        "ffmpeg: {} {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let imgsrv = format!("http://127.0.0.1:{}", d.imgsrv);
+    let (status, headers, body) = curl(&format!("{imgsrv}/towp/wait/img"));
+    assert_eq!(status, 200);
+    assert_eq!(header(&headers, "access-control-allow-origin"), Some("*"));
+    let mut decoder = jpeg_decoder::Decoder::new(&body[..]);
+    decoder.decode().expect("imgsrv img decodes");
+    assert_eq!(decoder.info().unwrap().width, 640);
+    let (_, _, body) = curl(&format!("{imgsrv}/pointers"));
+    let xml = String::from_utf8(body).unwrap();
+    assert!(
+        xml.contains("<write_pointer>") && xml.contains("<frame>"),
+        "{xml}"
+    );
+    let (_, _, body) = curl(&format!("{imgsrv}/prev/meta"));
+    let xml = String::from_utf8(body).unwrap();
+    assert!(
+        xml.contains("<valid>1</valid>") && xml.contains("<quality>90</quality>"),
+        "{xml}"
+    );
+    let (_, headers, body) = curl(&format!("{imgsrv}/towp/save"));
+    assert_eq!(header(&headers, "content-type"), Some("image/gif"));
+    assert_eq!(&body[..6], b"GIF89a");
+    let (status, headers, _) = curl(&format!("{imgsrv}/last/simg"));
+    assert_eq!(status, 200);
+    assert!(header(&headers, "content-disposition").is_some_and(|v| v.contains("elphelimg_")));
+    let (_, _, body) = curl(&format!("{imgsrv}/towp/wframe"));
+    let frame: i64 = String::from_utf8(body).unwrap().trim().parse().unwrap();
+    assert!(frame > 0);
+    // Port 1's listener serves port 1.
+    let (status, _, _) = curl(&format!("http://127.0.0.1:{}/img", d.imgsrv + 1));
+    assert_eq!(status, 200);
+    // The main server too, through curl.
+    let (status, _, body) = curl(&format!("http://{}/ports/1/img", d.addr));
+    assert_eq!(status, 200);
+    jpeg_decoder::Decoder::new(&body[..])
+        .decode()
+        .expect("decodes");
+}
