@@ -5,9 +5,11 @@
 # Installs what it needs first (cross/install-armv7-toolchain.sh, cross/qemu-binfmt.sh).
 # Tests are built optimised (profile armv7-test: the release profile without LTO): under
 # qemu's instruction-by-instruction translation the simulator-heavy tests run 10-30x slower
-# than native, and optimised code wins that back many times over. LTO is left out because it
-# would re-optimise the whole crate graph once per test binary (a dozen of them), which
-# tripled the build time; the shipped binary keeps the release profile's thin LTO.
+# than native, and optimised code wins that back many times over. LTO is left out: it would
+# re-optimise the whole crate graph once per test binary (over a dozen), which makes every
+# re-run after a change slow; on a fresh machine both ways cost about the same, because
+# without LTO the dependencies are built a second time. The shipped binary keeps the release
+# profile's thin LTO.
 # The release binary lands in target/armv7-unknown-linux-gnueabihf/release/camd.
 #
 # Extra arguments go to the test binaries (after --), e.g. cross/test-armv7.sh --test-threads=1

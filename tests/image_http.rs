@@ -96,6 +96,7 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
     let state = Arc::new(HttpState {
         status,
         images: Some(images.service.clone()),
+        params_api: None,
     });
     let listener = runtime
         .block_on(camd::http::bind("127.0.0.1:0".parse().unwrap()))

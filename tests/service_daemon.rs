@@ -119,10 +119,23 @@ fn message(line: &serde_json::Value) -> &str {
     line["message"].as_str().unwrap_or("")
 }
 
+/// A control-socket path no other camd of this test run uses (the simulator's default,
+/// $XDG_RUNTIME_DIR or /tmp, is shared by concurrent tests), in a world-writable directory so
+/// an unprivileged camd can bind it too.
+fn unique_control_socket() -> String {
+    static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    std::env::temp_dir()
+        .join(format!("camd-service-test-{}-{n}.sock", std::process::id()))
+        .to_string_lossy()
+        .into_owned()
+}
+
 fn camd_command(args: &[&str]) -> Command {
     let mut command = Command::new(CAMD);
     command
         .args(["--sim", "--log-format", "json", "--ports", "2"])
+        .args(["--control", &unique_control_socket()])
         .args(args)
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
@@ -342,15 +355,12 @@ fn check_realtime(as_nobody: bool) -> bool {
         .unwrap()
         .last()
         .unwrap();
-    let (dir, config) = realtime_config(cpu);
-    let control = dir.path().join("control.sock");
+    let (_dir, config) = realtime_config(cpu);
     let mut command = camd_command(&[
         "--http",
         "127.0.0.1:0",
         "--config",
         config.to_str().unwrap(),
-        "--control",
-        control.to_str().unwrap(),
     ]);
     if as_nobody {
         // std drops the supplementary groups too when root sets a uid.
@@ -430,6 +440,8 @@ fn socket_activation_serves_http_on_the_passed_listener() {
             "--sim",
             "--ports",
             "1",
+            "--control",
+            &unique_control_socket(),
             "--log-format",
             "json",
             // Binding this address would fail while the test holds the listener: camd must

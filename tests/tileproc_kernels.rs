@@ -478,7 +478,8 @@ fn correlation_tile_matches_direct_form_and_peaks_at_the_shift() {
         corr::PeakFit::Quadratic,
     );
     assert!((peak.x - 2.3).abs() < 0.4 && peak.y.abs() < 0.2, "{peak:?}");
-    // Transposed spectrum: the peak moves to y.
+    // Transposed spectrum: the peak moves to y (the fit along x uses three-row sums, along y
+    // one column, so the two agree to a few hundredths).
     let t = corr::find_peak(
         &corr::correlation_tile(&corr::transposed(&spec)),
         2,

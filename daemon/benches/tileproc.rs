@@ -48,8 +48,16 @@ impl Peer {
         let dct4 = planner.plan_dct4(8);
         let dct2 = planner.plan_dct2(8);
         let dst2 = planner.plan_dst2(8);
-        let len = dct4.get_scratch_len().max(dct2.get_scratch_len()).max(dst2.get_scratch_len());
-        Peer { dct4, dct2, dst2, scratch: vec![0.0; len] }
+        let len = dct4
+            .get_scratch_len()
+            .max(dct2.get_scratch_len())
+            .max(dst2.get_scratch_len());
+        Peer {
+            dct4,
+            dct2,
+            dst2,
+            scratch: vec![0.0; len],
+        }
     }
 
     /// Orthonormal 2-D DCT-IV with rustdct: rows, transpose, rows, transpose.
@@ -108,17 +116,34 @@ impl Peer {
                 o.0.reverse();
                 o
             };
+            // Parity (py, px) of this colour's (first) lattice sets the signs of the flips.
+            let (py, px) = (0..4)
+                .map(|l| (l / 2, l % 2))
+                .find(|&(y, x)| pattern.colour_of_parity(y, x) == colour)
+                .unwrap_or((0, 0));
+            let sgn = |p: usize| if p % 2 == 0 { 1.0f32 } else { -1.0 };
+            let scale = |b: Block8, k: f32| {
+                let mut o = b;
+                o.0.iter_mut().flatten().for_each(|v| *v *= k);
+                o
+            };
             let (sc, cs, ss) = if colour == 1 {
                 // Green: the horizontal-sine component needs its own transform (a DST-IV
                 // horizontally = DCT-IV of the reversed fold with alternating output signs).
                 let mut sc = fold(&masked, true);
                 sc.0.iter_mut().for_each(|r| r.reverse());
                 self.dct4_2d(&mut sc);
-                sc.0.iter_mut().for_each(|r| r.iter_mut().skip(1).step_by(2).for_each(|v| *v = -*v));
-                let cs = flip_v(&flip_h(&sc));
-                (sc, cs, flip_v(&flip_h(&cc)))
+                sc.0.iter_mut()
+                    .for_each(|r| r.iter_mut().skip(1).step_by(2).for_each(|v| *v = -*v));
+                let k = sgn(px + py);
+                let cs = scale(flip_v(&flip_h(&sc)), k);
+                (sc, cs, scale(flip_v(&flip_h(&cc)), k))
             } else {
-                (flip_h(&cc), flip_v(&cc), flip_v(&flip_h(&cc)))
+                (
+                    scale(flip_h(&cc), sgn(px)),
+                    scale(flip_v(&cc), sgn(py)),
+                    scale(flip_v(&flip_h(&cc)), sgn(px + py)),
+                )
             };
             *clt = Clt { cc, sc, cs, ss };
             mclt::rotate(clt, [-frac[0], -frac[1]]);
@@ -132,8 +157,18 @@ impl Peer {
         for c in 0..3 {
             for ky in 0..8 {
                 for kx in 0..8 {
-                    let (acc, asc, acs, ass) = (a[c].cc.0[ky][kx], a[c].sc.0[ky][kx], a[c].cs.0[ky][kx], a[c].ss.0[ky][kx]);
-                    let (bcc, bsc, bcs, bss) = (b[c].cc.0[ky][kx], b[c].sc.0[ky][kx], b[c].cs.0[ky][kx], b[c].ss.0[ky][kx]);
+                    let (acc, asc, acs, ass) = (
+                        a[c].cc.0[ky][kx],
+                        a[c].sc.0[ky][kx],
+                        a[c].cs.0[ky][kx],
+                        a[c].ss.0[ky][kx],
+                    );
+                    let (bcc, bsc, bcs, bss) = (
+                        b[c].cc.0[ky][kx],
+                        b[c].sc.0[ky][kx],
+                        b[c].cs.0[ky][kx],
+                        b[c].ss.0[ky][kx],
+                    );
                     let (a1r, a1i, a2r, a2i) = (acc - ass, -(asc + acs), acc + ass, acs - asc);
                     let (b1r, b1i, b2r, b2i) = (bcc - bss, -(bsc + bcs), bcc + bss, bcs - bsc);
                     s.q1re.0[ky][kx] += a1r * b1r + a1i * b1i;
@@ -149,7 +184,12 @@ impl Peer {
         let mut comp = [[[0.0f32; 8]; 8]; 4]; // cc, sc, cs, ss as [ky][kx]
         for ky in 0..8 {
             for kx in 0..8 {
-                let (r1, i1, r2, i2) = (s.q1re.0[ky][kx], s.q1im.0[ky][kx], s.q2re.0[ky][kx], s.q2im.0[ky][kx]);
+                let (r1, i1, r2, i2) = (
+                    s.q1re.0[ky][kx],
+                    s.q1im.0[ky][kx],
+                    s.q2re.0[ky][kx],
+                    s.q2im.0[ky][kx],
+                );
                 comp[0][ky][kx] = r1 + r2;
                 comp[1][ky][kx] = -(i1 + i2);
                 comp[2][ky][kx] = i2 - i1;
@@ -162,15 +202,21 @@ impl Peer {
             let mut col = |m: usize, sine: bool| {
                 let mut v: Vec<f32> = (0..8).map(|ky| comp[m][ky][kx]).collect();
                 if sine {
-                    self.dst2.process_dst2_with_scratch(&mut v, &mut self.scratch);
+                    self.dst2
+                        .process_dst2_with_scratch(&mut v, &mut self.scratch);
                 } else {
-                    self.dct2.process_dct2_with_scratch(&mut v, &mut self.scratch);
+                    self.dct2
+                        .process_dct2_with_scratch(&mut v, &mut self.scratch);
                 }
                 v
             };
             let (vcc, vcs, vsc, vss) = (col(0, false), col(2, true), col(1, false), col(3, true));
             for y in 0..8 {
-                let (scs, sss) = if y == 0 { (0.0, 0.0) } else { (vcs[y - 1], vss[y - 1]) };
+                let (scs, sss) = if y == 0 {
+                    (0.0, 0.0)
+                } else {
+                    (vcs[y - 1], vss[y - 1])
+                };
                 hc[7 + y][kx] = vcc[y] + scs;
                 hc[7 - y][kx] = vcc[y] - scs;
                 hs[7 + y][kx] = vsc[y] + sss;
@@ -181,8 +227,10 @@ impl Peer {
         for row in 0..15 {
             let mut p = hc[row].to_vec();
             let mut q = hs[row].to_vec();
-            self.dct2.process_dct2_with_scratch(&mut p, &mut self.scratch);
-            self.dst2.process_dst2_with_scratch(&mut q, &mut self.scratch);
+            self.dct2
+                .process_dct2_with_scratch(&mut p, &mut self.scratch);
+            self.dst2
+                .process_dst2_with_scratch(&mut q, &mut self.scratch);
             for x in 0..8 {
                 let qv = if x == 0 { 0.0 } else { q[x - 1] };
                 tile[row][7 + x] = p[x] + qv;
@@ -226,6 +274,32 @@ fn benches(c: &mut Criterion) {
     let a = mclt::mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, frac);
     let b = mclt::mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, [0.1, 0.05]);
 
+    // The peers compute the same thing.
+    let (mine, theirs) = (
+        mclt::mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, frac),
+        peer.mclt_bayer(&tile, BayerPattern::Rggb, frac),
+    );
+    for (m, t) in mine.iter().zip(theirs.iter()) {
+        for (x, y) in [
+            (&m.cc, &t.cc),
+            (&m.sc, &t.sc),
+            (&m.cs, &t.cs),
+            (&m.ss, &t.ss),
+        ] {
+            for (u, v) in x.0.iter().flatten().zip(y.0.iter().flatten()) {
+                assert!(
+                    (u - v).abs() < 1e-4,
+                    "rustdct peer MCLT differs: {u} vs {v}"
+                );
+            }
+        }
+    }
+    let (p1, p2) = (ours_correlate(&a, &b), peer.correlate(&a, &b));
+    assert!(
+        (p1.x - p2.x).abs() < 1e-3 && (p1.y - p2.y).abs() < 1e-3,
+        "rustdct peer correlation differs: {p1:?} vs {p2:?}"
+    );
+
     c.bench_function("dct4_2d/camd", |bn| {
         bn.iter(|| {
             let mut x = black_box(block);
@@ -241,11 +315,25 @@ fn benches(c: &mut Criterion) {
         })
     });
     c.bench_function("bayer_mclt_tile/camd", |bn| {
-        bn.iter(|| mclt::mclt_bayer(black_box(&lattices), BayerPattern::Rggb, 0, 0, black_box(frac)))
+        bn.iter(|| {
+            mclt::mclt_bayer(
+                black_box(&lattices),
+                BayerPattern::Rggb,
+                0,
+                0,
+                black_box(frac),
+            )
+        })
     });
-    c.bench_function("bayer_mclt_tile/rustdct", |bn| bn.iter(|| peer.mclt_bayer(black_box(&tile), BayerPattern::Rggb, black_box(frac))));
-    c.bench_function("pair_correlation/camd", |bn| bn.iter(|| ours_correlate(black_box(&a), black_box(&b))));
-    c.bench_function("pair_correlation/rustdct", |bn| bn.iter(|| peer.correlate(black_box(&a), black_box(&b))));
+    c.bench_function("bayer_mclt_tile/rustdct", |bn| {
+        bn.iter(|| peer.mclt_bayer(black_box(&tile), BayerPattern::Rggb, black_box(frac)))
+    });
+    c.bench_function("pair_correlation/camd", |bn| {
+        bn.iter(|| ours_correlate(black_box(&a), black_box(&b)))
+    });
+    c.bench_function("pair_correlation/rustdct", |bn| {
+        bn.iter(|| peer.correlate(black_box(&a), black_box(&b)))
+    });
 
     // Same-run ratios.
     let n = 20_000;
@@ -265,13 +353,49 @@ fn benches(c: &mut Criterion) {
         },
         n,
     );
-    println!("ratio 2-D 8×8 DCT-IV: camd {ours:.1} ns, rustdct {theirs:.1} ns, {:.1}× ({:?})", theirs / ours, dtt::simd());
-    let ours = time_ns(|| drop(black_box(mclt::mclt_bayer(black_box(&lattices), BayerPattern::Rggb, 0, 0, frac))), n / 4);
-    let theirs = time_ns(|| drop(black_box(peer.mclt_bayer(black_box(&tile), BayerPattern::Rggb, frac))), n / 4);
-    println!("ratio 16×16 Bayer MCLT tile: camd {ours:.1} ns, rustdct {theirs:.1} ns, {:.1}×", theirs / ours);
-    let ours = time_ns(|| drop(black_box(ours_correlate(black_box(&a), black_box(&b)))), n / 4);
-    let theirs = time_ns(|| drop(black_box(peer.correlate(black_box(&a), black_box(&b)))), n / 4);
-    println!("ratio tile-pair correlation: camd {ours:.1} ns, rustdct {theirs:.1} ns, {:.1}×", theirs / ours);
+    println!(
+        "ratio 2-D 8×8 DCT-IV: camd {ours:.1} ns, rustdct {theirs:.1} ns, {:.1}× ({:?})",
+        theirs / ours,
+        dtt::simd()
+    );
+    let ours = time_ns(
+        || {
+            black_box(mclt::mclt_bayer(
+                black_box(&lattices),
+                BayerPattern::Rggb,
+                0,
+                0,
+                frac,
+            ));
+        },
+        n / 4,
+    );
+    let theirs = time_ns(
+        || {
+            black_box(peer.mclt_bayer(black_box(&tile), BayerPattern::Rggb, frac));
+        },
+        n / 4,
+    );
+    println!(
+        "ratio 16×16 Bayer MCLT tile: camd {ours:.1} ns, rustdct {theirs:.1} ns, {:.1}×",
+        theirs / ours
+    );
+    let ours = time_ns(
+        || {
+            black_box(ours_correlate(black_box(&a), black_box(&b)));
+        },
+        n / 4,
+    );
+    let theirs = time_ns(
+        || {
+            black_box(peer.correlate(black_box(&a), black_box(&b)));
+        },
+        n / 4,
+    );
+    println!(
+        "ratio tile-pair correlation: camd {ours:.1} ns, rustdct {theirs:.1} ns, {:.1}×",
+        theirs / ours
+    );
 }
 
 criterion_group!(tileproc, benches);

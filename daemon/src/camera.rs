@@ -102,6 +102,60 @@ impl FpsMeter {
     }
 }
 
+/// How long the frame thread's per-sync work takes: maximum and a histogram in 1 µs buckets
+/// (up to 4 ms; longer ones land in the last bucket), lock-free for the readers.
+pub struct WorkTimes {
+    max_ns: AtomicU64,
+    count: AtomicU64,
+    buckets: Box<[AtomicU32]>,
+}
+
+impl Default for WorkTimes {
+    fn default() -> Self {
+        WorkTimes {
+            max_ns: AtomicU64::new(0),
+            count: AtomicU64::new(0),
+            buckets: (0..Self::BUCKETS).map(|_| AtomicU32::new(0)).collect(),
+        }
+    }
+}
+
+impl WorkTimes {
+    const BUCKETS: usize = 4001;
+
+    pub fn record(&self, ns: u64) {
+        self.max_ns.fetch_max(ns, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+        let bucket = ((ns / 1000) as usize).min(Self::BUCKETS - 1);
+        self.buckets[bucket].fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count.load(Ordering::Relaxed)
+    }
+
+    pub fn max_us(&self) -> f64 {
+        self.max_ns.load(Ordering::Relaxed) as f64 / 1000.0
+    }
+
+    /// The `q` quantile (0..1) in µs, to 1 µs resolution (upper bucket edge).
+    pub fn quantile_us(&self, q: f64) -> f64 {
+        let total = self.count();
+        if total == 0 {
+            return 0.0;
+        }
+        let rank = ((q * total as f64).ceil() as u64).clamp(1, total);
+        let mut seen = 0;
+        for (bucket, n) in self.buckets.iter().enumerate() {
+            seen += n.load(Ordering::Relaxed) as u64;
+            if seen >= rank {
+                return (bucket + 1) as f64;
+            }
+        }
+        Self::BUCKETS as f64
+    }
+}
+
 /// Per-port figures the servers read.
 #[derive(Debug, Default)]
 pub struct PortStatus {
@@ -121,6 +175,8 @@ pub struct CameraStatus {
     pub ports: Vec<PortStatus>,
     /// Frame-thread loop iterations: a watchdog sees it move while the thread is healthy.
     pub heartbeat: AtomicU64,
+    /// Time the frame thread spends per frame sync.
+    pub work: WorkTimes,
     /// The frame parameters of all ports (the servers apply transactions to them).
     pub params: Arc<FrameParams>,
 }
@@ -142,6 +198,9 @@ pub struct StatusReport {
     pub configured_fps: f64,
     pub uptime_s: f64,
     pub missed_irqs: u64,
+    /// Frame-thread time per frame sync: maximum and 99th percentile, µs.
+    pub frame_work_max_us: f64,
+    pub frame_work_p99_us: f64,
     pub port_status: Vec<PortReport>,
 }
 
@@ -166,9 +225,18 @@ impl CameraStatus {
             configured_fps: self.configured_fps,
             uptime_s: self.started.elapsed().as_secs_f64(),
             missed_irqs: port_status.iter().map(|p| p.missed_irqs).sum(),
+            frame_work_max_us: self.work.max_us(),
+            frame_work_p99_us: self.work.quantile_us(0.99),
             port_status,
         }
     }
+}
+
+/// Frames of margin before the last possible moment at which onchange functions are
+/// programmed: at least 2 frames and at least 2 ms (so a frame thread delayed by the scheduler
+/// for a couple of milliseconds does not make fast frame rates late), at most 8.
+pub fn lookahead_for_fps(fps: f64) -> u32 {
+    ((0.002 * fps).ceil() as u32).clamp(2, 8)
 }
 
 /// FP1000SLIM (frames per second × 1000) for a frame rate.
@@ -205,11 +273,16 @@ pub fn frame_sync_work(
     port: usize,
     missed: u32,
 ) -> Result<crate::framepars::waiters::FrameTick, CameraError> {
-    let frame = handle
-        .lock()
-        .sequencers()
-        .read_frame_with_hint(1 + missed)
-        .map_err(|source| CameraError::Sequencer { port, source })?;
+    // The interrupt count says how many syncs came since the last one processed; anyone may
+    // have read the frame number since (a transaction does), so aim at the ring's frame.
+    let frame = {
+        let mut params = handle.lock();
+        let expected = params.this_frame().wrapping_add(1 + missed);
+        params
+            .sequencers()
+            .read_frame_near(expected)
+            .map_err(|source| CameraError::Sequencer { port, source })?
+    };
     let timestamp = sync_timestamp_us(regs, port)?;
     Ok(handle.on_frame_sync(frame, timestamp))
 }
@@ -298,6 +371,10 @@ impl FrameThread {
             .map(|&(id, value)| ParamWrite::new(id, value))
             .collect();
         initial.push(ParamWrite::new(p::FP1000SLIM, fp1000s_for_fps(fps)));
+        initial.push(ParamWrite::new(
+            crate::framepars::params::g::MAXAHEAD,
+            lookahead_for_fps(fps),
+        ));
         let handles = (0..ports)
             .map(|port| start_port(&hardware, port, &initial))
             .collect::<Result<Vec<_>, _>>()?;
@@ -315,6 +392,7 @@ impl FrameThread {
             started: Instant::now(),
             ports: (0..ports).map(|_| PortStatus::default()).collect(),
             heartbeat: AtomicU64::new(0),
+            work: WorkTimes::default(),
             params,
         });
         let mut frame_loop = FrameLoop {
@@ -338,7 +416,10 @@ impl FrameThread {
                     frame_loop.status.heartbeat.fetch_add(1, Ordering::Relaxed);
                     for event in &events {
                         if let IrqKind::FrameSync(port) = event.kind {
+                            let started = Instant::now();
                             frame_loop.on_frame_sync(port, event)?;
+                            let took = started.elapsed().as_nanos() as u64;
+                            frame_loop.status.work.record(took);
                         }
                     }
                 }

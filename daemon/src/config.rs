@@ -85,6 +85,82 @@ pub struct HttpSection {
 #[serde(deny_unknown_fields)]
 pub struct ControlSection {
     pub socket: Option<PathBuf>,
+    /// TCP address of the control protocol; off unless set, and then `token` is required.
+    pub tcp: Option<String>,
+    /// Shared secret: every TCP control request carries it, and HTTP parameter writes send it
+    /// as `Authorization: Bearer <token>`.
+    pub token: Option<String>,
+    /// Control clients connected at once (Unix socket and TCP together).
+    pub max_clients: Option<usize>,
+    /// Messages queued for one client before events are skipped (it then gets `lagged`).
+    pub event_queue: Option<usize>,
+}
+
+/// Resolved control-server settings (the socket path is [`Settings::control`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ControlSettings {
+    pub tcp: Option<SocketAddr>,
+    pub token: Option<String>,
+    pub max_clients: usize,
+    pub event_queue: usize,
+}
+
+pub const DEFAULT_CONTROL_CLIENTS: usize = 128;
+pub const MAX_CONTROL_CLIENTS: usize = 4096;
+pub const DEFAULT_EVENT_QUEUE: usize = 1024;
+pub const EVENT_QUEUE_RANGE: std::ops::RangeInclusive<usize> = 16..=65536;
+/// Token length bounds: long enough to resist guessing, short enough to fit a request line.
+pub const TOKEN_LEN: std::ops::RangeInclusive<usize> = 16..=256;
+
+impl ControlSection {
+    fn resolve(&self) -> Result<ControlSettings, ConfigError> {
+        let token = match &self.token {
+            None => None,
+            Some(t) if TOKEN_LEN.contains(&t.len()) && t.bytes().all(|b| b.is_ascii_graphic()) => {
+                Some(t.clone())
+            }
+            Some(_) => {
+                return Err(ConfigError::Invalid(format!(
+                    "[control] token must be {}..={} printable ASCII characters without spaces",
+                    TOKEN_LEN.start(),
+                    TOKEN_LEN.end()
+                )));
+            }
+        };
+        let tcp = match &self.tcp {
+            None => None,
+            Some(text) => Some(text.parse::<SocketAddr>().map_err(|_| {
+                ConfigError::Invalid(format!(
+                    "[control] tcp '{text}' is not an IP:port (e.g. 127.0.0.1:8394)"
+                ))
+            })?),
+        };
+        if tcp.is_some() && token.is_none() {
+            return Err(ConfigError::Invalid(
+                "[control] tcp needs a token: every TCP control request must carry it".into(),
+            ));
+        }
+        let max_clients = self.max_clients.unwrap_or(DEFAULT_CONTROL_CLIENTS);
+        if !(1..=MAX_CONTROL_CLIENTS).contains(&max_clients) {
+            return Err(ConfigError::Invalid(format!(
+                "[control] max_clients must be 1..={MAX_CONTROL_CLIENTS}, got {max_clients}"
+            )));
+        }
+        let event_queue = self.event_queue.unwrap_or(DEFAULT_EVENT_QUEUE);
+        if !EVENT_QUEUE_RANGE.contains(&event_queue) {
+            return Err(ConfigError::Invalid(format!(
+                "[control] event_queue must be {}..={}, got {event_queue}",
+                EVENT_QUEUE_RANGE.start(),
+                EVENT_QUEUE_RANGE.end()
+            )));
+        }
+        Ok(ControlSettings {
+            tcp,
+            token,
+            max_clients,
+            event_queue,
+        })
+    }
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -319,6 +395,7 @@ pub struct Settings {
     pub fps: f64,
     pub http: SocketAddr,
     pub control: PathBuf,
+    pub control_server: ControlSettings,
     pub log_format: LogFormat,
     pub log_level: String,
     pub sim_circbuf_bytes: usize,
@@ -330,7 +407,9 @@ pub struct Settings {
     pub realtime: crate::service::RealtimeSettings,
 }
 
-fn default_control_socket(backend: BackendKind) -> PathBuf {
+/// Where the control socket is unless configured: `/run/camd` (the service's runtime directory)
+/// on the camera, the user's runtime directory (or the temporary directory) in simulation.
+pub fn default_control_socket(backend: BackendKind) -> PathBuf {
     match backend {
         BackendKind::Hw => PathBuf::from("/run/camd/control.sock"),
         BackendKind::Sim => {
@@ -398,6 +477,7 @@ impl Settings {
             )));
         }
         let realtime = file.realtime.resolve()?;
+        let control_server = file.control.resolve()?;
         let imgsrv_base = flags.imgsrv_base.or(file.http.imgsrv_base);
         if let Some(base) = imgsrv_base {
             if base == 0 || base as usize + ports > u16::MAX as usize + 1 {
@@ -427,6 +507,7 @@ impl Settings {
                 .control
                 .or(file.control.socket)
                 .unwrap_or_else(|| default_control_socket(backend)),
+            control_server,
             log_format: flags
                 .log_format
                 .or(file.log.format)

@@ -8,12 +8,14 @@
 //!   image thread;
 //! - [`camera`]: the assembled camera and its frame thread;
 //! - [`http`]: the HTTP server;
+//! - [`control`]: the control socket (frame-accurate scripting; `camctl` is its client);
 //! - [`config`]: the TOML file and command-line settings;
 //! - [`service`]: systemd integration (sd_notify, watchdog, socket activation) and real-time setup.
 
 pub mod camera;
 pub mod circbuf;
 pub mod config;
+pub mod control;
 pub mod framepars;
 pub mod http;
 pub mod hw;

@@ -65,6 +65,15 @@ struct Cli {
 enum Command {
     /// Offline tile processor: images in, DSI (PFM), preview and summary out.
     Process(camd::tileproc::cli::ProcessArgs),
+    /// Print the frame-parameter table (name, index, unit, range, functions, latency).
+    Params {
+        /// Markdown instead of aligned text.
+        #[arg(long)]
+        markdown: bool,
+        /// Include the 256 sensor-register shadows.
+        #[arg(long)]
+        all: bool,
+    },
 }
 
 fn fail(message: impl std::fmt::Display) -> ExitCode {
@@ -109,15 +118,19 @@ async fn wait_for_shutdown(
 fn run(settings: Settings) -> Result<(), String> {
     // The simulator must outlive everything that uses its hardware.
     let simulator;
+    // Shared with the HTTP simulation routes (captured sensor settings).
+    let mut sim_probe = None;
     let hardware = match settings.backend {
         BackendKind::Sim => {
-            simulator = Simulator::new(SimConfig {
-                ports: settings.ports,
-                clock: ClockMode::FreeRunning,
-                initial_period_ns: (1e9 / settings.fps) as u64,
-                circbuf_bytes: settings.sim_circbuf_bytes,
-            })
-            .map_err(|e| format!("cannot start the simulation: {e}"))?;
+            simulator = Arc::new(
+                Simulator::new(SimConfig {
+                    ports: settings.ports,
+                    clock: ClockMode::FreeRunning,
+                    initial_period_ns: (1e9 / settings.fps) as u64,
+                    circbuf_bytes: settings.sim_circbuf_bytes,
+                })
+                .map_err(|e| format!("cannot start the simulation: {e}"))?,
+            );
             if let Some(scene) = &settings.sim_scene {
                 let files = camd::sim::imaging::ImageFiles::load(
                     scene,
@@ -130,6 +143,7 @@ fn run(settings: Settings) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
                 simulator.set_radiance_source(Arc::new(files));
             }
+            sim_probe = Some(simulator.clone());
             simulator.hardware()
         }
         BackendKind::Hw => hw::open(&settings.hw).map_err(|e| e.to_string())?,
@@ -208,6 +222,16 @@ fn run(settings: Settings) -> Result<(), String> {
                 }
             })
         };
+        // The control socket (and TCP, if configured) is up before camd reports itself ready.
+        let control = camd::control::ControlServer::start(
+            &settings.control,
+            &settings.control_server,
+            status.clone(),
+            Some(images.service.clone()),
+        )
+        .await
+        .map_err(|e| e.to_string())?;
+        tracing::info!(socket = %control.socket_path().display(), tcp = ?control.tcp_addr(), "control server listening");
         let signals = stop_signals();
         tracing::info!(
             backend = settings.backend.as_str(),
@@ -228,6 +252,10 @@ fn run(settings: Settings) -> Result<(), String> {
         let state = Arc::new(camd::http::HttpState {
             status,
             images: Some(images.service.clone()),
+            params_api: Some(Arc::new(camd::http::params::ParamsApi {
+                token: settings.control_server.token.clone(),
+                sim: sim_probe,
+            })),
         });
         let reason = std::sync::Mutex::new("");
         camd::http::serve(listener, state, async {
@@ -237,6 +265,7 @@ fn run(settings: Settings) -> Result<(), String> {
             }
         })
         .await;
+        control.stop().await;
         watcher.abort();
         for task in imgsrv_tasks {
             task.abort();
@@ -278,6 +307,18 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Some(Command::Params { markdown, all }) = &cli.command {
+        let table = camd::framepars::params::ParamTable::get();
+        print!(
+            "{}",
+            match (markdown, all) {
+                (true, _) => table.to_markdown(),
+                (false, true) => table.to_text_all(),
+                (false, false) => table.to_text(),
+            }
+        );
+        return ExitCode::SUCCESS;
+    }
     if let Some(Command::Process(args)) = &cli.command {
         return match camd::tileproc::cli::run(args) {
             Ok(line) => {

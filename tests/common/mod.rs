@@ -3,6 +3,8 @@
 //! and stop it with a signal.
 #![allow(dead_code)]
 
+pub mod control;
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
@@ -117,7 +119,7 @@ pub fn get(addr: SocketAddr, path: &str) -> HttpReply {
     http(addr, "GET", path, None)
 }
 
-fn parse_reply(raw: &[u8]) -> HttpReply {
+pub fn parse_reply(raw: &[u8]) -> HttpReply {
     let split = raw
         .windows(4)
         .position(|w| w == b"\r\n\r\n")

@@ -61,8 +61,13 @@ pub trait Sequencers: Send {
         index: u8,
         payload: &[u8],
     ) -> Result<Scheduled, SeqError>;
-    /// The hardware's current frame.
+    /// The hardware's current frame (reads it).
     fn hardware_frame(&mut self) -> Result<u32, SeqError>;
+    /// The hardware frame as last read (no register access).
+    fn known_frame(&self) -> u32;
+    /// The farthest frame whose I²C page can be written without aliasing (the I²C sequencer
+    /// may lag the port's frame).
+    fn i2c_reach(&mut self) -> Result<u32, SeqError>;
     fn port(&self) -> usize;
 }
 
@@ -85,6 +90,12 @@ impl Sequencers for PortSequencers {
     }
     fn hardware_frame(&mut self) -> Result<u32, SeqError> {
         self.read_frame()
+    }
+    fn known_frame(&self) -> u32 {
+        self.frame()
+    }
+    fn i2c_reach(&mut self) -> Result<u32, SeqError> {
+        PortSequencers::i2c_reach(self)
     }
     fn port(&self) -> usize {
         PortSequencers::port(self)
@@ -408,12 +419,31 @@ impl<S: Sequencers> PortParams<S> {
         Ok(def)
     }
 
+    /// Validates a transaction exactly as [`Self::apply`] does, without applying anything:
+    /// the frame it would go to, or the error. Lets a caller check the transactions of several
+    /// ports (all locked) before applying any of them.
+    pub fn check(&mut self, target: TargetFrame, writes: &[ParamWrite]) -> Result<u32, TxnError> {
+        let (frame, this, frame_writes) = self.validate(target, writes)?;
+        Ok(if frame_writes { frame } else { this })
+    }
+
     /// Applies a transaction: all writes, atomically, to one frame — or none of them.
     pub fn apply(
         &mut self,
         target: TargetFrame,
         writes: &[ParamWrite],
     ) -> Result<Applied, TxnError> {
+        let (frame, this, frame_writes) = self.validate(target, writes)?;
+        self.commit(frame, this, frame_writes, writes)
+    }
+
+    /// The checks of a transaction: (target frame, current frame, whether it writes frame
+    /// parameters).
+    fn validate(
+        &mut self,
+        target: TargetFrame,
+        writes: &[ParamWrite],
+    ) -> Result<(u32, u32, bool), TxnError> {
         if writes.len() > MAX_WRITES {
             return Err(TxnError::TooManyWrites {
                 got: writes.len(),
@@ -488,7 +518,17 @@ impl<S: Sequencers> PortParams<S> {
                 });
             }
         }
-        // Validated: now nothing can fail.
+        Ok((frame, this, frame_writes))
+    }
+
+    /// Applies a validated transaction: from here on nothing can fail.
+    fn commit(
+        &mut self,
+        frame: u32,
+        this: u32,
+        frame_writes: bool,
+        writes: &[ParamWrite],
+    ) -> Result<Applied, TxnError> {
         self.stats.transactions += 1;
         for write in writes.iter().filter(|w| w.id.is_global()) {
             let index = write.id.index();
@@ -659,6 +699,12 @@ impl<S: Sequencers> PortParams<S> {
         }
         let this = self.ring.this();
         let horizon = this.wrapping_add(1 + self.globals[g::MAXAHEAD.index()]);
+        // I²C pages beyond the I²C sequencer's reach wait (a lagging I²C sequencer would send
+        // them a lap early); on a read error, assume it keeps up with the port.
+        let i2c_reach = self
+            .seq
+            .i2c_reach()
+            .unwrap_or_else(|_| this.wrapping_add(ring::PAGES - 2));
         let mut frames = [0u32; PAGES as usize];
         let mut count = 0;
         for frame in self.ring.frames_with_functions() {
@@ -669,7 +715,11 @@ impl<S: Sequencers> PortParams<S> {
             let mode = params::trigger_mode(self.ring.value(frame, p::TRIG.index()));
             let pending = self.ring.functions(frame);
             let due = params::functions_in(pending)
-                .filter(|f| frame.wrapping_sub(f.latency(mode)).wrapping_sub(horizon) as i32 <= 0)
+                .filter(|f| {
+                    let page = frame.wrapping_sub(f.latency(mode));
+                    let within = |limit: u32| page.wrapping_sub(limit) as i32 <= 0;
+                    within(horizon) && (!f.uses_i2c() || within(i2c_reach) || within(this))
+                })
                 .fold(0, |mask, f| mask | f.bit());
             if due != 0 {
                 let taken = self.ring.take_functions(frame, due);
@@ -689,7 +739,11 @@ impl<S: Sequencers> PortParams<S> {
     /// Emits a sequencer write meant to execute at the sync of frame `page` (or during it, for
     /// I²C): ASAP if that frame has already started (late), counted.
     fn emit(&mut self, page: u32, op: SeqOp) {
-        let this = self.ring.this();
+        // The hardware may be ahead of the ring (a transaction between a sync and the frame
+        // thread's turn): a page that has started is late whatever the ring says.
+        let ring_this = self.ring.this();
+        let hw = self.seq.known_frame();
+        let this = if hw.wrapping_sub(ring_this) as i32 > 0 { hw } else { ring_this };
         let target = if page.wrapping_sub(this) as i32 > 0 {
             FrameTarget::Absolute(page)
         } else {

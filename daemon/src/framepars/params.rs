@@ -152,6 +152,18 @@ impl Function {
         }
     }
 
+    /// Whether the function writes sensor registers (through the I²C sequencer).
+    pub fn uses_i2c(self) -> bool {
+        matches!(
+            self,
+            Function::SensorRegs
+                | Function::Window
+                | Function::Gains
+                | Function::TriggerMode
+                | Function::Exposure
+        )
+    }
+
     /// Frames before its target frame that the function's sequencer writes go in (Elphel's
     /// `ahead_tab`): 0 = the target frame's own command page (FPGA registers act at the sync),
     /// 1 = the I²C page of the frame before (the sensor latches at frame start), exposure by
@@ -239,8 +251,19 @@ pub const COLOR_JP4: u32 = 5;
 
 pub struct ParamTable {
     defs: Vec<ParamDef>,
-    by_index: HashMap<ParamId, usize>,
+    /// Position in `defs` by frame-parameter index, then by global index (`u16::MAX`: none);
+    /// a plain array because the transaction path looks parameters up for every write.
+    by_index: Vec<u16>,
     by_name: HashMap<String, usize>,
+}
+
+fn dense_slot(id: ParamId) -> Option<usize> {
+    if id.is_global() {
+        let i = id.index();
+        (i < GLOBAL_PARAMS).then_some(FRAME_PARAMS + i)
+    } else {
+        (id.index() < FRAME_PARAMS).then_some(id.index())
+    }
 }
 
 fn f(functions: &[Function]) -> u32 {
@@ -656,7 +679,13 @@ fn build() -> ParamTable {
             doc,
         );
     }
-    let by_index = defs.iter().enumerate().map(|(i, d)| (d.id, i)).collect();
+    defs.sort_by_key(|d| d.id);
+    let mut by_index = vec![u16::MAX; FRAME_PARAMS + GLOBAL_PARAMS];
+    for (i, def) in defs.iter().enumerate() {
+        if let Some(slot) = dense_slot(def.id) {
+            by_index[slot] = i as u16;
+        }
+    }
     let by_name = defs
         .iter()
         .enumerate()
@@ -680,7 +709,11 @@ impl ParamTable {
     }
 
     pub fn def(&self, id: ParamId) -> Option<&ParamDef> {
-        self.by_index.get(&id).map(|&i| &self.defs[i])
+        let slot = dense_slot(id)?;
+        match self.by_index[slot] {
+            u16::MAX => None,
+            i => Some(&self.defs[i as usize]),
+        }
     }
 
     /// By name, case-insensitively; also accepts a numeric index ("141", "0x1001").

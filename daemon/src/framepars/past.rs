@@ -127,13 +127,17 @@ impl PastRing {
                 *slot = page.values[id.index()];
             }
         }
+        // Saving the same frame again (start-up does) replaces its record: it is still one
+        // frame, and counting it twice would make frames before the first look kept.
+        if self.newest != Some(frame) {
+            self.saved = self.saved.saturating_add(1);
+        }
         self.entries[frame as usize % PAST_FRAMES] = Entry {
             frame,
             timestamp_us,
             version: self.version,
         };
         self.newest = Some(frame);
-        self.saved = self.saved.saturating_add(1);
     }
 
     pub fn newest(&self) -> Option<u32> {

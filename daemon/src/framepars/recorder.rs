@@ -88,6 +88,14 @@ impl Sequencers for Recorder {
         Ok(self.frame)
     }
 
+    fn known_frame(&self) -> u32 {
+        self.frame
+    }
+
+    fn i2c_reach(&mut self) -> Result<u32, SeqError> {
+        Ok(self.frame.wrapping_add(crate::hw::regmap::SEQ_MAX_AHEAD))
+    }
+
     fn port(&self) -> usize {
         self.port
     }

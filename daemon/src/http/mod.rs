@@ -8,6 +8,7 @@
 
 pub mod images;
 pub mod imgsrv;
+pub mod params;
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -39,6 +40,9 @@ pub struct HttpState {
     pub status: Arc<CameraStatus>,
     /// The image routes (`/ports/{p}/...`); `None` without an image path.
     pub images: Option<Arc<images::ImageService>>,
+    /// Token and simulator of the parameter routes (`/api/v1/ports/{p}/params`, ...);
+    /// `None`: no token, no simulator routes.
+    pub params_api: Option<Arc<params::ParamsApi>>,
 }
 
 pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
@@ -80,6 +84,9 @@ pub fn error_response(status: StatusCode, code: &str, message: impl Into<String>
 }
 
 async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpResponse {
+    if params::handles(request.uri().path()) {
+        return params::route(request, &state).await;
+    }
     let path = request.uri().path();
     if let Some(images) = &state.images {
         if path.starts_with("/ports/") {

@@ -52,6 +52,8 @@ pub enum SeqError {
     PayloadLength { index: u8, len: usize, expected: u8 },
     #[error("invalid I2C table entry: {0}")]
     BadTableEntry(String),
+    #[error("the I2C sequencer is {lag} frames behind (at frame {i2c_frame}): the page of frame {frame} would be sent 16 frames early")]
+    I2cBehind { frame: u32, i2c_frame: u32, lag: u32 },
     #[error(transparent)]
     Bus(#[from] BusError),
 }
@@ -86,6 +88,16 @@ impl FrameCounter {
     /// Updates from a 4-bit hardware frame number, assuming fewer than 16 frames passed.
     pub fn update(&mut self, hw4: u32) -> u32 {
         self.update_with_hint(hw4, 0)
+    }
+
+    /// Updates from a 4-bit frame number when the full frame is known to be about `expected`
+    /// (e.g. from interrupt counts): picks the candidate ≡ hw4 (mod 16) nearest to it, whoever
+    /// updated the counter last.
+    pub fn update_near(&mut self, hw4: u32, expected: u32) -> u32 {
+        let offset = (hw4.wrapping_sub(expected) % SEQ_PAGES) as i32;
+        let offset = if offset >= (SEQ_PAGES / 2) as i32 { offset - SEQ_PAGES as i32 } else { offset };
+        self.full = expected.wrapping_add_signed(offset);
+        self.full
     }
 
     /// Updates from a 4-bit frame number when about `expected` frames are known to have
@@ -241,6 +253,12 @@ impl PortSequencers {
         Ok(self.frame.update_with_hint(hw4, expected))
     }
 
+    /// As [`Self::read_frame`], when the frame is known to be about `expected`.
+    pub fn read_frame_near(&mut self, expected: u32) -> Result<u32, SeqError> {
+        let hw4 = self.read_hw_frame()?;
+        Ok(self.frame.update_near(hw4, expected))
+    }
+
     /// The full frame counter as of the last read.
     pub fn frame(&self) -> u32 {
         self.frame.get()
@@ -373,6 +391,17 @@ impl PortSequencers {
             });
         }
         let frame = self.resolve(target)?;
+        if let Some(frame) = frame {
+            let i2c_frame = self.i2c_frame()?;
+            let ahead = frame.wrapping_sub(i2c_frame);
+            if ahead > SEQ_MAX_AHEAD {
+                return Err(SeqError::I2cBehind {
+                    frame,
+                    i2c_frame,
+                    lag: self.frame.get().wrapping_sub(i2c_frame),
+                });
+            }
+        }
         let base = sensor::base(self.port);
         let location = match frame {
             None => base + sensor::I2C_REL,
@@ -415,6 +444,21 @@ impl PortSequencers {
         Ok(())
     }
 
+    /// The I²C sequencer's own frame (full width): it lags the port's frame while a page is
+    /// still being sent after its frame ended (too much bus time for a frame).
+    pub fn i2c_frame(&mut self) -> Result<u32, SeqError> {
+        let port_frame = self.read_frame()?;
+        let i2c4 = self.i2c_status()?.frame();
+        let lag = port_frame.wrapping_sub(i2c4) % SEQ_PAGES;
+        Ok(port_frame.wrapping_sub(lag))
+    }
+
+    /// The farthest frame whose I²C page can be written now: 14 frames after the frame the
+    /// I²C sequencer is in (a page further would alias one it reaches earlier).
+    pub fn i2c_reach(&mut self) -> Result<u32, SeqError> {
+        Ok(self.i2c_frame()?.wrapping_add(SEQ_MAX_AHEAD))
+    }
+
     /// The I²C sequencer's status word.
     pub fn i2c_status(&self) -> Result<i2c::Status, SeqError> {
         Ok(i2c::Status(self.regs.read_word(status::i2c(self.port))?))
@@ -434,5 +478,8 @@ mod tests {
         // 37 frames passed (interrupt counts say so): 18 + 37 = 55 ≡ 7 (mod 16).
         assert_eq!(counter.update_with_hint(7, 37), 55);
         assert_eq!(counter.update_with_hint(8, 1), 56);
+        // Near an expected frame, regardless of the last update: 60 ≡ 12, 79 ≡ 15.
+        assert_eq!(counter.update_near(12, 58), 60);
+        assert_eq!(counter.update_near(15, 81), 79);
     }
 }

@@ -39,6 +39,20 @@ pub struct RegWrite {
     pub via: WriteVia,
 }
 
+/// An I²C transaction as it completed: when, during which frame, and what was sent.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct I2cDelivery {
+    pub time_ns: u64,
+    pub port: usize,
+    /// The port's frame when the stop condition went out (the sensor latches it at the next
+    /// frame start).
+    pub port_frame: u32,
+    /// The I²C sequencer's own frame (the page being sent, or the ASAP queue).
+    pub i2c_frame: u32,
+    pub slave: u8,
+    pub payload: Vec<u8>,
+}
+
 pub struct PortState {
     pub connected: bool,
     /// Full frame counter (the hardware shows 4 bits of it).
@@ -75,6 +89,8 @@ pub struct Fpga {
     pub ports: Vec<PortState>,
     regfile: Vec<u32>,
     pub history: VecDeque<RegWrite>,
+    /// I²C transactions as they completed on the buses.
+    pub i2c_log: VecDeque<I2cDelivery>,
     /// Wall-clock (or fixed, when stepped) microseconds at simulated time zero.
     epoch_us: u64,
     mux_seq: u32,
@@ -96,6 +112,7 @@ impl Fpga {
                 .collect(),
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
+            i2c_log: VecDeque::new(),
             epoch_us,
             mux_seq: 0,
             irq,
@@ -189,7 +206,19 @@ impl Fpga {
             if tx.slave == crate::hw::mt9p006::I2C_ADDRESS {
                 p.sensor.i2c_write(p.frame, &tx.payload);
             }
+            if self.i2c_log.len() == HISTORY_LEN {
+                self.i2c_log.pop_front();
+            }
+            self.i2c_log.push_back(I2cDelivery {
+                time_ns: t,
+                port,
+                port_frame: p.frame,
+                i2c_frame: p.i2c.frame,
+                slave: tx.slave,
+                payload: tx.payload,
+            });
         }
+        let p = &mut self.ports[port];
         p.i2c.try_start(t, p.frame);
     }
 

@@ -271,6 +271,11 @@ impl Simulator {
         self.shared.lock().history.iter().copied().collect()
     }
 
+    /// I²C transactions completed on the buses, oldest first (the bench's bus analyser).
+    pub fn drain_i2c_log(&self) -> Vec<fpga::I2cDelivery> {
+        self.shared.lock().i2c_log.drain(..).collect()
+    }
+
     pub fn drain_register_history(&self) -> Vec<RegWrite> {
         self.shared.lock().history.drain(..).collect()
     }

@@ -270,17 +270,22 @@ impl SoftwareBackend {
             return unsafe { self.process_avx2(task, frames, scratch) };
         }
         let _ = simd();
-        self.process_body(task, frames, scratch)
+        self.process_body::<false>(task, frames, scratch)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn process_avx2(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
-        self.process_body(task, frames, scratch)
+        self.process_body::<true>(task, frames, scratch)
     }
 
     #[inline(always)]
-    fn process_body(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
+    fn process_body<const AVX: bool>(
+        &self,
+        task: &Task,
+        frames: &[Frame],
+        scratch: &mut Scratch,
+    ) -> TileResult {
         let mut result = TileResult {
             tile_x: task.tile_x,
             tile_y: task.tile_y,
@@ -298,7 +303,7 @@ impl SoftwareBackend {
                 c.centre = [o[0] as f64, o[1] as f64];
             }
         }
-        let colours = self.transform_cameras(task, frames, &centres, scratch);
+        let colours = self.transform_cameras::<AVX>(task, frames, &centres, scratch);
         let cameras = self.rig.cameras.len();
         let mut views: [&[Clt]; MAX_CAMERAS] = [&[]; MAX_CAMERAS];
         for (v, c) in views.iter_mut().zip(scratch.clts.iter()) {
@@ -346,7 +351,7 @@ impl SoftwareBackend {
 
     /// Transforms every camera's tile into `scratch`; returns the number of colour components.
     #[inline(always)]
-    fn transform_cameras(
+    fn transform_cameras<const AVX: bool>(
         &self,
         task: &Task,
         frames: &[Frame],
@@ -382,20 +387,20 @@ impl SoftwareBackend {
                     for c in 0..3 {
                         means[c] = sum[c] / count[c].max(1.0);
                     }
-                    *out = mclt::mclt_bayer_inline(&lat, pattern, x0, y0, frac);
+                    *out = mclt::mclt_bayer_inline::<AVX>(&lat, pattern, x0, y0, frac);
                     3
                 }
                 FrameKind::Mono => {
                     let mut t = frame.tile(0, x0, y0);
                     means[0] = remove_tile_mean(&mut t, &wx, &wy);
-                    out[0] = mclt::mclt_mono_inline(&t, frac);
+                    out[0] = mclt::mclt_mono_inline::<AVX>(&t, frac);
                     1
                 }
                 FrameKind::Rgb => {
                     for (c, o) in out.iter_mut().enumerate() {
                         let mut t = frame.tile(c, x0, y0);
                         means[c] = remove_tile_mean(&mut t, &wx, &wy);
-                        *o = mclt::mclt_mono_inline(&t, frac);
+                        *o = mclt::mclt_mono_inline::<AVX>(&t, frac);
                     }
                     3
                 }

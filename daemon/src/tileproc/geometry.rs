@@ -243,8 +243,9 @@ impl CameraModel {
     pub fn pixel_to_camera_dir(&self, x: f64, y: f64) -> [f64; 3] {
         let (mut qx, mut qy) = (x, y);
         if let Some(table) = &self.residual {
-            // pixel = q + residual(q): fixed-point iteration, the residual field is smooth.
-            for _ in 0..3 {
+            // pixel = q + residual(q): fixed-point iteration; the field is smooth (gradient
+            // ~1e-3), so each iteration gains three digits — two leave < 1e-8 px.
+            for _ in 0..2 {
                 let (dx, dy) = table.at(qx, qy);
                 qx = x - dx;
                 qy = y - dy;

@@ -187,9 +187,36 @@ fn dtt_2d_body(b: &mut Block8, h_sine: bool, v_sine: bool) {
     *b = Block8::from_rows(dtt_2d_rows(b.rows(), h_sine, v_sine));
 }
 
+/// 2-D transform on AVX registers; only call from AVX2+FMA code (after detection).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn dtt_2d_m256(b: &mut Block8, h_sine: bool, v_sine: bool) {
+    use super::lanes::M256;
+    let rows = M256::load_rows(&b.0);
+    let v = dtt4_8(rows, v_sine);
+    let h = dtt4_8(M256::transpose(v), h_sine);
+    M256::store_rows(&M256::transpose(h), &mut b.0);
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn dtt_2d_avx2(b: &mut Block8, h_sine: bool, v_sine: bool) {
+    dtt_2d_m256(b, h_sine, v_sine)
+}
+
+/// 2-D transform for bodies compiled twice (`AVX` = inside an AVX2+FMA function).
+#[inline(always)]
+pub fn dtt_2d_in<const AVX: bool>(b: &mut Block8, h_sine: bool, v_sine: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX {
+        dtt_2d_m256(b, h_sine, v_sine);
+        return;
+    }
+    #[cfg(target_arch = "arm")]
+    {
+        super::fixed::dtt_2d_via_fixed(b, h_sine, v_sine);
+    }
+    #[cfg(not(target_arch = "arm"))]
     dtt_2d_body(b, h_sine, v_sine)
 }
 

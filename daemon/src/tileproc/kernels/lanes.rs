@@ -198,3 +198,106 @@ impl Lane for Q8 {
         Q8(r)
     }
 }
+
+/// Eight f32 lanes in one AVX register (x86_64). Only for code running inside
+/// `#[target_feature(enable = "avx2,fma")]` functions after run-time detection: the methods
+/// are inlined there, so the intrinsics are too.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, Debug)]
+pub struct M256(pub std::arch::x86_64::__m256);
+
+#[cfg(target_arch = "x86_64")]
+mod m256_impl {
+    use super::{Lane, M256};
+    use std::arch::x86_64::*;
+    use std::ops::{Add, Neg, Sub};
+
+    // SAFETY (all methods): M256 values only exist inside AVX2+FMA functions entered after
+    // run-time detection (see kernels::dtt), so the instructions are available.
+    impl Add for M256 {
+        type Output = M256;
+        #[inline(always)]
+        fn add(self, o: M256) -> M256 {
+            M256(unsafe { _mm256_add_ps(self.0, o.0) })
+        }
+    }
+    impl Sub for M256 {
+        type Output = M256;
+        #[inline(always)]
+        fn sub(self, o: M256) -> M256 {
+            M256(unsafe { _mm256_sub_ps(self.0, o.0) })
+        }
+    }
+    impl Neg for M256 {
+        type Output = M256;
+        #[inline(always)]
+        fn neg(self) -> M256 {
+            M256(unsafe { _mm256_xor_ps(self.0, _mm256_set1_ps(-0.0)) })
+        }
+    }
+    impl Lane for M256 {
+        #[inline(always)]
+        fn lin2(a: M256, ca: f64, b: M256, cb: f64) -> M256 {
+            unsafe {
+                M256(_mm256_fmadd_ps(
+                    a.0,
+                    _mm256_set1_ps(ca as f32),
+                    _mm256_mul_ps(b.0, _mm256_set1_ps(cb as f32)),
+                ))
+            }
+        }
+        #[inline(always)]
+        fn mulc(self, c: f64) -> M256 {
+            M256(unsafe { _mm256_mul_ps(self.0, _mm256_set1_ps(c as f32)) })
+        }
+    }
+
+    impl M256 {
+        /// Loads eight rows of a block.
+        #[inline(always)]
+        pub fn load_rows(b: &[[f32; 8]; 8]) -> [M256; 8] {
+            // SAFETY: each row is 8 contiguous f32 (unaligned loads).
+            unsafe { std::array::from_fn(|i| M256(_mm256_loadu_ps(b[i].as_ptr()))) }
+        }
+        /// Stores eight rows.
+        #[inline(always)]
+        pub fn store_rows(r: &[M256; 8], b: &mut [[f32; 8]; 8]) {
+            for (row, v) in b.iter_mut().zip(r.iter()) {
+                // SAFETY: 8 contiguous f32.
+                unsafe { _mm256_storeu_ps(row.as_mut_ptr(), v.0) };
+            }
+        }
+        /// 8×8 transpose in registers.
+        #[inline(always)]
+        pub fn transpose(r: [M256; 8]) -> [M256; 8] {
+            unsafe {
+                let t0 = _mm256_unpacklo_ps(r[0].0, r[1].0);
+                let t1 = _mm256_unpackhi_ps(r[0].0, r[1].0);
+                let t2 = _mm256_unpacklo_ps(r[2].0, r[3].0);
+                let t3 = _mm256_unpackhi_ps(r[2].0, r[3].0);
+                let t4 = _mm256_unpacklo_ps(r[4].0, r[5].0);
+                let t5 = _mm256_unpackhi_ps(r[4].0, r[5].0);
+                let t6 = _mm256_unpacklo_ps(r[6].0, r[7].0);
+                let t7 = _mm256_unpackhi_ps(r[6].0, r[7].0);
+                let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+                let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+                let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+                let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+                let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+                let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+                let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+                let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+                [
+                    M256(_mm256_permute2f128_ps::<0x20>(u0, u4)),
+                    M256(_mm256_permute2f128_ps::<0x20>(u1, u5)),
+                    M256(_mm256_permute2f128_ps::<0x20>(u2, u6)),
+                    M256(_mm256_permute2f128_ps::<0x20>(u3, u7)),
+                    M256(_mm256_permute2f128_ps::<0x31>(u0, u4)),
+                    M256(_mm256_permute2f128_ps::<0x31>(u1, u5)),
+                    M256(_mm256_permute2f128_ps::<0x31>(u2, u6)),
+                    M256(_mm256_permute2f128_ps::<0x31>(u3, u7)),
+                ]
+            }
+        }
+    }
+}

@@ -25,7 +25,7 @@
 //! **Inverse.** Each component reconstructs the tile on its own after overlap-add (TDAC), so the
 //! inverse averages the four: `x̂ = ¼ w⊗w · Σ unfold(DTT(component))`, windowed for overlap-add.
 
-use super::dtt::{Block8, Simd, dct4_8, dtt_2d, dtt_2d_rows, simd, transpose};
+use super::dtt::{Block8, Simd, dtt_2d, dtt_2d_in, simd};
 use super::lanes::F8;
 
 /// A 16×16 pixel tile, `[row][column]`.
@@ -230,7 +230,7 @@ fn windowed(tile: &Tile16, wx: &[f32; 16], wy: &[f32; 16]) -> Tile16 {
 }
 
 #[inline(always)]
-fn mclt_mono_body(tile: &Tile16, frac: [f32; 2]) -> Clt {
+fn mclt_mono_body<const AVX: bool>(tile: &Tile16, frac: [f32; 2]) -> Clt {
     let t = windowed(tile, &sine_window(frac[0]), &sine_window(frac[1]));
     let mut clt = Clt {
         cc: fold_tile(&t, false, false),
@@ -244,7 +244,7 @@ fn mclt_mono_body(tile: &Tile16, frac: [f32; 2]) -> Clt {
         (&mut clt.cs, false, true),
         (&mut clt.ss, true, true),
     ] {
-        *b = Block8::from_rows(dtt_2d_rows(b.rows(), hs, vs));
+        dtt_block::<AVX>(b, hs, vs);
     }
     rotate_body(&mut clt, [-frac[0], -frac[1]]);
     clt
@@ -257,13 +257,13 @@ pub fn mclt_mono(tile: &Tile16, frac: [f32; 2]) -> Clt {
         // SAFETY: AVX2 and FMA were detected at run time.
         return unsafe { mclt_mono_avx2(tile, frac) };
     }
-    mclt_mono_body(tile, frac)
+    mclt_mono_body::<false>(tile, frac)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn mclt_mono_avx2(tile: &Tile16, frac: [f32; 2]) -> Clt {
-    mclt_mono_body(tile, frac)
+    mclt_mono_body::<true>(tile, frac)
 }
 
 /// The colour of a Bayer lattice.
@@ -372,10 +372,19 @@ fn fold_lattice(g: &Block8, py: usize, px: usize, wx: &[f32; 16], wy: &[f32; 16]
     out
 }
 
-/// 2-D DCT-IV of lane rows.
+/// 2-D DCT-IV of lane rows (AVX registers inside AVX2 bodies; armv7: the fixed-point NEON
+/// kernel).
 #[inline(always)]
-fn dct_2d_rows(r: [F8; 8]) -> Block8 {
-    Block8::from_rows(transpose(dct4_8(transpose(dct4_8(r)))))
+fn dct_2d_rows<const AVX: bool>(r: [F8; 8]) -> Block8 {
+    let mut b = Block8::from_rows(r);
+    dtt_2d_in::<AVX>(&mut b, false, false);
+    b
+}
+
+/// In-place 2-D DCT-IV/DST-IV of a block inside an inlined body.
+#[inline(always)]
+fn dtt_block<const AVX: bool>(b: &mut Block8, h_sine: bool, v_sine: bool) {
+    dtt_2d_in::<AVX>(b, h_sine, v_sine);
 }
 
 #[inline(always)]
@@ -384,7 +393,7 @@ fn sign(p: usize) -> f32 {
 }
 
 #[inline(always)]
-fn mclt_bayer_body(
+fn mclt_bayer_body<const AVX: bool>(
     lat: &Lattices,
     pattern: BayerPattern,
     x0: i64,
@@ -416,8 +425,8 @@ fn mclt_bayer_body(
                             plus[j] = f1[j] + f[j];
                             minus[j] = f1[j] - f[j];
                         }
-                        let xp = dct_2d_rows(plus);
-                        let xm = dct_2d_rows(minus);
+                        let xp = dct_2d_rows::<AVX>(plus);
+                        let xm = dct_2d_rows::<AVX>(minus);
                         out[1] = Clt {
                             cc: xp,
                             sc: scaled(&flip_h(&xm), sign(gx)),
@@ -427,7 +436,7 @@ fn mclt_bayer_body(
                     }
                 }
             } else {
-                let x = dct_2d_rows(f);
+                let x = dct_2d_rows::<AVX>(f);
                 out[c] = Clt {
                     cc: x,
                     sc: scaled(&flip_h(&x), sign(px)),
@@ -458,7 +467,7 @@ pub fn mclt_bayer(
         // SAFETY: AVX2 and FMA were detected at run time.
         return unsafe { mclt_bayer_avx2(lat, pattern, x0, y0, frac) };
     }
-    mclt_bayer_body(lat, pattern, x0, y0, frac)
+    mclt_bayer_body::<false>(lat, pattern, x0, y0, frac)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -470,25 +479,26 @@ fn mclt_bayer_avx2(
     y0: i64,
     frac: [f32; 2],
 ) -> [Clt; 3] {
-    mclt_bayer_body(lat, pattern, x0, y0, frac)
+    mclt_bayer_body::<true>(lat, pattern, x0, y0, frac)
 }
 
-/// Inline form for callers that are themselves compiled for AVX2 (the backend's tile loop).
+/// Inline form for callers that are compiled twice (`AVX` = inside an AVX2+FMA function,
+/// after detection) — the backend's tile loop.
 #[inline(always)]
-pub fn mclt_bayer_inline(
+pub fn mclt_bayer_inline<const AVX: bool>(
     lat: &Lattices,
     pattern: BayerPattern,
     x0: i64,
     y0: i64,
     frac: [f32; 2],
 ) -> [Clt; 3] {
-    mclt_bayer_body(lat, pattern, x0, y0, frac)
+    mclt_bayer_body::<AVX>(lat, pattern, x0, y0, frac)
 }
 
-/// Inline form of [`mclt_mono`].
+/// Inline form of [`mclt_mono`] (see [`mclt_bayer_inline`]).
 #[inline(always)]
-pub fn mclt_mono_inline(tile: &Tile16, frac: [f32; 2]) -> Clt {
-    mclt_mono_body(tile, frac)
+pub fn mclt_mono_inline<const AVX: bool>(tile: &Tile16, frac: [f32; 2]) -> Clt {
+    mclt_mono_body::<AVX>(tile, frac)
 }
 
 /// Splits a 16×16 tile into its four parity lattices (see [`Lattices`]).

@@ -1,0 +1,152 @@
+//! Stress benchmark (issue 3): the free-running simulator at 5,000 frames per second with a
+//! parameter change on every frame for 60,000 frames, through the real frame thread. Counts
+//! changes that landed on a wrong frame (from the simulated sensor's captured settings and the
+//! FPGA's register history) and late sequencer commands; missed frame syncs (a loaded machine
+//! causes them) are caught up and counted, not fatal. Prints the frame thread's maximum and
+//! 99th-percentile processing time per frame sync.
+//!
+//! Run: `cargo bench -p camd --bench framepars_stress` (`-- --frames N --fps F` to vary).
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use camd::camera::{CameraSetup, FrameThread};
+use camd::framepars::params::{GAIN_ONE, p};
+use camd::framepars::{ParamWrite, TargetFrame};
+use camd::hw::mt9p006;
+use camd::hw::regmap::cmprs;
+use camd::sim::{ClockMode, SimConfig, Simulator, WriteVia};
+
+fn arg(name: &str, default: f64) -> f64 {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn main() {
+    let quick = std::env::var_os("CAMD_BENCH_QUICK").is_some();
+    let frames = arg("--frames", if quick { 5_000.0 } else { 60_000.0 }) as u32;
+    let fps = arg("--fps", 5_000.0);
+    // One change per frame: a gain (one I²C write, 94 µs of the 200 µs frame) and the JPEG
+    // quality (a command-sequencer write), so each page carries one of each.
+    let lead = 4;
+    let sim = Simulator::new(SimConfig {
+        ports: 1,
+        clock: ClockMode::FreeRunning,
+        initial_period_ns: (1e9 / fps) as u64,
+        circbuf_bytes: 1 << 20,
+    })
+    .expect("simulator");
+    let hw = sim.hardware();
+    let setup = CameraSetup {
+        ports: 1,
+        fps,
+        initial: vec![
+            (p::COMPRESSOR_RUN, 0),
+            (p::WOI_WIDTH, 256),
+            (p::WOI_HEIGHT, 192),
+            (p::EXPOS, 100),
+            (p::GAINR, GAIN_ONE),
+        ],
+    };
+    let (frame_thread, status) = FrameThread::start_with(hw.clone(), &setup, Default::default()).expect("frame thread");
+    let port = &status.params.ports[0];
+    let gains = [1.0, 2.0, 3.0, 1.5, 0.5];
+    let mut expected_gain: BTreeMap<u32, u16> = BTreeMap::new();
+    let mut expected_quality: BTreeMap<u32, u32> = BTreeMap::new();
+    let mut how = BTreeMap::new();
+    // Let the start-up programming (a burst of I²C writes: 2 ms of bus time, 10 frames at
+    // 5,000 fps) go out before the script starts.
+    let settle = port.clock.now().frame + 100;
+    port.clock.wait_blocking(settle, Duration::from_secs(10)).expect("frames advance");
+    let first = port.clock.now().frame + lead + 1;
+    let started = Instant::now();
+    let deadline = started + Duration::from_secs(120 + frames as u64 / 1000);
+    let mut submitted = 0u32;
+    let mut refused = 0u32;
+    let mut next = first;
+    while submitted < frames && Instant::now() < deadline {
+        // Wait for the frame clock: one transaction per frame, `lead` frames ahead.
+        let tick = port.clock.wait_blocking(next - lead, Duration::from_secs(5)).expect("frames advance");
+        let target = tick.frame + lead;
+        if target < next {
+            continue;
+        }
+        let gain = gains[(target % gains.len() as u32) as usize];
+        let quality = 50 + target % 50;
+        let writes = [ParamWrite::new(p::GAINR, (gain * GAIN_ONE as f64) as u32), ParamWrite::new(p::QUALITY, quality)];
+        let mut params = port.lock();
+        let ring_this = params.this_frame();
+        let result = params.apply(TargetFrame::Absolute(target), &writes);
+        let hw_frame = params.sequencers().frame();
+        drop(params);
+        how.insert(target, (result.clone().map(|a| matches!(a, camd::framepars::Applied::Queued { .. })), ring_this, hw_frame));
+        match result {
+            Ok(_) => {
+                expected_gain.insert(target, mt9p006::gain_to_code(gain));
+                expected_quality.insert(target, quality);
+                submitted += 1;
+            }
+            // The script itself may fall behind on a loaded machine: that is its problem,
+            // not a wrong frame; count it.
+            Err(_) => refused += 1,
+        }
+        next = target + 1;
+    }
+    let elapsed = started.elapsed();
+    // Let the last changes land.
+    let last_target = next.saturating_sub(1);
+    port.clock.wait_blocking(last_target + 3, Duration::from_secs(10));
+    let report = status.report();
+    let stats = port.lock().stats();
+    let seq_late = port.lock().sequencers().stats().late;
+    let (cmd_errors, i2c_errors, i2c_late) = port.lock().sequencers().hardware_errors().expect("errors");
+    frame_thread.stop().expect("frame thread");
+
+    // Wrong frames: the sensor's record and the FPGA's register history against the script.
+    let i2c_log = sim.drain_i2c_log();
+    let captured: BTreeMap<u32, [u16; 4]> = sim.drain_captured(0).into_iter().map(|c| (c.frame, c.gain_codes)).collect();
+    let format_register = cmprs::base(0) + cmprs::FORMAT;
+    let mut quality_at: BTreeMap<u32, u32> = BTreeMap::new();
+    for write in sim.drain_register_history() {
+        if let (WriteVia::Page { frame, .. }, true) = (write.via, write.target == format_register) {
+            quality_at.insert(frame, cmprs::Format::decode(write.data).map_or(0, |f| f.quality as u32));
+        }
+    }
+    let mut wrong_gain = 0;
+    let mut wrong_quality = 0;
+    let mut checked = 0;
+    for (&frame, &code) in &expected_gain {
+        if let Some(codes) = captured.get(&frame) {
+            checked += 1;
+            if codes[0] != code {
+                if wrong_gain < 5 {
+                    let around: Vec<(u32, u16, Option<u16>)> = (frame - 2..=frame + 2)
+                        .map(|f| (f, captured.get(&f).map_or(0, |c| c[0]), expected_gain.get(&f).copied()))
+                        .collect();
+                    eprintln!("  wrong gain at frame {frame}: (frame, got, want) {around:?}; applied (queued?, ring this, hw) {:?}", how.get(&frame));
+                    for d in i2c_log.iter().filter(|d| (frame - 20..=frame + 20).contains(&d.port_frame)) {
+                        eprintln!("     i2c t={} port frame {} i2c frame {} payload {:02x?}", d.time_ns / 1000, d.port_frame, d.i2c_frame, d.payload);
+                    }
+                }
+                wrong_gain += 1;
+            }
+        }
+        if quality_at.get(&frame) != expected_quality.get(&frame) {
+            wrong_quality += 1;
+        }
+    }
+    println!("framepars stress: {fps} fps, {submitted} changes submitted ({refused} refused as too late for the script) over {:.1} s", elapsed.as_secs_f64());
+    println!("  frames checked: {checked}; wrong-frame gains: {wrong_gain}; wrong-frame quality writes: {wrong_quality}");
+    println!("  late sequencer commands: {} (framepars {} / driver {seq_late}); missed frame syncs caught up: {} (interrupts missed: {})", stats.late.max(seq_late), stats.late, stats.missed_syncs, report.missed_irqs);
+    println!("  FPGA: command page overflows {}, I2C page overflows {}, I2C frame advances that waited for the bus {i2c_late}", cmd_errors.rejected(), i2c_errors.rejected());
+    println!("  frame thread per sync: max {:.1} µs, p99 {:.1} µs", report.frame_work_max_us, report.frame_work_p99_us);
+    if wrong_gain + wrong_quality > 0 || stats.late.max(seq_late) > 0 {
+        println!("  RESULT: FAIL");
+        std::process::exit(1);
+    }
+    println!("  RESULT: ok");
+}

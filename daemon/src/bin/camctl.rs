@@ -1,0 +1,414 @@
+//! `camctl`: the command-line client of camd's control socket.
+//!
+//! ```text
+//! camctl set -p 0 -f +3 EXPOS=2000 WOI_WIDTH=1296
+//! camctl get -p 0 EXPOS
+//! camctl wait -p 0 +10
+//! camctl watch
+//! camctl params
+//! ```
+//!
+//! Each error class has its own exit code (`camd::control::client::exit`), and `--json` prints
+//! the daemon's answers (and errors) as JSON for scripts.
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::{Parser, Subcommand};
+use serde_json::{Map, Value, json};
+
+use camd::control::client::{Client, ClientError, exit};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "camctl",
+    version,
+    about = "Frame-accurate control of camd over its control socket",
+    after_help = "Exit codes: 0 ok, 2 usage, 3 connection, 4 bad request, 5 unknown parameter, \
+        6 invalid value (out of range, read-only), 7 too late, 8 too early, 9 not available, \
+        10 busy, 11 timeout, 12 unauthorized, 13 camera error, 1 other."
+)]
+struct Cli {
+    /// Control socket [default: $CAMD_CONTROL_SOCKET, else /run/camd/control.sock if it
+    /// exists, else the simulator's default in $XDG_RUNTIME_DIR or the temporary directory].
+    #[arg(long, value_name = "PATH", global = true)]
+    socket: Option<PathBuf>,
+    /// Connect over TCP instead (needs --token).
+    #[arg(long, value_name = "ADDR", global = true, conflicts_with = "socket")]
+    tcp: Option<SocketAddr>,
+    /// Token sent with every request (required over TCP).
+    #[arg(long, value_name = "TOKEN", global = true)]
+    token: Option<String>,
+    /// Print the daemon's answers as JSON (one object per line).
+    #[arg(long, global = true)]
+    json: bool,
+    /// Longest wait for an answer, seconds (wait and watch wait as long as they need).
+    #[arg(long, value_name = "SECS", default_value_t = 30.0, global = true)]
+    timeout: f64,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Set parameters on a frame, all or none: NAME=VALUE (decimal or 0x hex).
+    Set {
+        /// Port(s); several -p apply the same transaction to each.
+        #[arg(short, long = "port", value_name = "PORT", default_values_t = [0])]
+        ports: Vec<u8>,
+        /// Frame: N, +N (frames from now) or asap.
+        #[arg(
+            short,
+            long,
+            value_name = "FRAME",
+            default_value = "asap",
+            allow_hyphen_values = true
+        )]
+        frame: String,
+        /// Count as a change even if a value is unchanged (re-runs its functions).
+        #[arg(long)]
+        force_new: bool,
+        /// Only this frame: later frames keep their values.
+        #[arg(long)]
+        just_this_frame: bool,
+        #[arg(value_name = "NAME=VALUE", required = true)]
+        assignments: Vec<String>,
+    },
+    /// Read parameters at a frame (N, +N, -N or now; past frames keep a subset).
+    Get {
+        #[arg(short, long, default_value_t = 0)]
+        port: u8,
+        #[arg(
+            short,
+            long,
+            value_name = "FRAME",
+            default_value = "now",
+            allow_hyphen_values = true
+        )]
+        frame: String,
+        /// Parameter names [default: the ones kept for past frames].
+        names: Vec<String>,
+    },
+    /// Wait until a frame (N or +N) has started.
+    Wait {
+        #[arg(short, long, default_value_t = 0)]
+        port: u8,
+        #[arg(value_name = "FRAME")]
+        frame: String,
+        /// Give up after this many milliseconds (exit code 11).
+        #[arg(long, value_name = "MS")]
+        timeout_ms: Option<u64>,
+    },
+    /// Print frame events (and image-ready events with --images) as they happen.
+    Watch {
+        /// Ports [default: all].
+        #[arg(short, long = "port", value_name = "PORT")]
+        ports: Vec<u8>,
+        /// Also image-ready events.
+        #[arg(long)]
+        images: bool,
+        /// Stop after this many frame events.
+        #[arg(long, value_name = "N")]
+        count: Option<u64>,
+        /// Parameters to show with each frame [default: those kept for past frames].
+        names: Vec<String>,
+    },
+    /// The parameter table: names, units, ranges, defaults.
+    Params {
+        /// Include the 255 further sensor-register shadows.
+        #[arg(long)]
+        all: bool,
+    },
+    /// The daemon's status.
+    Status,
+}
+
+fn default_socket() -> PathBuf {
+    if let Some(path) = std::env::var_os("CAMD_CONTROL_SOCKET") {
+        return PathBuf::from(path);
+    }
+    let camera = camd::config::default_control_socket(camd::hw::BackendKind::Hw);
+    if camera.exists() {
+        return camera;
+    }
+    camd::config::default_control_socket(camd::hw::BackendKind::Sim)
+}
+
+/// `NAME=VALUE` with a decimal or 0x-hex 32-bit value.
+fn assignment(text: &str) -> Result<(String, u32), String> {
+    let (name, value) = text
+        .split_once('=')
+        .ok_or_else(|| format!("'{text}' is not NAME=VALUE"))?;
+    let value = value.trim();
+    let parsed = match value
+        .strip_prefix("0x")
+        .or_else(|| value.strip_prefix("0X"))
+    {
+        Some(hex) => u32::from_str_radix(hex, 16),
+        None => value.parse::<u32>(),
+    };
+    let value = parsed.map_err(|_| {
+        format!(
+            "value of {name} must be a 32-bit unsigned integer (decimal or 0x hex), got '{value}'"
+        )
+    })?;
+    Ok((name.trim().to_string(), value))
+}
+
+/// The protocol's frame value: a number stays a number, the rest is sent as text.
+fn frame_value(text: &str) -> Value {
+    match text.parse::<u32>() {
+        Ok(n) if !text.starts_with('+') => Value::from(n),
+        _ => Value::from(text),
+    }
+}
+
+struct Output {
+    json: bool,
+}
+
+impl Output {
+    fn json_line(&self, value: &Value) {
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, "{value}");
+        let _ = out.flush();
+    }
+
+    fn error(&self, e: &ClientError) -> ExitCode {
+        if let (true, ClientError::Daemon { body, .. }) = (self.json, e) {
+            self.json_line(body);
+        }
+        let detail = match e {
+            ClientError::Daemon { body, .. } => match body.get("earliest") {
+                Some(earliest) => format!(" (earliest possible frame: {earliest})"),
+                None => String::new(),
+            },
+            _ => String::new(),
+        };
+        eprintln!("camctl: error: {e}{detail}");
+        ExitCode::from(e.exit_code())
+    }
+}
+
+fn print_values(values: &Value) {
+    if let Some(map) = values.as_object() {
+        for (name, value) in map {
+            println!("{name}={value}");
+        }
+    }
+}
+
+fn run(cli: &Cli, out: &Output) -> Result<(), ClientError> {
+    let timeout = Duration::from_secs_f64(cli.timeout.clamp(0.001, 86_400.0));
+    let mut client = match cli.tcp {
+        Some(addr) => Client::connect_tcp(addr, cli.token.clone())?,
+        None => Client::connect_unix(&cli.socket.clone().unwrap_or_else(default_socket))?
+            .with_token(cli.token.clone()),
+    };
+    let waits = matches!(cli.command, Command::Wait { .. } | Command::Watch { .. });
+    client.set_read_timeout((!waits).then_some(timeout))?;
+    match &cli.command {
+        Command::Set {
+            ports,
+            frame,
+            force_new,
+            just_this_frame,
+            assignments,
+        } => {
+            let mut params = Map::new();
+            for text in assignments {
+                let (name, value) = assignment(text).map_err(|message| ClientError::Daemon {
+                    code: "bad_request".into(),
+                    message: message.clone(),
+                    body: json!({"error": "bad_request", "message": message}),
+                })?;
+                params.insert(name, Value::from(value));
+            }
+            let result = client.call(
+                "set",
+                json!({
+                    "ports": ports,
+                    "frame": frame_value(frame),
+                    "params": params,
+                    "options": {"force_new": force_new, "just_this_frame": just_this_frame},
+                }),
+            )?;
+            if out.json {
+                out.json_line(&result);
+            } else {
+                for applied in result["ports"].as_array().into_iter().flatten() {
+                    let queued = if applied["queued"] == true {
+                        " (queued)"
+                    } else {
+                        ""
+                    };
+                    println!(
+                        "port {}: frame {}{queued}",
+                        applied["port"], applied["frame"]
+                    );
+                }
+            }
+        }
+        Command::Get { port, frame, names } => {
+            let result = client.call(
+                "get",
+                json!({"port": port, "frame": frame_value(frame), "names": names}),
+            )?;
+            if out.json {
+                out.json_line(&result);
+            } else {
+                println!("# port {} frame {}", result["port"], result["frame"]);
+                print_values(&result["values"]);
+            }
+        }
+        Command::Wait {
+            port,
+            frame,
+            timeout_ms,
+        } => {
+            let mut fields = json!({"port": port, "frame": frame_value(frame)});
+            if let (Some(ms), Some(obj)) = (timeout_ms, fields.as_object_mut()) {
+                obj.insert("timeout_ms".into(), Value::from(*ms));
+            }
+            let result = client.call("wait", fields)?;
+            if out.json {
+                out.json_line(&result);
+            } else {
+                let us = result["timestamp_us"].as_u64().unwrap_or(0);
+                println!(
+                    "frame {} at {}.{:06}",
+                    result["frame"],
+                    us / 1_000_000,
+                    us % 1_000_000
+                );
+            }
+        }
+        Command::Watch {
+            ports,
+            images,
+            count,
+            names,
+        } => {
+            let mut events = vec!["frame"];
+            if *images {
+                events.push("image");
+            }
+            let mut fields = json!({"events": events, "names": names});
+            if !ports.is_empty() {
+                fields["ports"] = json!(ports);
+            }
+            client.call("subscribe", fields)?;
+            let mut frames = 0u64;
+            while count.is_none_or(|n| frames < n) {
+                let event = client.next_message()?;
+                if out.json {
+                    out.json_line(&event);
+                } else {
+                    print_event(&event);
+                }
+                if event["event"] == "frame" {
+                    frames += 1;
+                }
+            }
+        }
+        Command::Params { all } => {
+            let result = client.call("params", json!({"all": all}))?;
+            if out.json {
+                out.json_line(&result);
+            } else {
+                print_table(&result);
+            }
+        }
+        Command::Status => {
+            let result = client.call("status", Value::Null)?;
+            if out.json {
+                out.json_line(&result);
+            } else {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&result).unwrap_or_default()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+fn print_event(event: &Value) {
+    let mut stdout = std::io::stdout().lock();
+    let _ = match event["event"].as_str() {
+        Some("frame") => {
+            let settings: Vec<String> = event["settings"]
+                .as_object()
+                .into_iter()
+                .flatten()
+                .map(|(k, v)| format!("{k}={v}"))
+                .collect();
+            writeln!(
+                stdout,
+                "port {} frame {} t={} {}",
+                event["port"],
+                event["frame"],
+                event["timestamp_us"],
+                settings.join(" ")
+            )
+        }
+        Some("image") => writeln!(
+            stdout,
+            "port {} image {} t={} bytes={}",
+            event["port"], event["frame"], event["timestamp_us"], event["bytes"]
+        ),
+        Some("lagged") => writeln!(stdout, "lagged: {} events skipped", event["skipped"]),
+        _ => writeln!(stdout, "{event}"),
+    };
+    let _ = stdout.flush();
+}
+
+fn print_table(result: &Value) {
+    println!(
+        "{:<16} {:>6}  {:<6} {:<22} {:>10}  description",
+        "name", "index", "unit", "range", "default"
+    );
+    for row in result["params"].as_array().into_iter().flatten() {
+        let range = if row["read_only"] == true {
+            "read-only".to_string()
+        } else if let Some(values) = row["one_of"].as_array() {
+            let list: Vec<String> = values.iter().map(Value::to_string).collect();
+            format!("{{{}}}", list.join(","))
+        } else {
+            format!("{}..{}", row["min"], row["max"])
+        };
+        println!(
+            "{:<16} {:>6}  {:<6} {:<22} {:>10}  {}",
+            row["name"].as_str().unwrap_or(""),
+            format!("{:#x}", row["index"].as_u64().unwrap_or(0)),
+            row["unit"].as_str().unwrap_or(""),
+            range,
+            row["default"],
+            row["doc"].as_str().unwrap_or("")
+        );
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            let _ = e.print();
+            return ExitCode::from(exit::USAGE);
+        }
+    };
+    let out = Output { json: cli.json };
+    match run(&cli, &out) {
+        Ok(()) => ExitCode::from(exit::OK),
+        Err(e) => out.error(&e),
+    }
+}

@@ -1,0 +1,613 @@
+//! One control connection: lines in, responses and events out.
+//!
+//! Each connection has a reader (this task: reads a line, answers it, reads the next), a writer
+//! task draining one bounded queue into the socket, the `wait`s it has started (each a task
+//! sending its answer when its frame comes) and its subscription's event tasks. When the
+//! client disconnects, the reader sees the end of the stream and drops all of them: pending
+//! waits are cancelled (their `FrameWait`s deregister), subscriptions stop.
+//!
+//! Nothing here can hold up the frame thread or another client: framepars calls are short
+//! (see [`super::ops`]); answers wait for queue space — a client that does not read its
+//! answers only stops its own requests being read —, events never wait: when the queue is
+//! full they are counted and the client later gets one `lagged` event with the count.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use serde_json::{Map, Value, json};
+use tokio::io::{AsyncBufReadExt, AsyncRead, AsyncWrite, AsyncWriteExt, BufReader};
+use tokio::sync::mpsc::{self, error::TrySendError};
+use tokio::task::JoinSet;
+
+use super::Shared;
+use super::ops::{self, OpError};
+use super::protocol::{
+    MAX_LINE_BYTES, Op, RequestId, SubscribeRequest, WaitRequest, code, parse_request,
+};
+use crate::framepars::params::ParamDef;
+
+/// Waits one connection may have pending.
+pub const MAX_WAITS: usize = 256;
+/// A request line that has started must be complete within this time.
+pub const LINE_TIMEOUT: Duration = Duration::from_secs(10);
+/// Frames (or images) reported at once after a subscriber's task fell behind; older ones are
+/// counted as skipped.
+const MAX_CATCH_UP: u32 = 64;
+/// Bytes gathered into one socket write.
+const WRITE_BATCH: usize = 64 * 1024;
+/// After a framing error the client is told why and its further input read and dropped — at
+/// most this long and this much — so that it sees the error and a clean end of stream rather
+/// than a reset (a Unix socket closed with unread input resets its peer).
+const DRAIN_TIME: Duration = Duration::from_secs(1);
+const DRAIN_BYTES: u64 = 16 << 20;
+
+/// How the client is connected: TCP clients must send the token with every request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transport {
+    Unix,
+    Tcp,
+}
+
+/// A response or an event, serialized, newline-terminated.
+type Message = Vec<u8>;
+
+fn message(value: &Value) -> Message {
+    let mut bytes = serde_json::to_vec(value).unwrap_or_else(|_| b"{}".to_vec());
+    bytes.push(b'\n');
+    bytes
+}
+
+/// `{"id":…,"ok":true,"result":…}`
+pub fn ok_message(id: &RequestId, result: Value) -> Message {
+    message(&json!({ "id": id, "ok": true, "result": result }))
+}
+
+/// `{"id":…,"ok":false,"error":…,"message":…, details…}`
+pub fn error_message(id: &RequestId, error: &OpError) -> Message {
+    let mut body = Map::new();
+    body.insert("id".into(), id.0.clone());
+    body.insert("ok".into(), Value::Bool(false));
+    body.extend(error.body());
+    message(&Value::Object(body))
+}
+
+/// Compares without an early exit, so the time taken does not tell how much of a guess was
+/// right.
+fn token_matches(expected: &str, given: &str) -> bool {
+    expected.len() == given.len()
+        && expected
+            .bytes()
+            .zip(given.bytes())
+            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+            == 0
+}
+
+enum LineRead {
+    Line,
+    Eof,
+    TooLong,
+    Stalled,
+}
+
+/// Reads one line into `line` (newline and a trailing CR removed), never buffering more than
+/// [`MAX_LINE_BYTES`].
+async fn read_line<R: AsyncRead + Unpin>(
+    reader: &mut BufReader<R>,
+    line: &mut Vec<u8>,
+) -> std::io::Result<LineRead> {
+    line.clear();
+    loop {
+        let filled = if line.is_empty() {
+            reader.fill_buf().await
+        } else {
+            match tokio::time::timeout(LINE_TIMEOUT, reader.fill_buf()).await {
+                Ok(filled) => filled,
+                Err(_) => return Ok(LineRead::Stalled),
+            }
+        };
+        let available = filled?;
+        if available.is_empty() {
+            // End of stream; a partial line is dropped unanswered (nobody is left to read it).
+            return Ok(LineRead::Eof);
+        }
+        let newline = available.iter().position(|&b| b == b'\n');
+        let take = newline.unwrap_or(available.len());
+        if line.len() + take > MAX_LINE_BYTES {
+            return Ok(LineRead::TooLong);
+        }
+        line.extend_from_slice(&available[..take]);
+        reader.consume(take + usize::from(newline.is_some()));
+        if newline.is_some() {
+            if line.last() == Some(&b'\r') {
+                line.pop();
+            }
+            return Ok(LineRead::Line);
+        }
+    }
+}
+
+/// Writes queued messages, batching what is already queued into one write.
+async fn write_loop<W: AsyncWrite + Unpin>(mut writer: W, mut queue: mpsc::Receiver<Message>) {
+    let mut batch = Vec::with_capacity(WRITE_BATCH);
+    while let Some(first) = queue.recv().await {
+        batch.extend_from_slice(&first);
+        while batch.len() < WRITE_BATCH {
+            match queue.try_recv() {
+                Ok(more) => batch.extend_from_slice(&more),
+                Err(_) => break,
+            }
+        }
+        if writer.write_all(&batch).await.is_err() {
+            return;
+        }
+        batch.clear();
+    }
+    let _ = writer.shutdown().await;
+}
+
+/// Serves one connection until the client goes away (or breaks the protocol's framing).
+pub async fn serve_connection<S>(stream: S, shared: Arc<Shared>, transport: Transport)
+where
+    S: AsyncRead + AsyncWrite + Send + 'static,
+{
+    let (read_half, write_half) = tokio::io::split(stream);
+    let (out, queue) = mpsc::channel(shared.settings.event_queue);
+    let writer = tokio::spawn(write_loop(write_half, queue));
+    let mut session = Session {
+        shared,
+        transport,
+        out,
+        waits: JoinSet::new(),
+        subscription: None,
+    };
+    let mut reader = BufReader::with_capacity(16 * 1024, read_half);
+    let mut line = Vec::with_capacity(1024);
+    // Set when the input is no longer a sequence of lines: said once, then the end.
+    let framing_error = loop {
+        match read_line(&mut reader, &mut line).await {
+            Ok(LineRead::Line) => {
+                if line.iter().all(u8::is_ascii_whitespace) {
+                    continue;
+                }
+                if !session.handle_line(&line).await {
+                    break None;
+                }
+            }
+            Ok(LineRead::TooLong) => {
+                break Some(OpError::new(
+                    code::LINE_TOO_LONG,
+                    format!(
+                        "request lines end with a newline within {MAX_LINE_BYTES} bytes; closing"
+                    ),
+                ));
+            }
+            Ok(LineRead::Stalled) => {
+                break Some(OpError::new(
+                    code::TIMEOUT,
+                    format!(
+                        "a request line was not completed within {} s; closing",
+                        LINE_TIMEOUT.as_secs()
+                    ),
+                ));
+            }
+            Ok(LineRead::Eof) | Err(_) => break None,
+        }
+    };
+    if let Some(error) = &framing_error {
+        session.send(error_message(&RequestId::none(), error)).await;
+    }
+    // Cancels the waits and the subscription; the writer ends once their queue handles are
+    // gone and what is queued is written, and shuts the sending side.
+    drop(session);
+    let _ = writer.await;
+    if framing_error.is_some() {
+        let mut rest = tokio::io::AsyncReadExt::take(reader, DRAIN_BYTES);
+        let mut sink = tokio::io::sink();
+        let drain = tokio::io::copy(&mut rest, &mut sink);
+        let _ = tokio::time::timeout(DRAIN_TIME, drain).await;
+    }
+}
+
+struct Session {
+    shared: Arc<Shared>,
+    transport: Transport,
+    out: mpsc::Sender<Message>,
+    waits: JoinSet<()>,
+    /// Event tasks of the current subscription (dropping the set stops them).
+    subscription: Option<JoinSet<()>>,
+}
+
+impl Session {
+    /// Queues a message; false once the writer is gone.
+    async fn send(&self, message: Message) -> bool {
+        self.out.send(message).await.is_ok()
+    }
+
+    async fn reply(&self, id: &RequestId, result: Result<Value, OpError>) -> bool {
+        match result {
+            Ok(value) => self.send(ok_message(id, value)).await,
+            Err(error) => self.send(error_message(id, &error)).await,
+        }
+    }
+
+    fn authorize(&self, token: Option<&str>) -> Result<(), OpError> {
+        let expected = self.shared.settings.token.as_deref();
+        match (self.transport, expected, token) {
+            (_, Some(expected), Some(given)) if token_matches(expected, given) => Ok(()),
+            (Transport::Unix, _, None) | (Transport::Unix, None, Some(_)) => Ok(()),
+            (Transport::Tcp, _, None) => Err(OpError::new(
+                code::UNAUTHORIZED,
+                "TCP control requests must carry the configured \"token\"",
+            )),
+            _ => Err(OpError::new(code::UNAUTHORIZED, "wrong token")),
+        }
+    }
+
+    /// Answers one line; false when the connection should end.
+    async fn handle_line(&mut self, line: &[u8]) -> bool {
+        self.shared.requests.fetch_add(1, Ordering::Relaxed);
+        let request = match parse_request(line) {
+            Ok(request) => request,
+            Err(e) => {
+                let id = e.id.clone();
+                return self.send(error_message(&id, &OpError::from(e))).await;
+            }
+        };
+        let id = request.id;
+        if let Err(e) = self.authorize(request.token.as_deref()) {
+            return self.send(error_message(&id, &e)).await;
+        }
+        let params = &self.shared.status.params;
+        match request.op {
+            Op::Set(set) => self.reply(&id, ops::set(params, &set)).await,
+            Op::Get(get) => self.reply(&id, ops::get(params, &get)).await,
+            Op::Params { all } => self.reply(&id, Ok(ops::param_table(all))).await,
+            Op::Status => self.reply(&id, Ok(self.status())).await,
+            Op::Wait(wait) => match self.start_wait(&id, &wait) {
+                Ok(()) => true,
+                Err(e) => self.send(error_message(&id, &e)).await,
+            },
+            Op::Subscribe(sub) => self.subscribe(id, &sub).await,
+            Op::Unsubscribe => {
+                let was = self.subscription.take().is_some();
+                self.reply(&id, Ok(json!({ "unsubscribed": was }))).await
+            }
+        }
+    }
+
+    fn status(&self) -> Value {
+        let shared = &self.shared;
+        let ports: Vec<Value> = shared
+            .status
+            .params
+            .ports
+            .iter()
+            .enumerate()
+            .map(|(port, handle)| {
+                let tick = handle.clock.now();
+                json!({
+                    "port": port,
+                    "frame": tick.frame,
+                    "timestamp_us": tick.timestamp_us,
+                    "waiters": handle.clock.waiting(),
+                })
+            })
+            .collect();
+        json!({
+            "camera": shared.status.report(),
+            "ports": ports,
+            "control": {
+                "clients": shared.clients_connected(),
+                "max_clients": shared.settings.max_clients,
+                "requests": shared.requests.load(Ordering::Relaxed),
+                "events_skipped": shared.events_skipped.load(Ordering::Relaxed),
+                "tcp": shared.settings.tcp.map(|a| a.to_string()),
+            },
+        })
+    }
+
+    fn start_wait(&mut self, id: &RequestId, wait: &WaitRequest) -> Result<(), OpError> {
+        while self.waits.try_join_next().is_some() {}
+        if self.waits.len() >= MAX_WAITS {
+            return Err(OpError::new(
+                code::TOO_MANY_WAITS,
+                format!("a connection may have at most {MAX_WAITS} waits pending"),
+            )
+            .with("max", MAX_WAITS));
+        }
+        let (clock, target) = ops::wait_target(&self.shared.status.params, wait)?;
+        let timeout = wait.timeout_ms.map(Duration::from_millis);
+        let out = self.out.clone();
+        let id = id.clone();
+        self.waits.spawn(async move {
+            let frame_wait = clock.wait_for(target);
+            let tick = match timeout {
+                Some(limit) => tokio::time::timeout(limit, frame_wait).await.ok(),
+                None => Some(frame_wait.await),
+            };
+            let reply = match tick {
+                Some(tick) if tick.frame.wrapping_sub(target) as i32 >= 0 => ok_message(
+                    &id,
+                    json!({
+                        "frame": tick.frame,
+                        "timestamp_us": tick.timestamp_us,
+                        "target": target,
+                    }),
+                ),
+                Some(tick) => error_message(
+                    &id,
+                    &OpError::new(
+                        code::SHUTTING_DOWN,
+                        "the camera is stopping; the frame will not come",
+                    )
+                    .with("current", tick.frame),
+                ),
+                None => error_message(
+                    &id,
+                    &OpError::new(
+                        code::TIMEOUT,
+                        format!("frame {target} did not start within the timeout"),
+                    )
+                    .with("target", target)
+                    .with("current", clock.now().frame),
+                ),
+            };
+            let _ = out.send(reply).await;
+        });
+        Ok(())
+    }
+
+    async fn subscribe(&mut self, id: RequestId, sub: &SubscribeRequest) -> bool {
+        let params = self.shared.status.params.clone();
+        let ports: Vec<usize> = if sub.ports.is_empty() {
+            (0..params.ports.len()).collect()
+        } else {
+            sub.ports.clone()
+        };
+        for &port in &ports {
+            if let Err(e) = ops::port_handle(&params, port) {
+                return self.send(error_message(&id, &e)).await;
+            }
+        }
+        let defs = match ops::event_names(&sub.names) {
+            Ok(defs) => defs,
+            Err(e) => return self.send(error_message(&id, &e)).await,
+        };
+        let images = self.shared.images.clone().filter(|_| sub.images);
+        // A new subscription replaces the old one; its answer precedes its first event.
+        self.subscription = None;
+        let reply = json!({
+            "subscription": id,
+            "ports": ports,
+            "frames": sub.frames,
+            "images": images.is_some(),
+            "names": defs.iter().map(|d| d.name.clone()).collect::<Vec<_>>(),
+        });
+        if !self.reply(&id, Ok(reply)).await {
+            return false;
+        }
+        let sink = Arc::new(EventSink {
+            subscription: id,
+            out: self.out.clone(),
+            skipped: AtomicU64::new(0),
+            shared: self.shared.clone(),
+        });
+        let defs: Arc<[&'static ParamDef]> = defs.into();
+        let mut tasks = JoinSet::new();
+        for port in ports {
+            if sub.frames {
+                tasks.spawn(frame_events(
+                    sink.clone(),
+                    params.clone(),
+                    port,
+                    defs.clone(),
+                ));
+            }
+            if let Some(images) = &images {
+                tasks.spawn(image_events(sink.clone(), images.clone(), port));
+            }
+        }
+        self.subscription = Some(tasks);
+        true
+    }
+}
+
+/// Where one subscription's events go, with its count of events skipped for lack of room.
+struct EventSink {
+    subscription: RequestId,
+    out: mpsc::Sender<Message>,
+    skipped: AtomicU64,
+    shared: Arc<Shared>,
+}
+
+impl EventSink {
+    fn skip(&self, n: u64) {
+        self.skipped.fetch_add(n, Ordering::Relaxed);
+        self.shared.events_skipped.fetch_add(n, Ordering::Relaxed);
+    }
+
+    /// Queues an event built only if there is room (first a `lagged` event if some were
+    /// skipped); false once the connection is gone.
+    fn emit(&self, build: impl FnOnce() -> Value) -> bool {
+        if self.out.is_closed() {
+            return false;
+        }
+        let pending = self.skipped.load(Ordering::Relaxed);
+        if pending > 0 {
+            let lagged = json!({
+                "event": "lagged",
+                "subscription": self.subscription,
+                "skipped": pending,
+            });
+            match self.out.try_send(message(&lagged)) {
+                Ok(()) => {
+                    self.skipped.fetch_sub(pending, Ordering::Relaxed);
+                }
+                Err(TrySendError::Full(_)) => {
+                    self.skip(1);
+                    return true;
+                }
+                Err(TrySendError::Closed(_)) => return false,
+            }
+        }
+        if self.out.capacity() == 0 {
+            self.skip(1);
+            return true;
+        }
+        match self.out.try_send(message(&build())) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) => {
+                self.skip(1);
+                true
+            }
+            Err(TrySendError::Closed(_)) => false,
+        }
+    }
+}
+
+/// The frames of `first..=last` to report, at most [`MAX_CATCH_UP`] (the newest); the others
+/// are counted as skipped.
+fn catch_up(sink: &EventSink, first: u32, last: u32) -> u32 {
+    let count = last.wrapping_sub(first).wrapping_add(1);
+    if count > MAX_CATCH_UP {
+        sink.skip((count - MAX_CATCH_UP) as u64);
+        last.wrapping_sub(MAX_CATCH_UP - 1)
+    } else {
+        first
+    }
+}
+
+/// Frame events of one port: every frame start, with the settings in effect for it (from the
+/// past ring, so a task woken late still reports each frame it missed).
+async fn frame_events(
+    sink: Arc<EventSink>,
+    params: Arc<crate::framepars::FrameParams>,
+    port: usize,
+    defs: Arc<[&'static ParamDef]>,
+) {
+    let Some(handle) = params.port(port) else {
+        return;
+    };
+    let clock = handle.clock.clone();
+    let mut next = clock.now().frame.wrapping_add(1);
+    loop {
+        let tick = clock.wait_for(next).await;
+        if (tick.frame.wrapping_sub(next) as i32) < 0 {
+            return; // the clock was closed: the camera is stopping
+        }
+        let mut frame = catch_up(&sink, next, tick.frame);
+        loop {
+            let alive = sink.emit(|| {
+                let (timestamp_us, settings) =
+                    ops::frame_settings(handle, frame, &defs).unwrap_or_default();
+                json!({
+                    "event": "frame",
+                    "subscription": sink.subscription,
+                    "port": port,
+                    "frame": frame,
+                    "timestamp_us": timestamp_us,
+                    "settings": settings,
+                })
+            });
+            if !alive {
+                return;
+            }
+            if frame == tick.frame {
+                break;
+            }
+            frame = frame.wrapping_add(1);
+        }
+        next = tick.frame.wrapping_add(1);
+    }
+}
+
+/// Image-ready events of one port: each frame the image thread has stored.
+async fn image_events(
+    sink: Arc<EventSink>,
+    images: Arc<crate::http::images::ImageService>,
+    port: usize,
+) {
+    let (Some(mut newest), Some(store)) = (images.hub.subscribe(port), images.store(port).cloned())
+    else {
+        return;
+    };
+    let mut last = newest.borrow_and_update().as_ref().map(|s| s.frame());
+    while newest.changed().await.is_ok() {
+        let Some(frame) = newest.borrow_and_update().as_ref().map(|s| s.frame()) else {
+            continue;
+        };
+        let first = match last {
+            Some(l) if frame.wrapping_sub(l) as i32 > 0 => l.wrapping_add(1),
+            Some(_) => continue,
+            None => frame,
+        };
+        last = Some(frame);
+        let mut at = catch_up(&sink, first, frame);
+        loop {
+            // Frames the compressor skipped are not in the store: nothing to report for them.
+            if let Some(info) = store.info(at) {
+                let alive = sink.emit(|| {
+                    json!({
+                        "event": "image",
+                        "subscription": sink.subscription,
+                        "port": port,
+                        "frame": at,
+                        "timestamp_us": info.timestamp_us,
+                        "bytes": info.length(),
+                    })
+                });
+                if !alive {
+                    return;
+                }
+            }
+            if at == frame {
+                break;
+            }
+            at = at.wrapping_add(1);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tokens_compare_exactly() {
+        assert!(token_matches("secret-token-123", "secret-token-123"));
+        assert!(!token_matches("secret-token-123", "secret-token-124"));
+        assert!(!token_matches("secret-token-123", "secret"));
+    }
+
+    #[tokio::test]
+    async fn lines_are_bounded_and_split() {
+        let data: &[u8] = b"{\"a\":1}\r\n\n{\"b\":2}\npartial";
+        let mut reader = BufReader::new(data);
+        let mut line = Vec::new();
+        assert!(matches!(
+            read_line(&mut reader, &mut line).await,
+            Ok(LineRead::Line)
+        ));
+        assert_eq!(line, b"{\"a\":1}");
+        assert!(matches!(
+            read_line(&mut reader, &mut line).await,
+            Ok(LineRead::Line)
+        ));
+        assert!(line.is_empty());
+        assert!(matches!(
+            read_line(&mut reader, &mut line).await,
+            Ok(LineRead::Line)
+        ));
+        assert!(matches!(
+            read_line(&mut reader, &mut line).await,
+            Ok(LineRead::Eof)
+        ));
+        let flood = vec![b'x'; MAX_LINE_BYTES + 10];
+        let mut reader = BufReader::new(flood.as_slice());
+        assert!(matches!(
+            read_line(&mut reader, &mut line).await,
+            Ok(LineRead::TooLong)
+        ));
+    }
+}

@@ -1,0 +1,363 @@
+//! Hostile and malformed input on the control socket, against the real binary: every request
+//! gets a clear, typed error (or, for floods that are not lines at all, a clean close), the
+//! daemon stays up, a client working alongside is never held up, and no parameter has changed
+//! afterwards.
+
+mod common;
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::net::UnixStream;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use serde_json::{Map, Value, json};
+
+use camd::control::client::Client;
+use common::PATIENCE;
+use common::control::{ControlRig, call, frame_now};
+
+/// Every writable parameter (frame and global) at the current frame and 20 frames ahead.
+fn snapshot(client: &mut Client) -> Value {
+    let table = call(client, "params", Value::Null);
+    let names: Vec<String> = table["params"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|row| row["read_only"] == false)
+        .map(|row| row["name"].as_str().unwrap().to_string())
+        .collect();
+    assert!(names.len() > 20, "{names:?}");
+    let mut out = Map::new();
+    for frame in ["now", "+20"] {
+        let values = call(client, "get", json!({"port": 0, "frame": frame, "names": names}));
+        out.insert(frame.into(), values["values"].clone());
+    }
+    Value::Object(out)
+}
+
+/// Sends raw `bytes` on a fresh connection and returns everything the daemon sends back
+/// until it closes the connection.
+fn exchange_until_close(rig: &ControlRig, bytes: Vec<u8>) -> String {
+    let stream = UnixStream::connect(&rig.socket).expect("connect");
+    stream.set_read_timeout(Some(PATIENCE)).unwrap();
+    let mut writer = stream.try_clone().unwrap();
+    // The daemon may close before everything is written: write from a thread, ignore EPIPE.
+    let sender = std::thread::spawn(move || {
+        let _ = writer.write_all(&bytes);
+    });
+    let mut received = Vec::new();
+    (&stream)
+        .read_to_end(&mut received)
+        .expect("the daemon closes the connection");
+    sender.join().unwrap();
+    String::from_utf8_lossy(&received).into_owned()
+}
+
+fn first_error(text: &str) -> Value {
+    let line = text.lines().next().unwrap_or_else(|| panic!("no answer before close"));
+    let answer: Value = serde_json::from_str(line).expect("JSON answer");
+    assert_eq!(answer["ok"], false, "{answer}");
+    answer
+}
+
+/// Deterministic bytes that are never valid JSON (each line starts with 0xFF).
+fn garbage_lines(lines: usize, seed: u64) -> Vec<u8> {
+    let mut state = seed;
+    let mut out = Vec::new();
+    for _ in 0..lines {
+        out.push(0xFF);
+        for _ in 0..120 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let byte = (state >> 24) as u8;
+            out.push(if byte == b'\n' { 0 } else { byte });
+        }
+        out.push(b'\n');
+    }
+    out
+}
+
+#[test]
+fn hostile_input_gets_clear_errors_and_changes_nothing() {
+    let rig = ControlRig::start(
+        &["--ports", "1", "--fps", "20"],
+        Some("[control]\nmax_clients = 24\n"),
+    );
+    let mut checker = rig.client();
+    // A few frames into the past ring, so that "-1" is a kept frame.
+    call(&mut checker, "wait", json!({"port": 0, "frame": 3}));
+    let before = snapshot(&mut checker);
+
+    // A well-behaved client works throughout; any error or stall of it fails the test.
+    let stop = Arc::new(AtomicBool::new(false));
+    let observer = {
+        let mut client = rig.client();
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut rounds = 0u64;
+            let mut last = 0u64;
+            while !stop.load(Ordering::Relaxed) {
+                let tick = call(&mut client, "wait", json!({"port": 0, "frame": "+1"}));
+                let frame = tick["frame"].as_u64().unwrap();
+                assert!(frame > last, "frames advance for the observer");
+                last = frame;
+                call(&mut client, "get", json!({"port": 0, "names": ["EXPOS"]}));
+                rounds += 1;
+            }
+            rounds
+        })
+    };
+    // A half line that never completes is cut off after the line timeout (10 s).
+    let stalled = {
+        let socket = rig.socket.clone();
+        std::thread::spawn(move || {
+            let mut stream = UnixStream::connect(&socket).unwrap();
+            stream.set_read_timeout(Some(PATIENCE)).unwrap();
+            stream.write_all(br#"{"id":1,"op":"set","port":0,"par"#).unwrap();
+            let mut text = String::new();
+            stream.read_to_string(&mut text).unwrap();
+            text
+        })
+    };
+
+    let now = frame_now(&mut checker, 0);
+    let long_id = "x".repeat(200);
+    let too_many: Map<String, Value> = (0..257)
+        .map(|i| (format!("SENSOR_REG_{i:02X}x"), Value::from(1)))
+        .collect();
+    let nested = format!(
+        r#"{{"id":1,"op":"status","x":{}{}}}"#,
+        "[".repeat(300),
+        "]".repeat(300)
+    );
+    let set = |extra: &str| format!(r#"{{"id":1,"op":"set","port":0{extra}}}"#);
+    // (request line, expected error code, whether the answer must carry id 1)
+    let cases: Vec<(Vec<u8>, &str, bool)> = vec![
+        ("not json at all".as_bytes().to_vec(), "invalid_json", false),
+        ("{".as_bytes().to_vec(), "invalid_json", false),
+        (r#"{"id":1,"op":"get","port":0,}"#.as_bytes().to_vec(), "invalid_json", false),
+        (r#"{"id":1,"op":"status"} {"id":2,"op":"status"}"#.as_bytes().to_vec(), "invalid_json", false),
+        ("{\"id\":1,\"op\":\"status\"}\0".as_bytes().to_vec(), "invalid_json", false),
+        ("[]".as_bytes().to_vec(), "bad_request", false),
+        (r#""status""#.as_bytes().to_vec(), "bad_request", false),
+        ("42".as_bytes().to_vec(), "bad_request", false),
+        ("null".as_bytes().to_vec(), "bad_request", false),
+        ("{}".as_bytes().to_vec(), "bad_request", false),
+        (r#"{"id":1}"#.as_bytes().to_vec(), "bad_request", true),
+        (r#"{"id":{"a":1},"op":"status"}"#.as_bytes().to_vec(), "bad_request", false),
+        (r#"{"id":1.5,"op":"status"}"#.as_bytes().to_vec(), "bad_request", false),
+        (format!(r#"{{"id":"{long_id}","op":"status"}}"#).as_bytes().to_vec(), "bad_request", false),
+        (r#"{"id":1,"id":2,"op":"status"}"#.as_bytes().to_vec(), "bad_request", false),
+        (r#"{"id":1,"op":"frobnicate"}"#.as_bytes().to_vec(), "unknown_op", true),
+        (r#"{"id":1,"op":"SET","port":0,"params":{"EXPOS":1}}"#.as_bytes().to_vec(), "unknown_op", true),
+        (r#"{"id":1,"op":7}"#.as_bytes().to_vec(), "bad_request", true),
+        (r#"{"id":1,"op":"status","extra":true}"#.as_bytes().to_vec(), "bad_request", true),
+        (r#"{"id":1,"op":"status","token":5}"#.as_bytes().to_vec(), "bad_request", true),
+        (nested.as_bytes().to_vec(), "invalid_json", false),
+        (set(r#","params":{"EXPOS":"2000"}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":true}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":-1}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":4294967296}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":2000.5}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":NaN}"#).as_bytes().to_vec(), "invalid_json", false),
+        (set(r#","params":{"EXPOS":Infinity}"#).as_bytes().to_vec(), "invalid_json", false),
+        (set(r#","params":{"EXPOS":-Infinity}"#).as_bytes().to_vec(), "invalid_json", false),
+        (set(r#","params":{"EXPOS":1e999}"#).as_bytes().to_vec(), "invalid_json", false),
+        (set(r#","params":{"EXPOS":1000,"EXPOS":3000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":{"value":1,"value":2}}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":1000,"expos":3000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":1000,"141":3000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"NOPE":1}"#).as_bytes().to_vec(), "unknown_parameter", true),
+        (set(r#","params":{"EXPOS":1000,"NOPE":1}"#).as_bytes().to_vec(), "unknown_parameter", true),
+        (set(r#","params":{"SENSOR":1}"#).as_bytes().to_vec(), "read_only", true),
+        (set(r#","params":{"EXPOS":1000,"ACTUAL_WIDTH":5}"#).as_bytes().to_vec(), "read_only", true),
+        (set(r#","params":{"EXPOS":0}"#).as_bytes().to_vec(), "out_of_range", true),
+        (set(r#","params":{"EXPOS":1000,"WOI_WIDTH":99999}"#).as_bytes().to_vec(), "out_of_range", true),
+        (set(r#","params":{"EXPOS":{"value":1,"start":40,"width":1}}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"TRIG":{"value":9,"start":0,"width":2}}"#).as_bytes().to_vec(), "out_of_range", true),
+        (set(r#","params":{}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":[1,2]"#).as_bytes().to_vec(), "bad_request", true),
+        (set("").as_bytes().to_vec(), "bad_request", true),
+        (
+            format!(r#"{{"id":1,"op":"set","port":0,"params":{}}}"#, Value::Object(too_many))
+                .as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (set(r#","frame":-5,"params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","frame":4294967296,"params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","frame":"+99999999999","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","frame":"+4294967296","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","frame":"tomorrow","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","frame":"now","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","frame":"+2000000","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "too_early", true),
+        (
+            set(&format!(r#","frame":{},"params":{{"EXPOS":1000}}"#, now + 3_000_000)).as_bytes().to_vec(),
+            "too_early",
+            true,
+        ),
+        (set(r#","frame":"+0","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "too_late", true),
+        (
+            set(&format!(r#","frame":{},"params":{{"EXPOS":1000}}"#, now.saturating_sub(10)))
+                .as_bytes().to_vec(),
+            "too_late",
+            true,
+        ),
+        (r#"{"id":1,"op":"set","port":9,"params":{"EXPOS":1000}}"#.as_bytes().to_vec(), "no_such_port", true),
+        (r#"{"id":1,"op":"set","port":-1,"params":{"EXPOS":1000}}"#.as_bytes().to_vec(), "bad_request", true),
+        (r#"{"id":1,"op":"set","port":"0","params":{"EXPOS":1000}}"#.as_bytes().to_vec(), "bad_request", true),
+        (
+            r#"{"id":1,"op":"set","ports":[0,0],"params":{"EXPOS":1000}}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"set","port":0,"ports":[0],"params":{"EXPOS":1000}}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (set(r#","params":{"EXPOS":1000},"options":{"force_new":"yes"}"#).as_bytes().to_vec(), "bad_request", true),
+        (set(r#","params":{"EXPOS":1000},"options":{"later":true}"#).as_bytes().to_vec(), "bad_request", true),
+        (
+            r#"{"id":1,"op":"get","port":0,"frame":"-100000","names":["EXPOS"]}"#.as_bytes().to_vec(),
+            "no_longer_available",
+            true,
+        ),
+        (r#"{"id":1,"op":"get","port":0,"names":["NOPE"]}"#.as_bytes().to_vec(), "unknown_parameter", true),
+        (
+            r#"{"id":1,"op":"get","port":0,"frame":"-1","names":["TRIG_DELAY"]}"#.as_bytes().to_vec(),
+            "not_kept",
+            true,
+        ),
+        (r#"{"id":1,"op":"get","port":0,"frame":"+2000000"}"#.as_bytes().to_vec(), "too_early", true),
+        (r#"{"id":1,"op":"get","port":0,"names":"EXPOS"}"#.as_bytes().to_vec(), "bad_request", true),
+        (r#"{"id":1,"op":"wait","port":0,"frame":"+2000000"}"#.as_bytes().to_vec(), "too_early", true),
+        (r#"{"id":1,"op":"wait","port":0,"frame":"soon"}"#.as_bytes().to_vec(), "bad_request", true),
+        (r#"{"id":1,"op":"wait","port":0}"#.as_bytes().to_vec(), "bad_request", true),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":-1}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (r#"{"id":1,"op":"subscribe","events":["frame","bogus"]}"#.as_bytes().to_vec(), "bad_request", true),
+        (r#"{"id":1,"op":"params","all":"yes"}"#.as_bytes().to_vec(), "bad_request", true),
+        // Invalid UTF-8 inside a string.
+        (b"{\"id\":1,\"op\":\"\xff\xfe\"}".to_vec(), "invalid_json", false),
+    ];
+    let mut hostile = rig.client();
+    for (line, expected, has_id) in &cases {
+        hostile.send_raw(line).unwrap();
+        hostile.send_raw(b"\n").unwrap();
+        let answer = hostile.next_message().expect("an answer");
+        let shown: String = String::from_utf8_lossy(line).chars().take(120).collect();
+        assert_eq!(answer["ok"], false, "{shown}: {answer}");
+        assert_eq!(answer["error"], *expected, "{shown}: {answer}");
+        assert!(
+            answer["message"].as_str().is_some_and(|m| !m.is_empty()),
+            "{shown}: {answer}"
+        );
+        if *has_id {
+            assert_eq!(answer["id"], 1, "{shown}: {answer}");
+        }
+    }
+    let mut count = cases.len();
+
+    // Binary garbage, several lines of it: each an error, and the connection goes on.
+    hostile.send_raw(&garbage_lines(20, 0x9E37_79B9_7F4A_7C15)).unwrap();
+    for _ in 0..20 {
+        let answer = hostile.next_message().expect("an answer");
+        assert_eq!(answer["error"], "invalid_json", "{answer}");
+    }
+    call(&mut hostile, "status", Value::Null);
+    count += 1;
+
+    // An over-long line: an error, then the connection is closed.
+    let mut long = br#"{"id":1,"op":"status","pad":""#.to_vec();
+    long.extend(std::iter::repeat_n(b'a', 70 * 1024));
+    long.extend(b"\"}\n");
+    let text = exchange_until_close(&rig, long);
+    assert_eq!(first_error(&text)["error"], "line_too_long");
+    count += 1;
+
+    // A flood without newlines: the same, after at most 64 KiB read.
+    let text = exchange_until_close(&rig, vec![b'{'; 4 << 20]);
+    assert_eq!(first_error(&text)["error"], "line_too_long");
+    count += 1;
+    let mut binary = garbage_lines(1024, 7);
+    binary.retain(|&b| b != b'\n');
+    let text = exchange_until_close(&rig, binary);
+    assert_eq!(first_error(&text)["error"], "line_too_long");
+    count += 1;
+
+    // Half a transaction, then gone: nothing happens.
+    {
+        let mut stream = UnixStream::connect(&rig.socket).unwrap();
+        stream
+            .write_all(br#"{"id":1,"op":"set","port":0,"frame":"+5","params":{"EXPOS":12"#)
+            .unwrap();
+    }
+    count += 1;
+
+    // A client that sends and never reads its answers stalls only itself.
+    {
+        let stream = UnixStream::connect(&rig.socket).unwrap();
+        let mut writer = stream.try_clone().unwrap();
+        let flooder = std::thread::spawn(move || {
+            let line = b"{\"id\":1,\"op\":\"params\",\"all\":true}\n";
+            for _ in 0..100_000 {
+                if writer.write_all(line).is_err() {
+                    break;
+                }
+            }
+        });
+        // Several frames go by for everyone else while it is stuck.
+        let start = frame_now(&mut checker, 0);
+        call(&mut checker, "wait", json!({"port": 0, "frame": start + 5}));
+        call(&mut checker, "status", Value::Null);
+        stream.shutdown(std::net::Shutdown::Both).unwrap();
+        flooder.join().unwrap();
+    }
+    count += 1;
+
+    // Past the client limit: a clear refusal, and room again once clients leave.
+    {
+        let mut held = Vec::new();
+        let refusal = loop {
+            assert!(held.len() < 40, "the client limit was never reached");
+            let stream = UnixStream::connect(&rig.socket).unwrap();
+            stream.set_read_timeout(Some(PATIENCE)).unwrap();
+            (&stream).write_all(b"{\"id\":1,\"op\":\"status\"}\n").unwrap();
+            let mut line = String::new();
+            BufReader::new(&stream).read_line(&mut line).unwrap();
+            let answer: Value = serde_json::from_str(&line).unwrap();
+            if answer["ok"] == false {
+                break answer;
+            }
+            held.push(stream);
+        };
+        assert_eq!(refusal["error"], "too_many_clients", "{refusal}");
+        drop(held);
+        common::control::poll_per_frame(&mut checker, "a client slot to free up", |_| {
+            let mut client = Client::connect_unix(&rig.socket).ok()?;
+            client.set_read_timeout(Some(PATIENCE)).ok()?;
+            client.call("status", Value::Null).ok()
+        });
+    }
+    count += 1;
+
+    let cut = stalled.join().unwrap();
+    assert_eq!(first_error(&cut)["error"], "timeout", "{cut}");
+    count += 1;
+
+    stop.store(true, Ordering::Relaxed);
+    let rounds = observer.join().expect("the observer never failed");
+    assert!(rounds > 0);
+    assert!(count >= 40, "only {count} hostile inputs");
+
+    let after = snapshot(&mut checker);
+    assert_eq!(before, after, "no parameter changed");
+    let status = call(&mut checker, "status", Value::Null);
+    assert_eq!(status["camera"]["backend"], "sim");
+    assert!(rig.camd.child.id() > 0);
+}
