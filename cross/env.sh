@@ -28,6 +28,13 @@ CROSS_SYSROOT_LIBDIR=$("$CROSS_RUSTC" --print sysroot 2>/dev/null || echo /usr)/
 # with VFPv3-D16 and no NEON; the tile kernels rely on NEON for their vector loops.
 CROSS_RUSTFLAGS=${CROSS_RUSTFLAGS:--C target-cpu=cortex-a9 -C target-feature=+neon}
 
+# The armv7 release profile without the workspace's thin LTO, so that `cargo test --release`
+# (cross/test-armv7.sh) shares every artefact with the shipped binary: with LTO each of the
+# ~20 test binaries would be re-optimised with the whole crate graph, and a separate test
+# profile would compile everything twice. The hot kernels are within one crate, where LTO
+# adds nothing. Affects only the cargo runs of the cross/ scripts, not the x86_64 builds.
+CROSS_RELEASE_LTO=${CROSS_RELEASE_LTO:-false}
+
 # All armv7 artefacts live under the repo's own target/ (target/armv7-unknown-linux-gnueabihf/),
 # unless the caller picked another target dir.
 CROSS_REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -39,6 +46,7 @@ cross_export_cargo_env() {
   export "CARGO_TARGET_${CROSS_TARGET_ENV}_LINKER=$CROSS_LINKER"
   export "CARGO_TARGET_${CROSS_TARGET_ENV}_RUSTFLAGS=$CROSS_RUSTFLAGS"
   export "CARGO_TARGET_${CROSS_TARGET_ENV}_RUNNER=$CROSS_QEMU -L $CROSS_QEMU_SYSROOT"
+  export CARGO_PROFILE_RELEASE_LTO="$CROSS_RELEASE_LTO"
   # The C compiler for any -sys crate that builds C for the target (cc crate).
   export "CC_armv7_unknown_linux_gnueabihf=$CROSS_LINKER"
   export "AR_armv7_unknown_linux_gnueabihf=arm-linux-gnueabihf-ar"

@@ -3,14 +3,13 @@
 # qemu-arm: unit tests, integration tests (which start the armv7 camd binary) and doctests.
 #
 # Installs what it needs first (cross/install-armv7-toolchain.sh, cross/qemu-binfmt.sh).
-# Tests are built optimised (profile armv7-test: the release profile without LTO): under
-# qemu's instruction-by-instruction translation the simulator-heavy tests run 10-30x slower
-# than native, and optimised code wins that back many times over. LTO is left out: it would
-# re-optimise the whole crate graph once per test binary (over a dozen), which makes every
-# re-run after a change slow; on a fresh machine both ways cost about the same, because
-# without LTO the dependencies are built a second time. The shipped binary keeps the release
-# profile's thin LTO.
-# The release binary lands in target/armv7-unknown-linux-gnueabihf/release/camd.
+# One optimised build serves both the tests and the camera: the tests are built with
+# --release, and the armv7 release profile has no LTO (cross/env.sh), so the dependencies and
+# the camd library are compiled once, and the camd the integration tests start is the binary
+# that ships (target/armv7-unknown-linux-gnueabihf/release/camd). Optimised tests matter:
+# under qemu's instruction translation the simulator-heavy tests run 10-30x slower than
+# native. The release binary is built last: if dev-dependencies ever unified different
+# features into a shared dependency, the shipped camd is the one without them.
 #
 # Extra arguments go to the test binaries (after --), e.g. cross/test-armv7.sh --test-threads=1
 set -euo pipefail
@@ -22,14 +21,12 @@ cross_export_cargo_env
 cd "$CROSS_REPO"
 
 start=$(date +%s)
+"$CROSS_CARGO" test --locked --release --target "$CROSS_TARGET" --workspace --no-run
+compiled=$(date +%s)
 "$CROSS_CARGO" build --locked --release --target "$CROSS_TARGET" -p camd --bin camd
 built=$(date +%s)
-test_profile=(--profile armv7-test
-  --config 'profile.armv7-test.inherits="release"'
-  --config 'profile.armv7-test.lto=false')
-"$CROSS_CARGO" test --locked "${test_profile[@]}" --target "$CROSS_TARGET" --workspace --no-run
-compiled=$(date +%s)
 # --no-fail-fast: one failing test binary must not hide the results of the others.
-"$CROSS_CARGO" test --locked "${test_profile[@]}" --target "$CROSS_TARGET" --workspace --no-fail-fast -- "$@"
+"$CROSS_CARGO" test --locked --release --target "$CROSS_TARGET" --workspace --no-fail-fast -- "$@"
 done_at=$(date +%s)
-echo "cross: armv7 release build $((built - start)) s, test build $((compiled - built)) s, tests under qemu $((done_at - compiled)) s"
+echo "cross: armv7 test build (with the release camd) $((compiled - start)) s," \
+  "release binary $((built - compiled)) s, tests under qemu $((done_at - built)) s"

@@ -20,7 +20,8 @@ step_done() {
 
 only=${1:-all}
 printf '\n=== camera target (%s) ===\n' "$only"
-armv7_binary="$repo/target/armv7-unknown-linux-gnueabihf/release/camd"
+# CROSS_TARGET_DIR (cross/env.sh) moves the armv7 artefacts for local runs; CI uses target/.
+armv7_binary="${CROSS_TARGET_DIR:-$repo/target}/armv7-unknown-linux-gnueabihf/release/camd"
 
 if [ "$only" = all ]; then
   step "armv7 build + whole test suite under qemu-arm (cross/test-armv7.sh)"

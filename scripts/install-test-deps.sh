@@ -14,5 +14,7 @@ fi
 # toolchain is installed by cross/install-armv7-toolchain.sh when the target checks run.
 command -v systemd-analyze >/dev/null 2>&1 || { export DEBIAN_FRONTEND=noninteractive; apt-get update -qq; apt-get install -y -qq --no-install-recommends systemd; }
 python3 -m oelint_adv --version 2>/dev/null | grep -q '9.11.2' || python3 -m pip install --quiet --disable-pip-version-check 'oelint-adv==9.11.2'
+# DSI point clouds are parsed with a real PLY reader in tests/tileproc_live.rs.
+python3 -c 'import plyfile' 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check 'plyfile==1.1.2'
 rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy

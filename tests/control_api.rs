@@ -28,7 +28,12 @@ fn u(value: &Value) -> u64 {
 /// The simulated sensor's record of a frame.
 fn captured(rig: &ControlRig, port: usize, frame: u32) -> Value {
     let reply = rig.http_get(&format!("/api/v1/sim/captured?port={port}&frame={frame}"));
-    assert_eq!(reply.status, 200, "{}", String::from_utf8_lossy(&reply.body));
+    assert_eq!(
+        reply.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&reply.body)
+    );
     reply.json()
 }
 
@@ -53,7 +58,8 @@ fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
     let rig = ControlRig::start(&["--ports", "1", "--fps", "10"], None);
     let mut client = rig.client();
     let exposures = [1000u32, 2000, 4000, 8000, 16000];
-    let base = u(&call(&mut client, "get", json!({"port": 0, "names": ["EXPOS"]}))["values"]["EXPOS"]);
+    let base =
+        u(&call(&mut client, "get", json!({"port": 0, "names": ["EXPOS"]}))["values"]["EXPOS"]);
     // The simulated compressor may skip a frame on an overloaded machine; a bracket whose
     // frames were not all compressed is repeated (every repetition checked just as strictly).
     for round in 0..3 {
@@ -158,7 +164,11 @@ fn ten_thousand_pipelined_transactions_on_one_connection() {
         line.clear();
         reader.read_line(&mut line).expect("answer");
         let answer: Value = serde_json::from_str(&line).expect("JSON answer");
-        assert_eq!(u(&answer["id"]), id, "answers come in request order: {answer}");
+        assert_eq!(
+            u(&answer["id"]),
+            id,
+            "answers come in request order: {answer}"
+        );
         assert_eq!(answer["ok"], true, "{answer}");
     }
     sender.join().unwrap();
@@ -323,7 +333,12 @@ fn subscriptions_stream_frame_and_image_events() {
         json!({"names": ["TRIG_DELAY"]}),
         "not_kept",
     );
-    call_err(&mut subscriber, "subscribe", json!({"ports": [3]}), "no_such_port");
+    call_err(
+        &mut subscriber,
+        "subscribe",
+        json!({"ports": [3]}),
+        "no_such_port",
+    );
 }
 
 #[test]
@@ -410,7 +425,11 @@ fn multi_port_transactions_are_all_or_nothing() {
         "no_such_port",
     );
     // "asap" lands on the earliest frame possible and says which.
-    let asap = call(&mut client, "set", json!({"port": 1, "params": {"EXPOS": 4444}}));
+    let asap = call(
+        &mut client,
+        "set",
+        json!({"port": 1, "params": {"EXPOS": 4444}}),
+    );
     let frame = u(&asap["frame"]) as u32;
     let current = frame_now(&mut client, 1);
     call_err(
@@ -429,15 +448,18 @@ fn multi_port_transactions_are_all_or_nothing() {
 
 #[test]
 fn tcp_and_http_need_the_token_and_the_socket_is_private() {
-    let port = {
-        let probe = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-        probe.local_addr().unwrap().port()
-    };
-    let config = format!("[control]\ntcp = \"127.0.0.1:{port}\"\ntoken = \"{TOKEN}\"\n");
+    // Port 0: the daemon picks a free port and its status tells which.
+    let config = format!("[control]\ntcp = \"127.0.0.1:0\"\ntoken = \"{TOKEN}\"\n");
     let rig = ControlRig::start(&["--ports", "1", "--fps", "20"], Some(&config));
     let mode = std::fs::metadata(&rig.socket).unwrap().permissions().mode();
     assert_eq!(mode & 0o777, 0o660, "socket mode {mode:o}");
-    let tcp: std::net::SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let status = call(&mut rig.client(), "status", Value::Null);
+    let tcp: std::net::SocketAddr = status["control"]["tcp"]
+        .as_str()
+        .and_then(|a| a.parse().ok())
+        .unwrap_or_else(|| panic!("the bound TCP address in {status}"));
+    assert_eq!(tcp.ip().to_string(), "127.0.0.1");
+    assert_ne!(tcp.port(), 0, "{status}");
 
     let mut anonymous = Client::connect_tcp(tcp, None).unwrap();
     anonymous.set_read_timeout(Some(PATIENCE)).unwrap();
@@ -467,7 +489,12 @@ fn tcp_and_http_need_the_token_and_the_socket_is_private() {
     assert_eq!(denied.status, 401);
     assert_eq!(denied.json()["error"], "unauthorized");
     let allowed = bearer_post(addr, "/api/v1/ports/0/params", TOKEN, body);
-    assert_eq!(allowed.status, 200, "{}", String::from_utf8_lossy(&allowed.body));
+    assert_eq!(
+        allowed.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&allowed.body)
+    );
     let frame = u(&allowed.json()["frame"]);
     let wrong = bearer_post(addr, "/api/v1/ports/0/params", "x", body);
     assert_eq!(wrong.status, 401);
@@ -492,7 +519,10 @@ fn tcp_and_http_need_the_token_and_the_socket_is_private() {
         TOKEN,
         br#"{"params":{"NOPE":1}}"#,
     );
-    assert_eq!((unknown.status, unknown.json()["error"].as_str()), (400, Some("unknown_parameter")));
+    assert_eq!(
+        (unknown.status, unknown.json()["error"].as_str()),
+        (400, Some("unknown_parameter"))
+    );
     let past = rig.http_get("/api/v1/ports/0/params?names=EXPOS&frame=-2");
     assert_eq!(past.status, 200);
     assert!(past.json()["timestamp_us"].as_u64().is_some());
@@ -502,7 +532,12 @@ fn tcp_and_http_need_the_token_and_the_socket_is_private() {
     assert!(table.json()["count"].as_u64().unwrap() > 20);
 }
 
-fn bearer_post(addr: std::net::SocketAddr, path: &str, token: &str, body: &[u8]) -> common::HttpReply {
+fn bearer_post(
+    addr: std::net::SocketAddr,
+    path: &str,
+    token: &str,
+    body: &[u8],
+) -> common::HttpReply {
     use std::io::Read;
     let mut stream = std::net::TcpStream::connect(addr).unwrap();
     stream.set_read_timeout(Some(PATIENCE)).unwrap();

@@ -29,7 +29,11 @@ fn snapshot(client: &mut Client) -> Value {
     assert!(names.len() > 20, "{names:?}");
     let mut out = Map::new();
     for frame in ["now", "+20"] {
-        let values = call(client, "get", json!({"port": 0, "frame": frame, "names": names}));
+        let values = call(
+            client,
+            "get",
+            json!({"port": 0, "frame": frame, "names": names}),
+        );
         out.insert(frame.into(), values["values"].clone());
     }
     Value::Object(out)
@@ -54,7 +58,10 @@ fn exchange_until_close(rig: &ControlRig, bytes: Vec<u8>) -> String {
 }
 
 fn first_error(text: &str) -> Value {
-    let line = text.lines().next().unwrap_or_else(|| panic!("no answer before close"));
+    let line = text
+        .lines()
+        .next()
+        .unwrap_or_else(|| panic!("no answer before close"));
     let answer: Value = serde_json::from_str(line).expect("JSON answer");
     assert_eq!(answer["ok"], false, "{answer}");
     answer
@@ -114,7 +121,9 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
         std::thread::spawn(move || {
             let mut stream = UnixStream::connect(&socket).unwrap();
             stream.set_read_timeout(Some(PATIENCE)).unwrap();
-            stream.write_all(br#"{"id":1,"op":"set","port":0,"par"#).unwrap();
+            stream
+                .write_all(br#"{"id":1,"op":"set","port":0,"par"#)
+                .unwrap();
             let mut text = String::new();
             stream.read_to_string(&mut text).unwrap();
             text
@@ -136,114 +145,626 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
     let cases: Vec<(Vec<u8>, &str, bool)> = vec![
         ("not json at all".as_bytes().to_vec(), "invalid_json", false),
         ("{".as_bytes().to_vec(), "invalid_json", false),
-        (r#"{"id":1,"op":"get","port":0,}"#.as_bytes().to_vec(), "invalid_json", false),
-        (r#"{"id":1,"op":"status"} {"id":2,"op":"status"}"#.as_bytes().to_vec(), "invalid_json", false),
-        ("{\"id\":1,\"op\":\"status\"}\0".as_bytes().to_vec(), "invalid_json", false),
+        (
+            r#"{"id":1,"op":"get","port":0,}"#.as_bytes().to_vec(),
+            "invalid_json",
+            false,
+        ),
+        (
+            r#"{"id":1,"op":"status"} {"id":2,"op":"status"}"#.as_bytes().to_vec(),
+            "invalid_json",
+            false,
+        ),
+        (
+            "{\"id\":1,\"op\":\"status\"}\0".as_bytes().to_vec(),
+            "invalid_json",
+            false,
+        ),
         ("[]".as_bytes().to_vec(), "bad_request", false),
         (r#""status""#.as_bytes().to_vec(), "bad_request", false),
         ("42".as_bytes().to_vec(), "bad_request", false),
         ("null".as_bytes().to_vec(), "bad_request", false),
         ("{}".as_bytes().to_vec(), "bad_request", false),
         (r#"{"id":1}"#.as_bytes().to_vec(), "bad_request", true),
-        (r#"{"id":{"a":1},"op":"status"}"#.as_bytes().to_vec(), "bad_request", false),
-        (r#"{"id":1.5,"op":"status"}"#.as_bytes().to_vec(), "bad_request", false),
-        (format!(r#"{{"id":"{long_id}","op":"status"}}"#).as_bytes().to_vec(), "bad_request", false),
-        (r#"{"id":1,"id":2,"op":"status"}"#.as_bytes().to_vec(), "bad_request", false),
-        (r#"{"id":1,"op":"frobnicate"}"#.as_bytes().to_vec(), "unknown_op", true),
-        (r#"{"id":1,"op":"SET","port":0,"params":{"EXPOS":1}}"#.as_bytes().to_vec(), "unknown_op", true),
-        (r#"{"id":1,"op":7}"#.as_bytes().to_vec(), "bad_request", true),
-        (r#"{"id":1,"op":"status","extra":true}"#.as_bytes().to_vec(), "bad_request", true),
-        (r#"{"id":1,"op":"status","token":5}"#.as_bytes().to_vec(), "bad_request", true),
-        (nested.as_bytes().to_vec(), "invalid_json", false),
-        (set(r#","params":{"EXPOS":"2000"}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":true}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":-1}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":4294967296}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":2000.5}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":NaN}"#).as_bytes().to_vec(), "invalid_json", false),
-        (set(r#","params":{"EXPOS":Infinity}"#).as_bytes().to_vec(), "invalid_json", false),
-        (set(r#","params":{"EXPOS":-Infinity}"#).as_bytes().to_vec(), "invalid_json", false),
-        (set(r#","params":{"EXPOS":1e999}"#).as_bytes().to_vec(), "invalid_json", false),
-        (set(r#","params":{"EXPOS":1000,"EXPOS":3000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":{"value":1,"value":2}}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":1000,"expos":3000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":1000,"141":3000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"NOPE":1}"#).as_bytes().to_vec(), "unknown_parameter", true),
-        (set(r#","params":{"EXPOS":1000,"NOPE":1}"#).as_bytes().to_vec(), "unknown_parameter", true),
-        (set(r#","params":{"SENSOR":1}"#).as_bytes().to_vec(), "read_only", true),
-        (set(r#","params":{"EXPOS":1000,"ACTUAL_WIDTH":5}"#).as_bytes().to_vec(), "read_only", true),
-        (set(r#","params":{"EXPOS":0}"#).as_bytes().to_vec(), "out_of_range", true),
-        (set(r#","params":{"EXPOS":1000,"WOI_WIDTH":99999}"#).as_bytes().to_vec(), "out_of_range", true),
-        (set(r#","params":{"EXPOS":{"value":1,"start":40,"width":1}}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"TRIG":{"value":9,"start":0,"width":2}}"#).as_bytes().to_vec(), "out_of_range", true),
-        (set(r#","params":{}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":[1,2]"#).as_bytes().to_vec(), "bad_request", true),
-        (set("").as_bytes().to_vec(), "bad_request", true),
         (
-            format!(r#"{{"id":1,"op":"set","port":0,"params":{}}}"#, Value::Object(too_many))
-                .as_bytes().to_vec(),
+            r#"{"id":{"a":1},"op":"status"}"#.as_bytes().to_vec(),
+            "bad_request",
+            false,
+        ),
+        (
+            r#"{"id":1.5,"op":"status"}"#.as_bytes().to_vec(),
+            "bad_request",
+            false,
+        ),
+        (
+            format!(r#"{{"id":"{long_id}","op":"status"}}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            false,
+        ),
+        (
+            r#"{"id":1,"id":2,"op":"status"}"#.as_bytes().to_vec(),
+            "bad_request",
+            false,
+        ),
+        (
+            r#"{"id":1,"op":"frobnicate"}"#.as_bytes().to_vec(),
+            "unknown_op",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"SET","port":0,"params":{"EXPOS":1}}"#
+                .as_bytes()
+                .to_vec(),
+            "unknown_op",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":7}"#.as_bytes().to_vec(),
             "bad_request",
             true,
         ),
-        (set(r#","frame":-5,"params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","frame":4294967296,"params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","frame":"+99999999999","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","frame":"+4294967296","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","frame":"tomorrow","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","frame":"now","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","frame":"+2000000","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "too_early", true),
         (
-            set(&format!(r#","frame":{},"params":{{"EXPOS":1000}}"#, now + 3_000_000)).as_bytes().to_vec(),
+            r#"{"id":1,"op":"status","extra":true}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"status","token":5}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (nested.as_bytes().to_vec(), "invalid_json", false),
+        (
+            set(r#","params":{"EXPOS":"2000"}"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":true}"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":-1}"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":4294967296}"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":2000.5}"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":NaN}"#).as_bytes().to_vec(),
+            "invalid_json",
+            false,
+        ),
+        (
+            set(r#","params":{"EXPOS":Infinity}"#).as_bytes().to_vec(),
+            "invalid_json",
+            false,
+        ),
+        (
+            set(r#","params":{"EXPOS":-Infinity}"#).as_bytes().to_vec(),
+            "invalid_json",
+            false,
+        ),
+        (
+            set(r#","params":{"EXPOS":1e999}"#).as_bytes().to_vec(),
+            "invalid_json",
+            false,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000,"EXPOS":3000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":{"value":1,"value":2}}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000,"expos":3000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000,"141":3000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"NOPE":1}"#).as_bytes().to_vec(),
+            "unknown_parameter",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000,"NOPE":1}"#)
+                .as_bytes()
+                .to_vec(),
+            "unknown_parameter",
+            true,
+        ),
+        (
+            set(r#","params":{"SENSOR":1}"#).as_bytes().to_vec(),
+            "read_only",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000,"ACTUAL_WIDTH":5}"#)
+                .as_bytes()
+                .to_vec(),
+            "read_only",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":0}"#).as_bytes().to_vec(),
+            "out_of_range",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000,"WOI_WIDTH":99999}"#)
+                .as_bytes()
+                .to_vec(),
+            "out_of_range",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":{"value":1,"start":40,"width":1}}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"TRIG":{"value":9,"start":0,"width":2}}"#)
+                .as_bytes()
+                .to_vec(),
+            "out_of_range",
+            true,
+        ),
+        (
+            set(r#","params":{}"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":[1,2]"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (set("").as_bytes().to_vec(), "bad_request", true),
+        (
+            format!(
+                r#"{{"id":1,"op":"set","port":0,"params":{}}}"#,
+                Value::Object(too_many)
+            )
+            .as_bytes()
+            .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":-5,"params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":4294967296,"params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":"+99999999999","params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":"+4294967296","params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":"tomorrow","params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":"now","params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":"+2000000","params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
             "too_early",
             true,
         ),
-        (set(r#","frame":"+0","params":{"EXPOS":1000}"#).as_bytes().to_vec(), "too_late", true),
         (
-            set(&format!(r#","frame":{},"params":{{"EXPOS":1000}}"#, now.saturating_sub(10)))
-                .as_bytes().to_vec(),
+            set(&format!(
+                r#","frame":{},"params":{{"EXPOS":1000}}"#,
+                now + 3_000_000
+            ))
+            .as_bytes()
+            .to_vec(),
+            "too_early",
+            true,
+        ),
+        (
+            set(r#","frame":"+0","params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
             "too_late",
             true,
         ),
-        (r#"{"id":1,"op":"set","port":9,"params":{"EXPOS":1000}}"#.as_bytes().to_vec(), "no_such_port", true),
-        (r#"{"id":1,"op":"set","port":-1,"params":{"EXPOS":1000}}"#.as_bytes().to_vec(), "bad_request", true),
-        (r#"{"id":1,"op":"set","port":"0","params":{"EXPOS":1000}}"#.as_bytes().to_vec(), "bad_request", true),
         (
-            r#"{"id":1,"op":"set","ports":[0,0],"params":{"EXPOS":1000}}"#.as_bytes().to_vec(),
+            set(&format!(
+                r#","frame":{},"params":{{"EXPOS":1000}}"#,
+                now.saturating_sub(10)
+            ))
+            .as_bytes()
+            .to_vec(),
+            "too_late",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"set","port":9,"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
+            "no_such_port",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"set","port":-1,"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
             "bad_request",
             true,
         ),
         (
-            r#"{"id":1,"op":"set","port":0,"ports":[0],"params":{"EXPOS":1000}}"#.as_bytes().to_vec(),
+            r#"{"id":1,"op":"set","port":"0","params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
             "bad_request",
             true,
         ),
-        (set(r#","params":{"EXPOS":1000},"options":{"force_new":"yes"}"#).as_bytes().to_vec(), "bad_request", true),
-        (set(r#","params":{"EXPOS":1000},"options":{"later":true}"#).as_bytes().to_vec(), "bad_request", true),
         (
-            r#"{"id":1,"op":"get","port":0,"frame":"-100000","names":["EXPOS"]}"#.as_bytes().to_vec(),
+            r#"{"id":1,"op":"set","ports":[0,0],"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"set","port":0,"ports":[0],"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000},"options":{"force_new":"yes"}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"EXPOS":1000},"options":{"later":true}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"get","port":0,"frame":"-100000","names":["EXPOS"]}"#
+                .as_bytes()
+                .to_vec(),
             "no_longer_available",
             true,
         ),
-        (r#"{"id":1,"op":"get","port":0,"names":["NOPE"]}"#.as_bytes().to_vec(), "unknown_parameter", true),
         (
-            r#"{"id":1,"op":"get","port":0,"frame":"-1","names":["TRIG_DELAY"]}"#.as_bytes().to_vec(),
+            r#"{"id":1,"op":"get","port":0,"names":["NOPE"]}"#.as_bytes().to_vec(),
+            "unknown_parameter",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"get","port":0,"frame":"-1","names":["TRIG_DELAY"]}"#
+                .as_bytes()
+                .to_vec(),
             "not_kept",
             true,
         ),
-        (r#"{"id":1,"op":"get","port":0,"frame":"+2000000"}"#.as_bytes().to_vec(), "too_early", true),
-        (r#"{"id":1,"op":"get","port":0,"names":"EXPOS"}"#.as_bytes().to_vec(), "bad_request", true),
-        (r#"{"id":1,"op":"wait","port":0,"frame":"+2000000"}"#.as_bytes().to_vec(), "too_early", true),
-        (r#"{"id":1,"op":"wait","port":0,"frame":"soon"}"#.as_bytes().to_vec(), "bad_request", true),
-        (r#"{"id":1,"op":"wait","port":0}"#.as_bytes().to_vec(), "bad_request", true),
         (
-            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":-1}"#.as_bytes().to_vec(),
+            r#"{"id":1,"op":"get","port":0,"frame":"+2000000"}"#
+                .as_bytes()
+                .to_vec(),
+            "too_early",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"get","port":0,"names":"EXPOS"}"#.as_bytes().to_vec(),
             "bad_request",
             true,
         ),
-        (r#"{"id":1,"op":"subscribe","events":["frame","bogus"]}"#.as_bytes().to_vec(), "bad_request", true),
-        (r#"{"id":1,"op":"params","all":"yes"}"#.as_bytes().to_vec(), "bad_request", true),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":"+2000000"}"#
+                .as_bytes()
+                .to_vec(),
+            "too_early",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":"soon"}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"wait","port":0}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":-1}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"subscribe","events":["frame","bogus"]}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"params","all":"yes"}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        // Frames, ports, ids and timeouts past their integer ranges.
+        (
+            r#"{"id":1,"op":"get","port":0,"frame":4294967296}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"get","port":0,"frame":"-4294967296"}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":-1}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":"+4294967296"}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":"now"}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":"+-1","params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":1.0,"params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":true,"params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","frame":-Infinity,"params":{"EXPOS":1000}"#)
+                .as_bytes()
+                .to_vec(),
+            "invalid_json",
+            false,
+        ),
+        (
+            r#"{"id":1,"op":"set","port":4294967296,"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"set","port":256,"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"set","ports":[],"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":18446744073709551616,"op":"status"}"#.as_bytes().to_vec(),
+            "bad_request",
+            false,
+        ),
+        (
+            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":86400001}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        // Bit fields that do not fit, or are half given.
+        (
+            set(r#","params":{"TRIG":{"value":1,"start":4,"width":0}}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"TRIG":{"value":1,"start":30,"width":8}}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"TRIG":{"value":1,"start":2}}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"TRIG":{"value":1,"mask":3}}"#)
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        // Names: too many, too long, empty, twice.
+        (
+            format!(
+                r#"{{"id":1,"op":"get","port":0,"names":{}}}"#,
+                json!(vec!["EXPOS"; 257])
+            )
+            .as_bytes()
+            .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(&format!(r#","params":{{"{}":1}}"#, "E".repeat(65)))
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            set(r#","params":{"":1}"#).as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"get","port":0,"names":["EXPOS","expos"]}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            format!(r#"{{"id":1,"op":"status","token":"{}"}}"#, "t".repeat(600))
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        // Subscriptions to what cannot be reported.
+        (
+            r#"{"id":1,"op":"subscribe","names":["TRIG_DELAY"]}"#
+                .as_bytes()
+                .to_vec(),
+            "not_kept",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"subscribe","ports":[9]}"#.as_bytes().to_vec(),
+            "no_such_port",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"subscribe","events":[]}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"subscribe","events":["frame","frame"]}"#
+                .as_bytes()
+                .to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"get","port":0,"frame":"asap"}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        (
+            r#"{"id":1,"op":"unsubscribe","all":true}"#.as_bytes().to_vec(),
+            "bad_request",
+            true,
+        ),
+        // An op with a NUL appended, and a byte-order mark before the object.
+        (
+            r#"{"id":1,"op":"set\u0000","port":0,"params":{"EXPOS":1000}}"#
+                .as_bytes()
+                .to_vec(),
+            "unknown_op",
+            true,
+        ),
+        (
+            b"\xEF\xBB\xBF{\"id\":1,\"op\":\"status\"}".to_vec(),
+            "invalid_json",
+            false,
+        ),
         // Invalid UTF-8 inside a string.
-        (b"{\"id\":1,\"op\":\"\xff\xfe\"}".to_vec(), "invalid_json", false),
+        (
+            b"{\"id\":1,\"op\":\"\xff\xfe\"}".to_vec(),
+            "invalid_json",
+            false,
+        ),
     ];
     let mut hostile = rig.client();
     for (line, expected, has_id) in &cases {
@@ -264,13 +785,93 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
     let mut count = cases.len();
 
     // Binary garbage, several lines of it: each an error, and the connection goes on.
-    hostile.send_raw(&garbage_lines(20, 0x9E37_79B9_7F4A_7C15)).unwrap();
+    hostile
+        .send_raw(&garbage_lines(20, 0x9E37_79B9_7F4A_7C15))
+        .unwrap();
     for _ in 0..20 {
         let answer = hostile.next_message().expect("an answer");
         assert_eq!(answer["error"], "invalid_json", "{answer}");
     }
     call(&mut hostile, "status", Value::Null);
     count += 1;
+
+    // The HTTP routes: the same parser and the same codes, as HTTP statuses.
+    let http_cases: [(&str, &str, Option<&[u8]>, u16, &str); 10] = [
+        (
+            "POST",
+            "/api/v1/ports/0/params",
+            Some(b"{\"params\":"),
+            400,
+            "invalid_json",
+        ),
+        (
+            "POST",
+            "/api/v1/ports/0/params",
+            Some(br#"{"id":1,"params":{"EXPOS":1000}}"#),
+            400,
+            "bad_request",
+        ),
+        (
+            "POST",
+            "/api/v1/ports/0/params",
+            Some(br#"{"params":{"EXPOS":1000,"EXPOS":2000}}"#),
+            400,
+            "bad_request",
+        ),
+        (
+            "POST",
+            "/api/v1/ports/0/params",
+            Some(br#"{"params":{"EXPOS":NaN}}"#),
+            400,
+            "invalid_json",
+        ),
+        (
+            "POST",
+            "/api/v1/ports/9/params",
+            Some(br#"{"params":{"EXPOS":1000}}"#),
+            404,
+            "no_such_port",
+        ),
+        (
+            "POST",
+            "/api/v1/ports/0/params",
+            Some(br#"{"frame":"+0","params":{"EXPOS":1000}}"#),
+            409,
+            "too_late",
+        ),
+        (
+            "GET",
+            "/api/v1/ports/0/params?frame=%2B4294967296",
+            None,
+            400,
+            "bad_request",
+        ),
+        (
+            "GET",
+            "/api/v1/ports/0/params?frame=1&frame=2",
+            None,
+            400,
+            "bad_request",
+        ),
+        (
+            "GET",
+            "/api/v1/ports/0/params?names=EXPOS&token=x",
+            None,
+            400,
+            "bad_request",
+        ),
+        ("GET", "/api/v1/ports/-1/params", None, 400, "bad_request"),
+    ];
+    for (method, path, body, status, expected) in http_cases {
+        let reply = common::http(rig.camd.addr, method, path, body);
+        let answer = reply.json();
+        assert_eq!(
+            (reply.status, answer["error"].as_str()),
+            (status, Some(expected)),
+            "{method} {path}: {answer}"
+        );
+    }
+    count += http_cases.len();
 
     // An over-long line: an error, then the connection is closed.
     let mut long = br#"{"id":1,"op":"status","pad":""#.to_vec();
@@ -327,7 +928,9 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
             assert!(held.len() < 40, "the client limit was never reached");
             let stream = UnixStream::connect(&rig.socket).unwrap();
             stream.set_read_timeout(Some(PATIENCE)).unwrap();
-            (&stream).write_all(b"{\"id\":1,\"op\":\"status\"}\n").unwrap();
+            (&stream)
+                .write_all(b"{\"id\":1,\"op\":\"status\"}\n")
+                .unwrap();
             let mut line = String::new();
             BufReader::new(&stream).read_line(&mut line).unwrap();
             let answer: Value = serde_json::from_str(&line).unwrap();

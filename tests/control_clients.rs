@@ -52,7 +52,10 @@ fn camctl_commands_and_exit_codes() {
     let rig = ControlRig::start(&["--ports", "1", "--fps", "20"], None);
     let socket = rig.socket.as_path();
 
-    let set = camctl(socket, &["set", "-p", "0", "-f", "+3", "EXPOS=2000", "WOI_WIDTH=1296"]);
+    let set = camctl(
+        socket,
+        &["set", "-p", "0", "-f", "+3", "EXPOS=2000", "WOI_WIDTH=1296"],
+    );
     assert_eq!(code(&set), exit::OK, "{set:?}");
     let line = stdout(&set);
     let frame: u32 = line
@@ -63,7 +66,15 @@ fn camctl_commands_and_exit_codes() {
         .unwrap_or_else(|| panic!("set printed {line}"));
     let (status, got) = camctl_json(
         socket,
-        &["get", "-p", "0", "-f", &frame.to_string(), "EXPOS", "WOI_WIDTH"],
+        &[
+            "get",
+            "-p",
+            "0",
+            "-f",
+            &frame.to_string(),
+            "EXPOS",
+            "WOI_WIDTH",
+        ],
     );
     assert_eq!(status, exit::OK);
     assert_eq!(got["values"], json!({"EXPOS": 2000, "WOI_WIDTH": 1296}));
@@ -132,8 +143,8 @@ fn camctl_commands_and_exit_codes() {
 #[test]
 fn the_python_bracket_example_downloads_exactly_its_frames() {
     let rig = ControlRig::start(&["--ports", "1", "--fps", "10"], None);
-    let example = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../clients/python/examples/bracket.py");
+    let example =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../clients/python/examples/bracket.py");
     let out = rig.dir.path().join("bracket");
     let output = Command::new("python3")
         .arg(&example)

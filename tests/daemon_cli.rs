@@ -161,3 +161,21 @@ fn help_and_version_exit_zero() {
     let (code, _) = common::run_to_exit(&["--version"]);
     assert_eq!(code, Some(0));
 }
+
+/// docs/framepars.md shows the parameter table exactly as `camd params --markdown` prints it.
+#[test]
+fn parameter_table_in_docs_matches_the_binary() {
+    let output = std::process::Command::new(common::CAMD)
+        .args(["params", "--markdown"])
+        .output()
+        .expect("run camd params");
+    assert!(output.status.success());
+    let table = String::from_utf8(output.stdout).expect("utf-8");
+    let docs =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/framepars.md"))
+            .expect("read docs/framepars.md");
+    assert!(
+        docs.contains(table.trim_end()),
+        "docs/framepars.md is out of date: paste `camd params --markdown` under \"The parameter table\""
+    );
+}

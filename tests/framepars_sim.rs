@@ -324,7 +324,9 @@ fn rejected_transactions_leave_every_page_unchanged() {
     let before = all_pages(&bench);
     let pending_before = bench.port.lock().pending_transactions();
     let good = ParamWrite::new(p::EXPOS, 12_345);
-    let cases: Vec<(TargetFrame, Vec<ParamWrite>, fn(&TxnError) -> bool)> = vec![
+    /// A transaction and the check its error must pass.
+    type BadCase = (TargetFrame, Vec<ParamWrite>, fn(&TxnError) -> bool);
+    let cases: Vec<BadCase> = vec![
         // Exposure needs two frames in continuous mode: frame this + 2 is too late.
         (
             TargetFrame::Absolute(this + 2),

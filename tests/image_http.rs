@@ -3,6 +3,8 @@
 //! overwritten faster than it reads. Served JPEGs are decoded (jpeg-decoder) and compared with
 //! the frame the simulation encoded.
 
+mod common;
+
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::process::{Child, Command, Stdio};
@@ -97,6 +99,7 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
         status,
         images: Some(images.service.clone()),
         params_api: None,
+        dsi: None,
     });
     let listener = runtime
         .block_on(camd::http::bind("127.0.0.1:0".parse().unwrap()))
@@ -134,8 +137,11 @@ fn check(sim: &Simulator, frame: u32, file: &[u8]) -> f64 {
 fn curl(url: &str) -> (u16, Vec<(String, String)>, Vec<u8>) {
     let dir = tempfile::tempdir().unwrap();
     let (head, body) = (dir.path().join("h"), dir.path().join("b"));
+    let max_time = common::patience(Duration::from_secs(10))
+        .as_secs()
+        .to_string();
     let out = Command::new(tool("curl"))
-        .args(["-s", "--max-time", "10", "-D"])
+        .args(["-s", "--max-time", &max_time, "-D"])
         .arg(&head)
         .arg("-o")
         .arg(&body)
@@ -270,7 +276,7 @@ fn read_part(reader: &mut impl BufRead) -> Option<(u32, Vec<u8>)> {
 fn mjpeg_connect(addr: SocketAddr, query: &str) -> BufReader<TcpStream> {
     let mut stream = TcpStream::connect(addr).unwrap();
     stream
-        .set_read_timeout(Some(Duration::from_secs(10)))
+        .set_read_timeout(Some(common::patience(Duration::from_secs(10))))
         .unwrap();
     write!(
         stream,
@@ -339,7 +345,7 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
                 left: 0,
             });
             let mut frames = Vec::new();
-            let deadline = Instant::now() + Duration::from_secs(20);
+            let deadline = Instant::now() + common::patience(Duration::from_secs(20));
             while frames.len() < 60 && Instant::now() < deadline {
                 let Some((frame, body)) = read_part(&mut parts) else {
                     break;
@@ -360,7 +366,7 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
     );
     let (mut received, mut skipped) = (0u32, 0u32);
     let mut last: Option<u32> = None;
-    let deadline = Instant::now() + Duration::from_secs(30);
+    let deadline = Instant::now() + common::patience(Duration::from_secs(30));
     let mut checked = Vec::new();
     while received < 10 && Instant::now() < deadline {
         let Some((frame, body)) = read_part(&mut SlowRead(&mut slow)) else {
@@ -473,13 +479,16 @@ fn daemon() -> Daemon {
 fn ffmpeg_reads_100_mjpeg_frames_and_imgsrv_urls_work() {
     let d = daemon();
     let url = format!("http://{}/ports/0/mjpeg", d.addr);
+    let rw_timeout_us = common::patience(Duration::from_secs(10))
+        .as_micros()
+        .to_string();
     let out = Command::new(tool("ffmpeg"))
         .args([
             "-nostdin",
             "-loglevel",
             "error",
             "-rw_timeout",
-            "10000000",
+            &rw_timeout_us,
             "-i",
             &url,
         ])

@@ -3,6 +3,8 @@
 //! the generated JPEG headers make files that a real decoder (jpeg-decoder) decodes to the
 //! image the sim encoded.
 
+mod common;
+
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -276,7 +278,7 @@ fn slow_reader_of_a_fast_ring_gets_only_intact_frames() {
     let rig = start(64 << 10, ClockMode::FreeRunning, 60.0, &small_defaults());
     let reader = CircbufReader::new(&rig.hw, 0).unwrap();
     let store = Arc::new(PortStore::new(reader.clone()));
-    let deadline = Instant::now() + Duration::from_secs(20);
+    let deadline = Instant::now() + common::patience(Duration::from_secs(20));
     let (mut delivered, mut aborted, mut skipped) = (0u32, 0u32, 0u32);
     let mut last_frame: Option<u32> = None;
     while delivered < 12 && Instant::now() < deadline {

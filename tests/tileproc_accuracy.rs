@@ -4,6 +4,8 @@
 //! misalignment) with sensor noise on Bayer mosaics; binocular mode on a horizontal pair.
 //! The figures are printed (`--nocapture`) and recorded in docs/tileproc.md.
 
+#![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
+
 use camd::sim::scene::{Scene, Window};
 use camd::tileproc::BayerPattern;
 use camd::tileproc::backend::{ProcessorConfig, SoftwareBackend};

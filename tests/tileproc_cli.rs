@@ -1,6 +1,8 @@
 //! `camd process` end to end: rendered binocular images written as 16-bit PNGs, the binary run on
 //! them, and its PFM compared with the library API on the same decoded images.
 
+#![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
+
 use std::path::Path;
 use std::process::Command;
 

@@ -1,6 +1,8 @@
 //! File and list formats of the tile processor: task lists (round trip and every validation
 //! error), aberration kernel files, PFM; backend input checks; textures; follow mode.
 
+#![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
+
 use camd::sim::scene::{Scene, Window};
 use camd::tileproc::BayerPattern;
 use camd::tileproc::aberration::{AberrationKernels, KernelError};

@@ -71,7 +71,9 @@ impl NaiveRing {
                     self.functions_run += 1;
                     let value = self.values[page][i] as u16;
                     let payload = [i as u8, (value >> 8) as u8, value as u8];
-                    let _ = self.seq.i2c(FrameTarget::Absolute(self.this + ahead), 0, &payload);
+                    let _ = self
+                        .seq
+                        .i2c(FrameTarget::Absolute(self.this + ahead), 0, &payload);
                 }
             }
         }
@@ -85,7 +87,10 @@ fn ids(changes: usize) -> Vec<ParamId> {
 /// ns per frame of camd's ring with `changes` parameters changed every frame.
 fn camd_frame(changes: usize, frames: u32) -> f64 {
     let mut pp = PortParams::new(Recorder::new(0, 0, false), 0);
-    let mut writes: Vec<ParamWrite> = ids(changes).into_iter().map(|id| ParamWrite::new(id, 0)).collect();
+    let mut writes: Vec<ParamWrite> = ids(changes)
+        .into_iter()
+        .map(|id| ParamWrite::new(id, 0))
+        .collect();
     let mut run = |frames: u32, pp: &mut PortParams<Recorder>| {
         for _ in 0..frames {
             let this = pp.this_frame();
@@ -93,7 +98,8 @@ fn camd_frame(changes: usize, frames: u32) -> f64 {
                 for w in &mut writes {
                     w.value = (this & 0xffff) ^ 1;
                 }
-                pp.apply(TargetFrame::Absolute(this + LEAD), &writes).expect("apply");
+                pp.apply(TargetFrame::Absolute(this + LEAD), &writes)
+                    .expect("apply");
             }
             pp.sequencers().frame = this + 1;
             black_box(pp.on_frame_sync(this + 1, this as u64 * 200));
@@ -107,7 +113,10 @@ fn camd_frame(changes: usize, frames: u32) -> f64 {
 
 fn naive_frame(changes: usize, frames: u32) -> f64 {
     let mut ring = NaiveRing::new();
-    let mut writes: Vec<ParamWrite> = ids(changes).into_iter().map(|id| ParamWrite::new(id, 0)).collect();
+    let mut writes: Vec<ParamWrite> = ids(changes)
+        .into_iter()
+        .map(|id| ParamWrite::new(id, 0))
+        .collect();
     let mut run = |frames: u32, ring: &mut NaiveRing| {
         for _ in 0..frames {
             let this = ring.this;
@@ -134,15 +143,24 @@ fn median(mut samples: Vec<f64>) -> f64 {
 
 fn main() {
     // `cargo bench` passes --bench; a quick mode for CI smoke runs.
-    let quick = std::env::args().any(|a| a == "--quick") || std::env::var_os("CAMD_BENCH_QUICK").is_some();
+    let quick =
+        std::env::args().any(|a| a == "--quick") || std::env::var_os("CAMD_BENCH_QUICK").is_some();
     let (samples, frames) = if quick { (3, 2_000) } else { (15, 20_000) };
-    println!("framepars ring: ns per frame (advance + look-ahead processing), median of {samples} runs of {frames} frames");
-    println!("{:>8} {:>12} {:>12} {:>10}", "changes", "camd ns", "naive ns", "naive/camd");
+    println!(
+        "framepars ring: ns per frame (advance + look-ahead processing), median of {samples} runs of {frames} frames"
+    );
+    println!(
+        "{:>8} {:>12} {:>12} {:>10}",
+        "changes", "camd ns", "naive ns", "naive/camd"
+    );
     let mut results = Vec::new();
     for changes in [0usize, 1, 10, 100] {
         let ours = median((0..samples).map(|_| camd_frame(changes, frames)).collect());
         let naive = median((0..samples).map(|_| naive_frame(changes, frames)).collect());
-        println!("{changes:>8} {ours:>12.1} {naive:>12.1} {:>10.1}", naive / ours);
+        println!(
+            "{changes:>8} {ours:>12.1} {naive:>12.1} {:>10.1}",
+            naive / ours
+        );
         results.push((changes, ours, naive));
     }
     let (_, base, _) = results[0];
@@ -152,5 +170,8 @@ fn main() {
         .collect();
     println!("camd cost per changed parameter: {}", per_change.join(", "));
     let unchanged_ratio = results[0].2 / results[0].1;
-    println!("unchanged frame: camd {:.1} ns, naive {:.1} ns, ratio {unchanged_ratio:.0}x (goal >= 100x)", results[0].1, results[0].2);
+    println!(
+        "unchanged frame: camd {:.1} ns, naive {:.1} ns, ratio {unchanged_ratio:.0}x (goal >= 100x)",
+        results[0].1, results[0].2
+    );
 }

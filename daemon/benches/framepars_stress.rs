@@ -27,6 +27,11 @@ fn arg(name: &str, default: f64) -> f64 {
 }
 
 fn main() {
+    // Refused sequencer writes are logged as warnings: show them.
+    tracing_subscriber::fmt()
+        .with_max_level(tracing::Level::WARN)
+        .with_writer(std::io::stderr)
+        .init();
     let quick = std::env::var_os("CAMD_BENCH_QUICK").is_some();
     let frames = arg("--frames", if quick { 5_000.0 } else { 60_000.0 }) as u32;
     let fps = arg("--fps", 5_000.0);
@@ -52,7 +57,8 @@ fn main() {
             (p::GAINR, GAIN_ONE),
         ],
     };
-    let (frame_thread, status) = FrameThread::start_with(hw.clone(), &setup, Default::default()).expect("frame thread");
+    let (frame_thread, status) =
+        FrameThread::start_with(hw.clone(), &setup, Default::default()).expect("frame thread");
     let port = &status.params.ports[0];
     let gains = [1.0, 2.0, 3.0, 1.5, 0.5];
     let mut expected_gain: BTreeMap<u32, u16> = BTreeMap::new();
@@ -61,7 +67,9 @@ fn main() {
     // Let the start-up programming (a burst of I²C writes: 2 ms of bus time, 10 frames at
     // 5,000 fps) go out before the script starts.
     let settle = port.clock.now().frame + 100;
-    port.clock.wait_blocking(settle, Duration::from_secs(10)).expect("frames advance");
+    port.clock
+        .wait_blocking(settle, Duration::from_secs(10))
+        .expect("frames advance");
     let first = port.clock.now().frame + lead + 1;
     let started = Instant::now();
     let deadline = started + Duration::from_secs(120 + frames as u64 / 1000);
@@ -70,20 +78,35 @@ fn main() {
     let mut next = first;
     while submitted < frames && Instant::now() < deadline {
         // Wait for the frame clock: one transaction per frame, `lead` frames ahead.
-        let tick = port.clock.wait_blocking(next - lead, Duration::from_secs(5)).expect("frames advance");
+        let tick = port
+            .clock
+            .wait_blocking(next - lead, Duration::from_secs(5))
+            .expect("frames advance");
         let target = tick.frame + lead;
         if target < next {
             continue;
         }
         let gain = gains[(target % gains.len() as u32) as usize];
         let quality = 50 + target % 50;
-        let writes = [ParamWrite::new(p::GAINR, (gain * GAIN_ONE as f64) as u32), ParamWrite::new(p::QUALITY, quality)];
+        let writes = [
+            ParamWrite::new(p::GAINR, (gain * GAIN_ONE as f64) as u32),
+            ParamWrite::new(p::QUALITY, quality),
+        ];
         let mut params = port.lock();
         let ring_this = params.this_frame();
         let result = params.apply(TargetFrame::Absolute(target), &writes);
         let hw_frame = params.sequencers().frame();
         drop(params);
-        how.insert(target, (result.clone().map(|a| matches!(a, camd::framepars::Applied::Queued { .. })), ring_this, hw_frame));
+        how.insert(
+            target,
+            (
+                result
+                    .clone()
+                    .map(|a| matches!(a, camd::framepars::Applied::Queued { .. })),
+                ring_this,
+                hw_frame,
+            ),
+        );
         match result {
             Ok(_) => {
                 expected_gain.insert(target, mt9p006::gain_to_code(gain));
@@ -99,21 +122,58 @@ fn main() {
     let elapsed = started.elapsed();
     // Let the last changes land.
     let last_target = next.saturating_sub(1);
-    port.clock.wait_blocking(last_target + 3, Duration::from_secs(10));
+    port.clock
+        .wait_blocking(last_target + 3, Duration::from_secs(10));
     let report = status.report();
     let stats = port.lock().stats();
     let seq_late = port.lock().sequencers().stats().late;
-    let (cmd_errors, i2c_errors, i2c_late) = port.lock().sequencers().hardware_errors().expect("errors");
+    let (cmd_errors, i2c_errors, i2c_late) =
+        port.lock().sequencers().hardware_errors().expect("errors");
     frame_thread.stop().expect("frame thread");
 
     // Wrong frames: the sensor's record and the FPGA's register history against the script.
     let i2c_log = sim.drain_i2c_log();
-    let captured: BTreeMap<u32, [u16; 4]> = sim.drain_captured(0).into_iter().map(|c| (c.frame, c.gain_codes)).collect();
+    let captured: BTreeMap<u32, [u16; 4]> = sim
+        .drain_captured(0)
+        .into_iter()
+        .map(|c| (c.frame, c.gain_codes))
+        .collect();
     let format_register = cmprs::base(0) + cmprs::FORMAT;
     let mut quality_at: BTreeMap<u32, u32> = BTreeMap::new();
-    for write in sim.drain_register_history() {
+    let history = sim.drain_register_history();
+    let format_writes: Vec<_> = history
+        .iter()
+        .filter(|w| w.target == format_register)
+        .cloned()
+        .collect();
+    for write in history {
         if let (WriteVia::Page { frame, .. }, true) = (write.via, write.target == format_register) {
-            quality_at.insert(frame, cmprs::Format::decode(write.data).map_or(0, |f| f.quality as u32));
+            quality_at.insert(
+                frame,
+                cmprs::Format::decode(write.data).map_or(0, |f| f.quality as u32),
+            );
+        }
+    }
+    if std::env::var_os("CAMD_STRESS_DEBUG").is_some() {
+        let first_wrong = expected_gain
+            .iter()
+            .find(|(f, c)| captured.get(f).is_some_and(|g| g[0] != **c))
+            .map(|(f, _)| *f);
+        if let Some(fw) = first_wrong {
+            let delivered: BTreeMap<u32, u8> = i2c_log
+                .iter()
+                .filter(|d| d.payload.first() == Some(&0x2d))
+                .map(|d| (d.port_frame, d.payload[2]))
+                .collect();
+            for f in fw.saturating_sub(40)..fw + 60 {
+                eprintln!(
+                    "DBG {f}: captured {:?} want {:?} delivered-at {:?} how {:?}",
+                    captured.get(&f).map(|c| c[0]),
+                    expected_gain.get(&f),
+                    delivered.get(&f),
+                    how.get(&f)
+                );
+            }
         }
     }
     let mut wrong_gain = 0;
@@ -125,26 +185,85 @@ fn main() {
             if codes[0] != code {
                 if wrong_gain < 5 {
                     let around: Vec<(u32, u16, Option<u16>)> = (frame - 2..=frame + 2)
-                        .map(|f| (f, captured.get(&f).map_or(0, |c| c[0]), expected_gain.get(&f).copied()))
+                        .map(|f| {
+                            (
+                                f,
+                                captured.get(&f).map_or(0, |c| c[0]),
+                                expected_gain.get(&f).copied(),
+                            )
+                        })
                         .collect();
-                    eprintln!("  wrong gain at frame {frame}: (frame, got, want) {around:?}; applied (queued?, ring this, hw) {:?}", how.get(&frame));
-                    for d in i2c_log.iter().filter(|d| (frame - 20..=frame + 20).contains(&d.port_frame)) {
-                        eprintln!("     i2c t={} port frame {} i2c frame {} payload {:02x?}", d.time_ns / 1000, d.port_frame, d.i2c_frame, d.payload);
+                    eprintln!(
+                        "  wrong gain at frame {frame}: (frame, got, want) {around:?}; applied (queued?, ring this, hw) {:?}",
+                        how.get(&frame)
+                    );
+                    for d in i2c_log
+                        .iter()
+                        .filter(|d| (frame - 20..=frame + 20).contains(&d.port_frame))
+                    {
+                        eprintln!(
+                            "     i2c t={} port frame {} i2c frame {} payload {:02x?}",
+                            d.time_ns / 1000,
+                            d.port_frame,
+                            d.i2c_frame,
+                            d.payload
+                        );
                     }
                 }
                 wrong_gain += 1;
             }
         }
         if quality_at.get(&frame) != expected_quality.get(&frame) {
+            if wrong_quality < 5 {
+                let around: Vec<(u32, Option<u32>, Option<u32>)> = (frame - 2..=frame + 2)
+                    .map(|f| (f, quality_at.get(&f).copied(), expected_quality.get(&f).copied()))
+                    .collect();
+                eprintln!(
+                    "  wrong quality at frame {frame}: (frame, got, want) {around:?}; applied (queued?, ring this, hw) {:?}",
+                    how.get(&frame)
+                );
+                let want = expected_quality.get(&frame).copied();
+                let near = |via: &WriteVia| match via {
+                    WriteVia::Page { frame: f, .. } => f.abs_diff(frame) <= 40,
+                    _ => true,
+                };
+                for w in format_writes.iter().filter(|w| {
+                    cmprs::Format::decode(w.data).map(|f| f.quality as u32) == want && near(&w.via)
+                }) {
+                    eprintln!("     FORMAT write with that quality: {:?}", w.via);
+                }
+            }
             wrong_quality += 1;
         }
     }
-    println!("framepars stress: {fps} fps, {submitted} changes submitted ({refused} refused as too late for the script) over {:.1} s", elapsed.as_secs_f64());
-    println!("  frames checked: {checked}; wrong-frame gains: {wrong_gain}; wrong-frame quality writes: {wrong_quality}");
-    println!("  late sequencer commands: {} (framepars {} / driver {seq_late}); missed frame syncs caught up: {} (interrupts missed: {})", stats.late.max(seq_late), stats.late, stats.missed_syncs, report.missed_irqs);
-    println!("  FPGA: command page overflows {}, I2C page overflows {}, I2C frame advances that waited for the bus {i2c_late}", cmd_errors.rejected(), i2c_errors.rejected());
-    println!("  frame thread per sync: max {:.1} µs, p99 {:.1} µs", report.frame_work_max_us, report.frame_work_p99_us);
-    if wrong_gain + wrong_quality > 0 || stats.late.max(seq_late) > 0 {
+    println!(
+        "framepars stress: {fps} fps, {submitted} changes submitted ({refused} refused as too late for the script) over {:.1} s",
+        elapsed.as_secs_f64()
+    );
+    println!(
+        "  frames checked: {checked}; wrong-frame gains: {wrong_gain}; wrong-frame quality writes: {wrong_quality}"
+    );
+    println!(
+        "  late sequencer commands: {} (framepars {} / driver {seq_late}); missed frame syncs caught up: {} (interrupts missed: {})",
+        stats.late.max(seq_late),
+        stats.late,
+        stats.missed_syncs,
+        report.missed_irqs
+    );
+    println!(
+        "  sequencer writes refused by the driver: {}",
+        stats.sequencer_errors
+    );
+    println!(
+        "  FPGA: command page overflows {}, I2C page overflows {}, I2C frame advances that waited for the bus {i2c_late}",
+        cmd_errors.rejected(),
+        i2c_errors.rejected()
+    );
+    println!(
+        "  frame thread per sync: max {:.1} µs, p99 {:.1} µs",
+        report.frame_work_max_us, report.frame_work_p99_us
+    );
+    if wrong_gain + wrong_quality > 0 || stats.late.max(seq_late) > 0 || stats.sequencer_errors > 0 {
         println!("  RESULT: FAIL");
         std::process::exit(1);
     }

@@ -4,6 +4,8 @@
 //! interleaved timing loop then prints ns per operation and the ratio.
 //! `cargo bench --bench tileproc`.
 
+#![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
+
 use std::hint::black_box;
 use std::sync::Arc;
 use std::time::Instant;

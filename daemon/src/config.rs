@@ -62,6 +62,86 @@ pub struct ConfigFile {
     pub hw: Option<HwSection>,
     #[serde(default)]
     pub realtime: RealtimeSection,
+    #[serde(default)]
+    pub tileproc: TileprocSection,
+}
+
+/// `[tileproc]`: live processing (see `tileproc::live`).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TileprocSection {
+    pub enabled: Option<bool>,
+    pub backend: Option<crate::tileproc::live::BackendChoice>,
+    /// Process every N-th frame.
+    pub every: Option<u32>,
+    /// [min, max] in full-sensor pixels.
+    pub disparity_range: Option<[f32; 2]>,
+    pub min_strength: Option<f32>,
+    pub refine_passes: Option<usize>,
+    pub planner: Option<crate::tileproc::live::PlannerMode>,
+    pub textures: Option<bool>,
+    pub timeout_ms: Option<u64>,
+    /// DSIs kept for `?frame=N`.
+    pub keep: Option<usize>,
+    pub threads: Option<usize>,
+}
+
+impl TileprocSection {
+    fn resolve(
+        &self,
+        flag: Option<crate::tileproc::live::BackendChoice>,
+    ) -> Result<crate::tileproc::live::LiveConfig, ConfigError> {
+        let d = crate::tileproc::live::LiveConfig::default();
+        let bad = |m: String| Err(ConfigError::Invalid(format!("[tileproc] {m}")));
+        let every = self.every.unwrap_or(d.every);
+        if !(1..=10_000).contains(&every) {
+            return bad(format!("every must be 1..=10000, got {every}"));
+        }
+        let range = self.disparity_range.unwrap_or(d.disparity_range);
+        if !(range[0].is_finite()
+            && range[1].is_finite()
+            && 0.0 <= range[0]
+            && range[0] <= range[1]
+            && range[1] <= 256.0)
+        {
+            return bad(format!(
+                "disparity_range must be [min, max] with 0 <= min <= max <= 256, got {range:?}"
+            ));
+        }
+        let min_strength = self.min_strength.unwrap_or(d.min_strength);
+        if !(0.0..=1.0).contains(&min_strength) {
+            return bad(format!("min_strength must be 0..=1, got {min_strength}"));
+        }
+        let refine_passes = self.refine_passes.unwrap_or(d.refine_passes);
+        if refine_passes > 10 {
+            return bad(format!("refine_passes must be 0..=10, got {refine_passes}"));
+        }
+        let timeout_ms = self.timeout_ms.unwrap_or(d.timeout_ms);
+        if !(10..=600_000).contains(&timeout_ms) {
+            return bad(format!("timeout_ms must be 10..=600000, got {timeout_ms}"));
+        }
+        let keep = self.keep.unwrap_or(d.keep);
+        if !(1..=64).contains(&keep) {
+            return bad(format!("keep must be 1..=64, got {keep}"));
+        }
+        let threads = self.threads.unwrap_or(d.threads);
+        if threads > 64 {
+            return bad(format!("threads must be 0..=64, got {threads}"));
+        }
+        Ok(crate::tileproc::live::LiveConfig {
+            enabled: self.enabled.unwrap_or(d.enabled),
+            backend: flag.or(self.backend).unwrap_or(d.backend),
+            every,
+            disparity_range: range,
+            min_strength,
+            refine_passes,
+            planner: self.planner.unwrap_or(d.planner),
+            textures: self.textures.unwrap_or(d.textures),
+            timeout_ms,
+            keep,
+            threads,
+        })
+    }
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -178,6 +258,14 @@ pub struct SimSection {
     /// PNG replayed as every camera's scene (a path containing `{camera}` gives one file per
     /// camera) instead of the synthetic 3-D scene.
     pub scene: Option<PathBuf>,
+    /// The simulated bitstream has a tile processor (default true).
+    pub tileproc: Option<bool>,
+    /// Simulated tile-processor time per task, ns.
+    pub tileproc_ns_per_task: Option<u32>,
+    /// Injected tile-processor fault: none, hang, error.
+    pub tileproc_fault: Option<crate::sim::tileproc::TileFault>,
+    /// Runs that succeed before the fault sets in.
+    pub tileproc_fault_after: Option<u32>,
 }
 
 /// Real-time settings (see `service::realtime`); absent keys keep normal scheduling.
@@ -385,6 +473,8 @@ pub struct Overrides {
     pub log_level: Option<String>,
     pub imgsrv_base: Option<u16>,
     pub scene: Option<PathBuf>,
+    /// `--tileproc auto|fpga|software`.
+    pub tileproc: Option<crate::tileproc::live::BackendChoice>,
 }
 
 /// What the daemon runs with.
@@ -405,6 +495,10 @@ pub struct Settings {
     pub sim_scene: Option<PathBuf>,
     pub hw: HwDescription,
     pub realtime: crate::service::RealtimeSettings,
+    /// Live tile processing.
+    pub tileproc: crate::tileproc::live::LiveConfig,
+    /// The simulated tile-processor device.
+    pub sim_tileproc: crate::sim::tileproc::TileProcessorConfig,
 }
 
 /// Where the control socket is unless configured: `/run/camd` (the service's runtime directory)
@@ -497,7 +591,26 @@ impl Settings {
         if sim_scene.as_ref().is_some_and(|s| s.as_os_str().is_empty()) {
             return Err(ConfigError::Invalid("[sim] scene path is empty".into()));
         }
+        let tileproc = file.tileproc.resolve(flags.tileproc)?;
+        let sim_defaults = crate::sim::tileproc::TileProcessorConfig::default();
+        let ns_per_task = file
+            .sim
+            .tileproc_ns_per_task
+            .unwrap_or(sim_defaults.ns_per_task);
+        if !(1..=100_000_000).contains(&ns_per_task) {
+            return Err(ConfigError::Invalid(format!(
+                "[sim] tileproc_ns_per_task must be 1..=100000000, got {ns_per_task}"
+            )));
+        }
+        let sim_tileproc = crate::sim::tileproc::TileProcessorConfig {
+            present: file.sim.tileproc.unwrap_or(true),
+            ns_per_task,
+            fault: file.sim.tileproc_fault.unwrap_or_default(),
+            fault_after_runs: file.sim.tileproc_fault_after.unwrap_or(0),
+        };
         Ok(Settings {
+            tileproc,
+            sim_tileproc,
             realtime,
             backend,
             ports,

@@ -57,6 +57,9 @@ struct Cli {
     /// per camera) instead of the synthetic 3-D scene.
     #[arg(long, value_name = "FILE")]
     scene: Option<PathBuf>,
+    /// Tile-processor backend: the FPGA's if the bitstream has one (auto), or always software.
+    #[arg(long, value_enum, value_name = "BACKEND")]
+    tileproc: Option<camd::tileproc::live::BackendChoice>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -143,6 +146,7 @@ fn run(settings: Settings) -> Result<(), String> {
                 .map_err(|e| e.to_string())?;
                 simulator.set_radiance_source(Arc::new(files));
             }
+            simulator.configure_tile_processor(settings.sim_tileproc);
             sim_probe = Some(simulator.clone());
             simulator.hardware()
         }
@@ -175,6 +179,7 @@ fn run(settings: Settings) -> Result<(), String> {
             fault,
         };
         let image_hardware = hardware.clone();
+        let tile_hardware = hardware.clone();
         let camera =
             camd::camera::CameraSetup::for_backend(settings.backend, settings.ports, settings.fps);
         let (frame_thread, status) =
@@ -190,6 +195,15 @@ fn run(settings: Settings) -> Result<(), String> {
             Duration::from_secs_f64(1.0 / settings.fps),
         )
         .map_err(|e| format!("image thread: {e}"))?;
+        // Live tile processing on its own (low-priority) thread.
+        let live = camd::tileproc::live::LiveProcessor::start(
+            &tile_hardware,
+            settings.ports,
+            camd::tileproc::geometry::Rig::default_quad(),
+            settings.tileproc.clone(),
+        )
+        .map_err(|e| e.to_string())?;
+        let dsi = camd::http::dsi::DsiService::new(live.clone(), sim_probe.clone());
         let mut imgsrv_tasks = Vec::new();
         if let Some(base) = settings.imgsrv_base {
             let listeners = camd::http::imgsrv::bind(local.ip(), base, settings.ports)
@@ -256,6 +270,7 @@ fn run(settings: Settings) -> Result<(), String> {
                 token: settings.control_server.token.clone(),
                 sim: sim_probe,
             })),
+            dsi: Some(dsi),
         });
         let reason = std::sync::Mutex::new("");
         camd::http::serve(listener, state, async {
@@ -271,6 +286,7 @@ fn run(settings: Settings) -> Result<(), String> {
             task.abort();
         }
         images.stop();
+        live.stop();
         service.stopping();
         if let Some(watchdog) = watchdog {
             watchdog.abort();
@@ -351,6 +367,7 @@ fn main() -> ExitCode {
         log_level: cli.log_level,
         imgsrv_base: cli.imgsrv_base,
         scene: cli.scene,
+        tileproc: cli.tileproc,
     };
     let settings = match Settings::resolve(file, overrides) {
         Ok(settings) => settings,

@@ -79,7 +79,9 @@ pub fn call(client: &mut Client, op: &str, fields: Value) -> Value {
 pub fn call_err(client: &mut Client, op: &str, fields: Value, code: &str) -> Value {
     match client.call(op, fields.clone()) {
         Ok(result) => panic!("{op} {fields}: expected {code}, got {result}"),
-        Err(ClientError::Daemon { code: got, body, .. }) => {
+        Err(ClientError::Daemon {
+            code: got, body, ..
+        }) => {
             assert_eq!(got, code, "{op} {fields}: {body}");
             body
         }

@@ -13,14 +13,29 @@ use std::time::{Duration, Instant};
 
 pub const CAMD: &str = env!("CARGO_BIN_EXE_camd");
 
-/// Safety net for waits that normally end on an event; generous for a loaded 2-core machine.
-pub const PATIENCE: Duration = Duration::from_secs(60);
+/// How many times longer than on the x86_64 build machine waits may take: armv7 test binaries
+/// run under qemu-arm's instruction translation (`cross/test-armv7.sh`), 10–30× slower, and so
+/// does the armv7 camd they start; a 667 MHz camera is slow as well. Only safety deadlines scale
+/// with it, never what a test asserts.
+pub const SLOWDOWN: u32 = if cfg!(target_arch = "arm") { 10 } else { 1 };
+
+/// Safety net for waits that normally end on an event; generous for a loaded 2-core machine
+/// ([`SLOWDOWN`] times that on armv7).
+pub const PATIENCE: Duration = patience(Duration::from_secs(60));
+
+/// A safety deadline that is `native` on the build machine, scaled by [`SLOWDOWN`].
+pub const fn patience(native: Duration) -> Duration {
+    Duration::from_millis(native.as_millis() as u64 * SLOWDOWN as u64)
+}
 
 pub struct Camd {
     pub child: Child,
     pub addr: SocketAddr,
     /// Log lines after the "listening" line, as they arrive.
     pub log: mpsc::Receiver<String>,
+    /// The directory of this instance's own control socket (tests run in parallel, so none
+    /// may use the shared default path), removed when the test ends.
+    _control_dir: Option<tempfile::TempDir>,
 }
 
 /// Starts camd with `args` (plus `--http 127.0.0.1:0 --log-format json`) and waits for it to
@@ -40,6 +55,13 @@ pub fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Camd {
     for (key, value) in env {
         command.env(key, value);
     }
+    let control_dir = (!args.contains(&"--control")).then(|| {
+        let dir = tempfile::tempdir().expect("temporary directory");
+        command
+            .arg("--control")
+            .arg(dir.path().join("control.sock"));
+        dir
+    });
     let mut child = command.spawn().expect("spawn camd");
     let stderr = child.stderr.take().expect("stderr");
     let (tx, rx) = mpsc::channel();
@@ -61,6 +83,7 @@ pub fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Camd {
                 child,
                 addr: addr.parse().expect("addr"),
                 log: rx,
+                _control_dir: control_dir,
             };
         }
     }

@@ -179,11 +179,17 @@ impl ControlServer {
             },
         };
         let tcp_addr = tcp.as_ref().and_then(|l| l.local_addr().ok());
+        // `status` reports the address actually bound (port 0 in the config picks one).
+        let mut settings = settings.clone();
+        if tcp_addr.is_some() {
+            settings.tcp = tcp_addr;
+        }
+        let clients = Arc::new(Semaphore::new(settings.max_clients));
         let shared = Arc::new(Shared {
             status,
             images,
-            settings: settings.clone(),
-            clients: Arc::new(Semaphore::new(settings.max_clients)),
+            settings,
+            clients,
             refusing: Arc::new(Semaphore::new(MAX_REFUSING)),
             requests: AtomicU64::new(0),
             events_skipped: AtomicU64::new(0),

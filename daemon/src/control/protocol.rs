@@ -28,8 +28,9 @@ pub const MAX_NAMES: usize = 256;
 pub const MAX_PORT: u64 = 255;
 /// Longest `wait` timeout (a day).
 pub const MAX_TIMEOUT_MS: u64 = 86_400_000;
-/// Longest parameter name or token considered.
+/// Longest parameter name (characters).
 const MAX_NAME_CHARS: usize = 64;
+/// Longest token (bytes; configured tokens are at most 256).
 const MAX_TOKEN_CHARS: usize = 512;
 
 /// Stable error codes of the protocol (the `error` field of an error response).
@@ -628,7 +629,14 @@ fn parse_body(fields: &mut Fields, id: RequestId) -> Result<Request, ProtocolErr
     let token = match fields.take("token") {
         None => None,
         Some(Value::String(t)) if t.len() <= MAX_TOKEN_CHARS => Some(t),
-        Some(_) => return Err(bad("token must be a string")),
+        Some(Value::String(_)) => {
+            return Err(bad(format!(
+                "token must be at most {MAX_TOKEN_CHARS} bytes"
+            )));
+        }
+        Some(other) => {
+            return Err(bad(format!("token must be a string, got {}", kind(&other))));
+        }
     };
     let op_value = fields
         .take("op")

@@ -500,7 +500,7 @@ impl<S: Sequencers> PortParams<S> {
                 // The earliest frame is the first whose own latency it can still meet.
                 let earliest = (1..)
                     .map(|a| this.wrapping_add(a))
-                    .find(|&f| f.wrapping_sub(this) as i64 >= 1 + latency_at(f))
+                    .find(|&f| f.wrapping_sub(this) as i64 > latency_at(f))
                     .unwrap_or(this);
                 return Err(TxnError::TooLate { frame, earliest });
             }
@@ -743,7 +743,11 @@ impl<S: Sequencers> PortParams<S> {
         // thread's turn): a page that has started is late whatever the ring says.
         let ring_this = self.ring.this();
         let hw = self.seq.known_frame();
-        let this = if hw.wrapping_sub(ring_this) as i32 > 0 { hw } else { ring_this };
+        let this = if hw.wrapping_sub(ring_this) as i32 > 0 {
+            hw
+        } else {
+            ring_this
+        };
         let target = if page.wrapping_sub(this) as i32 > 0 {
             FrameTarget::Absolute(page)
         } else {

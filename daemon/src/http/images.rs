@@ -248,7 +248,7 @@ impl Body for RingBody {
 }
 
 /// A body fed by a task through a bounded queue (MJPEG).
-pub struct ChannelBody(mpsc::Receiver<Bytes>);
+pub struct ChannelBody(pub mpsc::Receiver<Bytes>);
 
 impl Body for ChannelBody {
     type Data = Bytes;

@@ -1,11 +1,12 @@
 //! The HTTP server (hyper on tokio): the JSON API, images ([`images`]), the Elphel-compatible
-//! imgsrv listeners ([`imgsrv`]) and, later, DSI.
+//! imgsrv listeners ([`imgsrv`]) and the DSI of the tile processor ([`dsi`]).
 //!
 //! It holds no camera logic: handlers read what the frame and image threads publish and format
 //! it.
 //! Connections are bounded in number, header size and header read time, so a slow or hostile
 //! client costs a socket, not the daemon.
 
+pub mod dsi;
 pub mod images;
 pub mod imgsrv;
 pub mod params;
@@ -43,6 +44,8 @@ pub struct HttpState {
     /// Token and simulator of the parameter routes (`/api/v1/ports/{p}/params`, ...);
     /// `None`: no token, no simulator routes.
     pub params_api: Option<Arc<params::ParamsApi>>,
+    /// The DSI routes (`/api/v1/dsi/...`); `None` without live tile processing.
+    pub dsi: Option<Arc<dsi::DsiService>>,
 }
 
 pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
@@ -102,8 +105,32 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
             }
         }
     }
+    if let Some(service) = &state.dsi {
+        if dsi::handles(path) {
+            if request.method() != Method::GET && request.method() != Method::HEAD {
+                return error_response(
+                    StatusCode::METHOD_NOT_ALLOWED,
+                    "method_not_allowed",
+                    format!("{} is not supported on {path}", request.method()),
+                );
+            }
+            return dsi::route(service, path, request.uri().query()).await;
+        }
+    }
     match (request.method(), path) {
-        (&Method::GET, "/api/v1/status") => json_response(StatusCode::OK, &state.status.report()),
+        (&Method::GET, "/api/v1/status") => {
+            let report = state.status.report();
+            match (&state.dsi, serde_json::to_value(&report)) {
+                (Some(service), Ok(serde_json::Value::Object(mut map))) => {
+                    map.insert(
+                        "tileproc".into(),
+                        serde_json::to_value(service.live.report()).unwrap_or_default(),
+                    );
+                    json_response(StatusCode::OK, &map)
+                }
+                _ => json_response(StatusCode::OK, &report),
+            }
+        }
         (_, "/api/v1/status") => error_response(
             StatusCode::METHOD_NOT_ALLOWED,
             "method_not_allowed",

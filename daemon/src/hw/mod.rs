@@ -9,6 +9,7 @@
 pub mod buffer;
 pub mod bus;
 pub mod cmprs;
+pub mod framemem;
 pub mod irq;
 pub mod mmio;
 pub mod mt9p006;

@@ -284,6 +284,137 @@ pub mod ext {
     pub const I2C_LATE: u32 = 0x6;
 }
 
+/// The tile processor (camd extension at word 0xe80; x393 has none publicly): registers, the
+/// layout of its memory region (`Hardware::tile_mem`) and the raw frame memory inside it.
+/// docs/registers.md, "Tile processor", has the tables.
+pub mod tileproc {
+    /// Control (write): [`CTRL_START`], [`CTRL_RESET`], [`CTRL_LOAD_GEOMETRY`]; bits 9:8
+    /// interrupt control (1 clear, 2 disable, 3 enable).
+    pub const CTRL: u32 = 0xe80;
+    pub const CTRL_START: u32 = 1 << 0;
+    /// Abort a run, clear the error, back to idle.
+    pub const CTRL_RESET: u32 = 1 << 1;
+    /// Read the geometry block ([`mem::GEOMETRY`], [`GEOMETRY_BYTES`] long).
+    pub const CTRL_LOAD_GEOMETRY: u32 = 1 << 2;
+    /// Latch the four ports' raw frames of [`FRAME`] into the device's own frame buffer
+    /// (completes like a run: done or `ERR_FRAME`, interrupt); runs for that frame then read
+    /// the latched copy, so the frame memory may move on during a multi-pass plan.
+    pub const CTRL_LATCH_FRAMES: u32 = 1 << 3;
+    pub const CTRL_IRQ_SHIFT: u32 = 8;
+    pub const IRQ_CLEAR: u32 = 1;
+    pub const IRQ_DISABLE: u32 = 2;
+    pub const IRQ_ENABLE: u32 = 3;
+    /// Status (read), see [`Status`].
+    pub const STATUS: u32 = 0xe81;
+    /// Bytes of the task list at [`mem::TASKS`].
+    pub const TASK_BYTES: u32 = 0xe82;
+    /// Frame number whose four ports' raw frames the run reads from the frame memory.
+    pub const FRAME: u32 = 0xe83;
+    /// Correlation fat zero and low-pass σ (px) of the run, as f32 bit patterns.
+    pub const FAT_ZERO: u32 = 0xe84;
+    pub const LPF_SIGMA: u32 = 0xe85;
+    /// Bytes of the geometry block at [`mem::GEOMETRY`].
+    pub const GEOMETRY_BYTES: u32 = 0xe86;
+    /// Result records written by the last run (read).
+    pub const RESULTS: u32 = 0xe87;
+    /// Texture image of the last run: width in 15:0, height in 31:16; 0 if none (read).
+    pub const TEXTURE_SIZE: u32 = 0xe88;
+    /// The device's processing time per task, ns (read): its throughput.
+    pub const NS_PER_TASK: u32 = 0xe89;
+    /// Device time of the last run, µs (read).
+    pub const RUN_US: u32 = 0xe8a;
+
+    /// Status states (bits 1:0).
+    pub const STATE_IDLE: u32 = 0;
+    pub const STATE_BUSY: u32 = 1;
+    pub const STATE_DONE: u32 = 2;
+    pub const STATE_ERROR: u32 = 3;
+
+    /// Error codes (status bits 15:8).
+    pub const ERR_TASKS: u32 = 1;
+    pub const ERR_GEOMETRY: u32 = 2;
+    pub const ERR_FRAME: u32 = 3;
+    pub const ERR_GRID: u32 = 4;
+    pub const ERR_INTERNAL: u32 = 5;
+    pub const ERR_BUSY: u32 = 6;
+
+    /// Status word: [1:0] state, [2] IRQ pending, [3] IRQ enabled, [15:8] error code,
+    /// [31:16] runs completed (wrapping).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Status(pub u32);
+
+    impl Status {
+        pub fn encode(
+            state: u32,
+            irq_pending: bool,
+            irq_enabled: bool,
+            error: u32,
+            runs: u32,
+        ) -> Self {
+            Status(
+                (state & 3)
+                    | (irq_pending as u32) << 2
+                    | (irq_enabled as u32) << 3
+                    | (error & 0xff) << 8
+                    | (runs & 0xffff) << 16,
+            )
+        }
+        pub fn state(self) -> u32 {
+            self.0 & 3
+        }
+        pub fn irq_pending(self) -> bool {
+            self.0 & 4 != 0
+        }
+        pub fn error(self) -> u32 {
+            (self.0 >> 8) & 0xff
+        }
+        pub fn runs(self) -> u32 {
+            self.0 >> 16
+        }
+    }
+
+    /// Byte offsets in the tile-processor memory region.
+    pub mod mem {
+        /// Geometry block: the rig (cameras, pairs, reference view) as JSON.
+        pub const GEOMETRY: usize = 0;
+        pub const GEOMETRY_MAX: usize = 1 << 20;
+        /// Task list in the `tileproc::tasks` binary format.
+        pub const TASKS: usize = 0x0010_0000;
+        pub const TASKS_MAX: usize = 4 << 20;
+        /// Result records ([`RESULT_BYTES`] each, task order).
+        pub const RESULTS: usize = 0x0050_0000;
+        pub const RESULTS_MAX: usize = 4 << 20;
+        /// Result record: u16 tile x, u16 tile y, then f32 disparity, strength, disparity_h,
+        /// strength_h, disparity_v, strength_v, target.
+        pub const RESULT_BYTES: usize = 32;
+        /// Texture image: RGBA, u16 per channel (linear, 65535 = 1.0), row-major.
+        pub const TEXTURE: usize = 0x0090_0000;
+        pub const TEXTURE_MAX: usize = 40 << 20;
+        /// Raw frame memory: per port [`FRAME_SLOTS`] slots of [`FRAME_SLOT_BYTES`], slot
+        /// `frame mod FRAME_SLOTS`, written by the sensor channel.
+        pub const FRAMES: usize = 0x0310_0000;
+        pub const FRAME_SLOTS: usize = 4;
+        pub const FRAME_SLOT_BYTES: usize = 10 << 20;
+        /// Whole region.
+        pub const BYTES: usize = FRAMES + super::super::PORTS * FRAME_SLOTS * FRAME_SLOT_BYTES;
+
+        pub const fn frame_slot(port: usize, frame: u32) -> usize {
+            FRAMES + (port * FRAME_SLOTS + frame as usize % FRAME_SLOTS) * FRAME_SLOT_BYTES
+        }
+
+        /// Raw frame slot header (64 bytes, little-endian): [0..4] frame number (written
+        /// last; [`FRAME_WRITING`] while the slot is rewritten), [4..8] [`FRAME_MAGIC`],
+        /// [8..10] width, [10..12] height, [12..14] left, [14..16] top (active-area pixels of
+        /// the readout window), [16] decimation, [17] Bayer shift (`hw::cmprs::bayer_color`),
+        /// [18] flags (bit 0 mirror x, bit 1 mirror y), [19] bits per sample; then width ×
+        /// height u16 samples, row-major.
+        pub const FRAME_HEADER_BYTES: usize = 64;
+        /// `b"RAWF"` read as a little-endian u32.
+        pub const FRAME_MAGIC: u32 = 0x4657_4152;
+        pub const FRAME_WRITING: u32 = u32::MAX;
+    }
+}
+
 /// Command-sequencer multiplexer status word (read at [`status::CMDSEQMUX`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CmdSeqMuxStatus(pub u32);

@@ -52,8 +52,14 @@ pub enum SeqError {
     PayloadLength { index: u8, len: usize, expected: u8 },
     #[error("invalid I2C table entry: {0}")]
     BadTableEntry(String),
-    #[error("the I2C sequencer is {lag} frames behind (at frame {i2c_frame}): the page of frame {frame} would be sent 16 frames early")]
-    I2cBehind { frame: u32, i2c_frame: u32, lag: u32 },
+    #[error(
+        "the I2C sequencer is {lag} frames behind (at frame {i2c_frame}): the page of frame {frame} would be sent 16 frames early"
+    )]
+    I2cBehind {
+        frame: u32,
+        i2c_frame: u32,
+        lag: u32,
+    },
     #[error(transparent)]
     Bus(#[from] BusError),
 }
@@ -95,7 +101,11 @@ impl FrameCounter {
     /// updated the counter last.
     pub fn update_near(&mut self, hw4: u32, expected: u32) -> u32 {
         let offset = (hw4.wrapping_sub(expected) % SEQ_PAGES) as i32;
-        let offset = if offset >= (SEQ_PAGES / 2) as i32 { offset - SEQ_PAGES as i32 } else { offset };
+        let offset = if offset >= (SEQ_PAGES / 2) as i32 {
+            offset - SEQ_PAGES as i32
+        } else {
+            offset
+        };
         self.full = expected.wrapping_add_signed(offset);
         self.full
     }
@@ -182,6 +192,9 @@ pub struct PortSequencers {
     regs: Region,
     port: usize,
     frame: FrameCounter,
+    /// The bitstream has camd's extensions: `ext FRAME_COUNT` gives the full frame count, so
+    /// no 4-bit number ever needs extending (which aliases after 16 unseen frames).
+    full_count: bool,
     cmd_slots: PageSlots,
     i2c_slots: PageSlots,
     table: [Option<i2c::TableEntry>; i2c::TABLE_ENTRIES],
@@ -195,6 +208,7 @@ impl PortSequencers {
             regs,
             port,
             frame: FrameCounter::default(),
+            full_count: false,
             cmd_slots: PageSlots::new(),
             i2c_slots: PageSlots::new(),
             table: [None; i2c::TABLE_ENTRIES],
@@ -227,34 +241,56 @@ impl PortSequencers {
         self.cmd_slots = PageSlots::new();
         self.i2c_slots = PageSlots::new();
         // A bitstream with camd's extensions says the full frame count; x393 only 4 bits.
-        let full = if self.regs.read_word(ext::ID)? >> 16 == ext::ID_MAGIC {
-            self.regs
-                .read_word(ext::port_base(self.port) + ext::FRAME_COUNT)?
-        } else {
-            self.read_hw_frame()?
+        self.full_count = self.regs.read_word(ext::ID)? >> 16 == ext::ID_MAGIC;
+        let full = match self.read_full_count()? {
+            Some(full) => full,
+            None => self.read_hw_frame()?,
         };
         self.frame = FrameCounter::new(full);
         Ok(self.frame.get())
+    }
+
+    /// The full frame count, where the bitstream has it.
+    fn read_full_count(&mut self) -> Result<Option<u32>, SeqError> {
+        if !self.full_count {
+            return Ok(None);
+        }
+        let full = self
+            .regs
+            .read_word(ext::port_base(self.port) + ext::FRAME_COUNT)?;
+        self.frame = FrameCounter::new(full);
+        Ok(Some(full))
     }
 
     fn read_hw_frame(&self) -> Result<u32, SeqError> {
         Ok(CmdSeqMuxStatus(self.regs.read_word(status::CMDSEQMUX)?).frame(self.port))
     }
 
-    /// Reads the hardware frame number and returns the full frame counter.
+    /// Reads the hardware frame number and returns the full frame counter. With only the
+    /// 4-bit number (stock x393) this assumes fewer than 16 frames passed since the last read;
+    /// the frame thread, which knows better from interrupt counts, uses [`Self::read_frame_near`].
     pub fn read_frame(&mut self) -> Result<u32, SeqError> {
+        if let Some(full) = self.read_full_count()? {
+            return Ok(full);
+        }
         let hw4 = self.read_hw_frame()?;
         Ok(self.frame.update(hw4))
     }
 
     /// As [`Self::read_frame`], when about `expected` frames are known to have passed.
     pub fn read_frame_with_hint(&mut self, expected: u32) -> Result<u32, SeqError> {
+        if let Some(full) = self.read_full_count()? {
+            return Ok(full);
+        }
         let hw4 = self.read_hw_frame()?;
         Ok(self.frame.update_with_hint(hw4, expected))
     }
 
     /// As [`Self::read_frame`], when the frame is known to be about `expected`.
     pub fn read_frame_near(&mut self, expected: u32) -> Result<u32, SeqError> {
+        if let Some(full) = self.read_full_count()? {
+            return Ok(full);
+        }
         let hw4 = self.read_hw_frame()?;
         Ok(self.frame.update_near(hw4, expected))
     }
@@ -447,8 +483,10 @@ impl PortSequencers {
     /// The I²C sequencer's own frame (full width): it lags the port's frame while a page is
     /// still being sent after its frame ended (too much bus time for a frame).
     pub fn i2c_frame(&mut self) -> Result<u32, SeqError> {
-        let port_frame = self.read_frame()?;
+        // I²C first: a sync between the two reads then overstates the lag by one (the reach
+        // shrinks, which is safe) instead of making the I²C sequencer look 15 frames behind.
         let i2c4 = self.i2c_status()?.frame();
+        let port_frame = self.read_frame()?;
         let lag = port_frame.wrapping_sub(i2c4) % SEQ_PAGES;
         Ok(port_frame.wrapping_sub(lag))
     }

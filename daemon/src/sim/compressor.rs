@@ -80,6 +80,8 @@ pub struct ImagingSetup {
     pub model: SensorModel,
     /// Source frames kept per port for inspection (0: none).
     keep_sources: Mutex<usize>,
+    /// The raw frame memory (`hw::framemem`) the sensor channels write every frame into.
+    pub frame_memory: OnceLock<SharedBuffer>,
 }
 
 impl Default for ImagingSetup {
@@ -88,6 +90,7 @@ impl Default for ImagingSetup {
             source: OnceLock::new(),
             model: SensorModel::default(),
             keep_sources: Mutex::new(0),
+            frame_memory: OnceLock::new(),
         }
     }
 }
@@ -646,8 +649,25 @@ fn run_worker(
             seed,
             &mut raw,
         );
-        gamma.apply(&raw, &mut bayer8);
         let (w, h) = (readout.width, readout.height);
+        if let Some(mem) = setup.frame_memory.get() {
+            // The sensor channel's DMA of the 12-bit readout (what the tile processor reads).
+            let header = crate::hw::framemem::RawFrameHeader {
+                frame: job.frame,
+                width: w as u16,
+                height: h as u16,
+                left: readout.window.left as u16,
+                top: readout.window.top as u16,
+                decimation: readout.window.decimation as u8,
+                bayer_shift: readout.bayer_shift,
+                flags: readout.mirror_h as u8 | (readout.mirror_v as u8) << 1,
+                bits: 12,
+            };
+            if let Err(e) = crate::hw::framemem::write_raw_frame(mem, port, &header, &raw) {
+                tracing::debug!(port, error = %e, "raw frame not stored");
+            }
+        }
+        gamma.apply(&raw, &mut bayer8);
         let shift = readout.bayer_shift ^ job.format.bayer_shift;
         let hist = histogram::compute(&bayer8, w, h, shift);
         let (ew, eh) = match job.format.color {

@@ -99,6 +99,8 @@ pub struct Fpga {
     pub timing_changed: bool,
     /// Compressor channels, circular buffers and histograms (`sim::compressor`).
     pub image: ImagePath,
+    /// The tile-processor device (`sim::tileproc`), once its memory is attached.
+    pub tileproc: Option<super::tileproc::TileProcessor>,
 }
 
 const PERIOD_UNIT_NS: u64 = 10;
@@ -118,6 +120,7 @@ impl Fpga {
             irq,
             timing_changed: false,
             image: ImagePath::default(),
+            tileproc: None,
         }
     }
 
@@ -135,6 +138,7 @@ impl Fpga {
             .flat_map(|p| [p.next_sync_ns, p.i2c.next_event()])
             .flatten()
             .chain(self.image.next_event_ns())
+            .chain(self.tileproc.as_ref().and_then(|t| t.next_event_ns()))
             .min()
     }
 
@@ -160,6 +164,11 @@ impl Fpga {
             if self.image.next_event_ns() == Some(next) {
                 let epoch_us = self.epoch_us;
                 self.image.process(next, |t| epoch_us + t / 1000);
+            }
+            if let Some(tp) = self.tileproc.as_mut() {
+                if tp.next_event_ns() == Some(next) {
+                    tp.process(next);
+                }
             }
         }
         self.now_ns = self.now_ns.max(t);
@@ -268,6 +277,14 @@ impl Fpga {
                 _ => {}
             }
         }
+        if super::tileproc::TileProcessor::decodes(word) {
+            let now = self.now_ns;
+            if let Some(tp) = self.tileproc.as_mut() {
+                tp.write(word, value, now);
+            }
+            self.record(word, value, via);
+            return;
+        }
         match word {
             global::TRIG_PERIOD => {
                 for port in 0..PORTS {
@@ -349,9 +366,18 @@ impl Fpga {
             let i2c = &self.ports[port].i2c;
             return regmap::i2c::Status::encode(i2c.frame, i2c.busy(), i2c.waiting, i2c.running).0;
         }
+        if super::tileproc::TileProcessor::decodes(word) {
+            return self.tileproc.as_ref().map_or(0, |tp| tp.read(word));
+        }
         match word {
             ext::ID => return (ext::ID_MAGIC << 16) | 1,
-            ext::CAPS => return ext::CAP_SIMULATED,
+            ext::CAPS => {
+                let tile = self
+                    .tileproc
+                    .as_ref()
+                    .is_some_and(|tp| tp.config.present);
+                return ext::CAP_SIMULATED | if tile { ext::CAP_TILE_PROCESSOR } else { 0 };
+            }
             global::RTC_USEC => return (self.timestamp_us(self.now_ns) % 1_000_000) as u32,
             global::RTC_SEC_SET => return (self.timestamp_us(self.now_ns) / 1_000_000) as u32,
             _ => {}

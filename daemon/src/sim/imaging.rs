@@ -41,6 +41,10 @@ pub trait RadianceSource: Send + Sync {
     fn disparity_center(&self, _x: f64, _y: f64) -> Option<f64> {
         None
     }
+    /// Which surface the virtual centre camera sees at `(x, y)` and whether it is textured.
+    fn surface_center(&self, _x: f64, _y: f64) -> Option<(usize, bool)> {
+        None
+    }
     fn describe(&self) -> String;
 }
 
@@ -70,6 +74,11 @@ impl RadianceSource for SyntheticScene {
     }
     fn disparity_center(&self, x: f64, y: f64) -> Option<f64> {
         self.scene.disparity_center(&self.rig, x, y)
+    }
+    fn surface_center(&self, x: f64, y: f64) -> Option<(usize, bool)> {
+        let name = self.scene.surface_center(&self.rig, x, y)?;
+        let index = self.scene.surfaces.iter().position(|s| s.name == name)?;
+        Some((index, !name.contains("untextured")))
     }
     fn describe(&self) -> String {
         format!(

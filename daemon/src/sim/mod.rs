@@ -20,6 +20,7 @@ pub mod imaging;
 pub mod irq;
 pub mod scene;
 pub mod sensor;
+pub mod tileproc;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
@@ -118,6 +119,8 @@ pub struct Simulator {
     irq: Arc<irq::SimIrqLines>,
     circbuf: Vec<SharedBuffer>,
     histograms: Vec<SharedBuffer>,
+    /// Tile-processor memory with the raw frame memory (`hw::regmap::tileproc::mem`).
+    tile_mem: SharedBuffer,
     clock_thread: Option<JoinHandle<()>>,
 }
 
@@ -154,6 +157,13 @@ impl Simulator {
                 )
             })
             .collect::<Result<Vec<_>, _>>()?;
+        let tile_mem = SharedBuffer::anonymous("tile_mem", regmap::tileproc::mem::BYTES)?;
+        let _ = fpga.image.setup.frame_memory.set(tile_mem.clone());
+        fpga.tileproc = Some(tileproc::TileProcessor::new(
+            tile_mem.clone(),
+            irq.clone(),
+            config.clock == ClockMode::Stepped,
+        ));
         fpga.image.attach(
             &circbuf,
             &histograms,
@@ -183,6 +193,7 @@ impl Simulator {
             irq,
             circbuf,
             histograms,
+            tile_mem,
             clock_thread,
         })
     }
@@ -194,7 +205,7 @@ impl Simulator {
             regs: Region::new("regs", Arc::new(SimRegisters(self.shared.clone()))),
             circbuf: self.circbuf.clone(),
             histograms: self.histograms.clone(),
-            tile_mem: None,
+            tile_mem: Some(self.tile_mem.clone()),
             interrupts: Arc::new(irq::SimInterruptController {
                 lines: self.irq.clone(),
             }),
@@ -334,6 +345,14 @@ impl Simulator {
                 syncs += 1;
             }
             fpga.advance_to(t);
+        }
+    }
+
+    /// Which tile processor the bitstream has (presence, throughput, injected faults); takes
+    /// effect from the next run.
+    pub fn configure_tile_processor(&self, config: tileproc::TileProcessorConfig) {
+        if let Some(tp) = self.shared.lock().tileproc.as_mut() {
+            tp.config = config;
         }
     }
 

@@ -22,22 +22,12 @@ use super::tasks::{Task, TaskError, TaskList, ops};
 use super::texture::{self, TextureConfig, TextureTile};
 
 /// Backend settings.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ProcessorConfig {
     pub correlation: CorrelationConfig,
     pub texture: TextureConfig,
     /// Worker threads (0 = all cores).
     pub threads: usize,
-}
-
-impl Default for ProcessorConfig {
-    fn default() -> Self {
-        ProcessorConfig {
-            correlation: CorrelationConfig::default(),
-            texture: TextureConfig::default(),
-            threads: 0,
-        }
-    }
 }
 
 /// Why a run was refused.

@@ -11,15 +11,22 @@
 //! cores, [`planner`] sweeps and refines disparities, [`cli`] is `camd process`.
 //! docs/tileproc.md has the formats, the accuracy and the benchmark figures.
 
+// Tile kernels index several same-shaped arrays (pixels, windows, coefficients) with the same
+// 2-D loop indices; iterator chains there would hide the math the docs check against.
+#![allow(clippy::needless_range_loop)]
+
 pub mod aberration;
 pub mod backend;
 pub mod cli;
 pub mod correlation;
 pub mod dsi;
+pub mod fpga;
 pub mod geometry;
 pub mod image;
 pub mod kernels;
+pub mod live;
 pub mod planner;
+pub mod rawframe;
 pub mod tasks;
 pub mod texture;
 

@@ -9,16 +9,61 @@
 //!   bias toward integer positions and the windowing bias toward zero.
 //! - **Follow**: start from a previous DSI instead of sweeping (video): tiles that were strong
 //!   are refined at their previous disparity, the others are swept.
+//!
+//! The planner runs on any [`PassBackend`]: the software backend over in-memory frames
+//! ([`SoftwarePasses`]) or the FPGA tile processor (`tileproc::fpga`).
 
 use std::ops::Range;
 
 use serde::Serialize;
 
-use super::backend::{BackendError, SoftwareBackend};
+use super::backend::{BackendError, RunResults, SoftwareBackend};
 use super::correlation::CorrelationConfig;
 use super::dsi::{Dsi, DsiEntry};
 use super::image::Frame;
-use super::tasks::{Task, TaskList, ops};
+use super::tasks::{Task, TaskError, TaskList, ops};
+
+/// Something that runs one pass (a task list) of a plan.
+pub trait PassBackend {
+    type Error: From<TaskError>;
+    /// Tiles across and down of the reference grid.
+    fn grid(&self) -> (usize, usize);
+    fn cameras(&self) -> usize;
+    /// Runs a task list; `correlation` overrides the backend's correlation settings.
+    fn run_pass(
+        &mut self,
+        tasks: &TaskList,
+        correlation: Option<CorrelationConfig>,
+    ) -> Result<RunResults, Self::Error>;
+}
+
+/// The software backend over one frame per camera, as a [`PassBackend`].
+pub struct SoftwarePasses<'a> {
+    pub backend: &'a SoftwareBackend,
+    pub frames: &'a [Frame],
+}
+
+impl PassBackend for SoftwarePasses<'_> {
+    type Error = BackendError;
+    fn grid(&self) -> (usize, usize) {
+        self.backend.grid()
+    }
+    fn cameras(&self) -> usize {
+        self.backend.rig().cameras.len()
+    }
+    fn run_pass(
+        &mut self,
+        tasks: &TaskList,
+        correlation: Option<CorrelationConfig>,
+    ) -> Result<RunResults, BackendError> {
+        match correlation {
+            Some(c) if c != self.backend.config().correlation => {
+                self.backend.with_correlation(c).run(tasks, self.frames)
+            }
+            _ => self.backend.run(tasks, self.frames),
+        }
+    }
+}
 
 /// Planner settings.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -69,7 +114,7 @@ pub struct PlanReport {
     pub seconds: f64,
 }
 
-fn region(backend: &SoftwareBackend, plan: &PlanConfig) -> (Range<u16>, Range<u16>) {
+fn region<B: PassBackend>(backend: &B, plan: &PlanConfig) -> (Range<u16>, Range<u16>) {
     let (tx, ty) = backend.grid();
     let full = (
         0..tx.min(u16::MAX as usize) as u16,
@@ -85,12 +130,13 @@ fn region(backend: &SoftwareBackend, plan: &PlanConfig) -> (Range<u16>, Range<u1
 }
 
 /// Runs one pass over `(tile_x, tile_y, disparity)` targets.
-fn pass(
-    backend: &SoftwareBackend,
-    frames: &[Frame],
+fn pass<B: PassBackend>(
+    backend: &mut B,
+    correlation: Option<CorrelationConfig>,
     targets: &[(u16, u16, f32)],
-) -> Result<(Vec<DsiEntry>, f64), BackendError> {
-    let mut list = backend.task_list()?;
+) -> Result<(Vec<DsiEntry>, f64), B::Error> {
+    let (tx, ty) = backend.grid();
+    let mut list = TaskList::new(backend.cameras(), tx, ty)?;
     list.tasks.reserve(targets.len());
     for &(x, y, d) in targets {
         list.push(Task {
@@ -101,7 +147,7 @@ fn pass(
             centres: Vec::new(),
         })?;
     }
-    let results = backend.run(&list, frames)?;
+    let results = backend.run_pass(&list, correlation)?;
     Ok((
         results.tiles.iter().map(|t| t.dsi).collect(),
         results.seconds,
@@ -115,16 +161,13 @@ fn tiles_of(x: &Range<u16>, y: &Range<u16>) -> Vec<(u16, u16)> {
 }
 
 /// Sweeps the disparity range over the given tiles into `dsi` (strongest result wins).
-fn sweep_into(
-    backend: &SoftwareBackend,
-    frames: &[Frame],
+fn sweep_into<B: PassBackend>(
+    backend: &mut B,
     plan: &PlanConfig,
     tiles: &[(u16, u16)],
     dsi: &mut Dsi,
     report: &mut PlanReport,
-) -> Result<(), BackendError> {
-    let sweeper = plan.sweep_correlation.map(|c| backend.with_correlation(c));
-    let backend = sweeper.as_ref().unwrap_or(backend);
+) -> Result<(), B::Error> {
     let step = plan.sweep_step.clamp(0.25, 8.0);
     let [lo, hi] = plan.disparity_range;
     let mut d = lo.min(hi);
@@ -132,7 +175,7 @@ fn sweep_into(
     let reach = 0.5 * step + 1.0;
     while d <= hi.max(lo) + 1e-3 {
         let targets: Vec<_> = tiles.iter().map(|&(x, y)| (x, y, d)).collect();
-        let (entries, seconds) = pass(backend, frames, &targets)?;
+        let (entries, seconds) = pass(backend, plan.sweep_correlation, &targets)?;
         for (&(x, y), e) in tiles.iter().zip(entries) {
             let cur = dsi.at_mut(x as usize, y as usize);
             let plausible = (e.disparity - d).abs() <= reach;
@@ -158,15 +201,14 @@ fn sweep_into(
 /// windowed correlation pulls the maximum toward the probe); each pass after the first
 /// estimates g from the last two passes (a secant step) and probes at `t + m/g`, which
 /// converges in two or three passes where plain re-centring needs many.
-fn refine_into(
-    backend: &SoftwareBackend,
-    frames: &[Frame],
+fn refine_into<B: PassBackend>(
+    backend: &mut B,
     plan: &PlanConfig,
     tiles: &[(u16, u16)],
     dsi: &mut Dsi,
     report: &mut PlanReport,
     kind: &'static str,
-) -> Result<(), BackendError> {
+) -> Result<(), B::Error> {
     let tiles_x = dsi.tiles_x;
     // Per tile: the previous (target, residual) and the current gain estimate.
     let mut history: Vec<Option<(f32, f32)>> = vec![None; dsi.entries.len()];
@@ -196,7 +238,7 @@ fn refine_into(
         if targets.is_empty() {
             break;
         }
-        let (entries, seconds) = pass(backend, frames, &targets)?;
+        let (entries, seconds) = pass(backend, None, &targets)?;
         for (&(x, y, d), e) in targets.iter().zip(entries) {
             // A refine keeps a measurement that stays near its target (a jump means the tile
             // lost its match at the new offset). Raw measurements are kept for the next step.
@@ -231,22 +273,22 @@ pub fn sweep_and_refine(
     frames: &[Frame],
     plan: &PlanConfig,
 ) -> Result<(Dsi, PlanReport), BackendError> {
+    sweep_and_refine_on(&mut SoftwarePasses { backend, frames }, plan)
+}
+
+/// [`sweep_and_refine`] on any backend.
+pub fn sweep_and_refine_on<B: PassBackend>(
+    backend: &mut B,
+    plan: &PlanConfig,
+) -> Result<(Dsi, PlanReport), B::Error> {
     let start = std::time::Instant::now();
     let (tx, ty) = backend.grid();
     let mut dsi = Dsi::new(tx, ty);
     let mut report = PlanReport::default();
     let (xr, yr) = region(backend, plan);
     let tiles = tiles_of(&xr, &yr);
-    sweep_into(backend, frames, plan, &tiles, &mut dsi, &mut report)?;
-    refine_into(
-        backend,
-        frames,
-        plan,
-        &tiles,
-        &mut dsi,
-        &mut report,
-        "refine",
-    )?;
+    sweep_into(backend, plan, &tiles, &mut dsi, &mut report)?;
+    refine_into(backend, plan, &tiles, &mut dsi, &mut report, "refine")?;
     report.seconds = start.elapsed().as_secs_f64();
     Ok((dsi, report))
 }
@@ -259,6 +301,15 @@ pub fn follow(
     previous: &Dsi,
     plan: &PlanConfig,
 ) -> Result<(Dsi, PlanReport), BackendError> {
+    follow_on(&mut SoftwarePasses { backend, frames }, previous, plan)
+}
+
+/// [`follow`] on any backend.
+pub fn follow_on<B: PassBackend>(
+    backend: &mut B,
+    previous: &Dsi,
+    plan: &PlanConfig,
+) -> Result<(Dsi, PlanReport), B::Error> {
     let start = std::time::Instant::now();
     let (tx, ty) = backend.grid();
     let mut dsi = Dsi::new(tx, ty);
@@ -280,11 +331,11 @@ pub fn follow(
         }
     }
     if !unknown.is_empty() {
-        sweep_into(backend, frames, plan, &unknown, &mut dsi, &mut report)?;
+        sweep_into(backend, plan, &unknown, &mut dsi, &mut report)?;
     }
     let mut all = known;
     all.extend(unknown);
-    refine_into(backend, frames, plan, &all, &mut dsi, &mut report, "follow")?;
+    refine_into(backend, plan, &all, &mut dsi, &mut report, "follow")?;
     report.seconds = start.elapsed().as_secs_f64();
     Ok((dsi, report))
 }

@@ -56,10 +56,10 @@ pub fn accumulate_pair(acc: &mut Spectrum, a: &Clt, b: &Clt, weight: f32) {
         let b2i = bcs - bsc;
         let w = F8::splat(weight);
         // (ar + j ai)(br − j bi) = (ar br + ai bi) + j(ai br − ar bi)
-        let r1 = a1r.mul_add(b1r, a1i.mul(b1i));
-        let i1 = a1i.mul(b1r) - a1r.mul(b1i);
-        let r2 = a2r.mul_add(b2r, a2i.mul(b2i));
-        let i2 = a2i.mul(b2r) - a2r.mul(b2i);
+        let r1 = a1r.mul_add(b1r, a1i * b1i);
+        let i1 = (a1i * b1r) - (a1r * b1i);
+        let r2 = a2r.mul_add(b2r, a2i * b2i);
+        let i2 = (a2i * b2r) - (a2r * b2i);
         acc.q1re.0[ky] = r1.mul_add(w, F8(acc.q1re.0[ky])).0;
         acc.q1im.0[ky] = i1.mul_add(w, F8(acc.q1im.0[ky])).0;
         acc.q2re.0[ky] = r2.mul_add(w, F8(acc.q2re.0[ky])).0;
@@ -78,8 +78,8 @@ pub fn mean_amplitude(s: &Spectrum) -> f32 {
             F8(s.q2re.0[ky]),
             F8(s.q2im.0[ky]),
         );
-        let m1 = r1.mul_add(r1, i1.mul(i1));
-        let m2 = r2.mul_add(r2, i2.mul(i2));
+        let m1 = r1.mul_add(r1, i1 * i1);
+        let m2 = r2.mul_add(r2, i2 * i2);
         for k in 0..8 {
             sum.0[k] += m1.0[k].sqrt() + m2.0[k].sqrt();
         }
@@ -102,8 +102,8 @@ pub fn normalise(s: &mut Spectrum, fat_zero: f32, lpf: &[f32; 8]) -> f32 {
             F8(s.q2re.0[ky]),
             F8(s.q2im.0[ky]),
         );
-        let m1 = r1.mul_add(r1, i1.mul(i1));
-        let m2 = r2.mul_add(r2, i2.mul(i2));
+        let m1 = r1.mul_add(r1, i1 * i1);
+        let m2 = r2.mul_add(r2, i2 * i2);
         let mut n1 = [0.0; 8];
         let mut n2 = [0.0; 8];
         for k in 0..8 {
@@ -114,10 +114,10 @@ pub fn normalise(s: &mut Spectrum, fat_zero: f32, lpf: &[f32; 8]) -> f32 {
         for k in 0..8 {
             coherent.0[k] += m1.0[k].sqrt() * n1.0[k] + m2.0[k].sqrt() * n2.0[k];
         }
-        s.q1re.0[ky] = r1.mul(n1).0;
-        s.q1im.0[ky] = i1.mul(n1).0;
-        s.q2re.0[ky] = r2.mul(n2).0;
-        s.q2im.0[ky] = i2.mul(n2).0;
+        s.q1re.0[ky] = (r1 * n1).0;
+        s.q1im.0[ky] = (i1 * n1).0;
+        s.q2re.0[ky] = (r2 * n2).0;
+        s.q2im.0[ky] = (i2 * n2).0;
     }
     coherent.0.iter().sum()
 }

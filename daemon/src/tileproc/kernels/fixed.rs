@@ -1,36 +1,72 @@
 //! Fixed-point (i32) 2-D DCT-IV/DST-IV — the armv7 NEON hot kernel.
 //!
 //! On armv7 LLVM does not vectorise f32 arithmetic (NEON's f32 is not IEEE-exact), but i32
-//! multiply, add and shift vectorise to `vmul.i32`/`vadd.i32`/`vshr.s32` on `q` registers. The
-//! same factorisation as [`super::dtt`] runs on [`Q8`] lanes with Q12 constants.
+//! multiply, add and shift vectorise to `vmul.i32`/`vmla.i32`/`vadd.i32`/`vshr.s32` on `q`
+//! registers. The same factorisation as [`super::dtt`] runs on fixed-point lanes with Q12
+//! constants ([`Q1`], lane for lane the arithmetic of [`super::lanes::Q8`]), so the result is
+//! bit-exact with the portable [`super::dtt::dtt_2d_q`].
+//!
+//! How it vectorises: each 1-D pass is a loop over the eight columns whose body is the whole
+//! scalar 8-point transform of one column. Every row is read and written at unit stride across
+//! iterations, so LLVM's loop vectoriser runs four columns per `q` register (two vector
+//! iterations per pass). The eight-lane formulation of [`super::dtt::dtt_2d_q`] (a chain of
+//! small lane-wise maps) does not vectorise on armv7: SROA splits the lane arrays into scalars
+//! before the SLP vectoriser sees them. The horizontal pass runs on the transposed block.
 //!
 //! Block floating point keeps precision and range: each block is scaled by a power of two so
 //! that its largest input is below 2¹³. The orthonormal transform grows values by at most 4× per
 //! pass, so pass-2 values stay below 2¹⁷ and a two-term Q12 product sum below 2³⁰ — no overflow.
 //! Precision ≈ 2⁻¹³ of the block's peak (≈ 80 dB), far below sensor noise.
 
-use super::dtt::{Block8, dtt_2d_q};
-use super::lanes::Q8;
+use super::dtt::{Block8, dtt4_8};
+use super::lanes::Q1;
 
 /// Peak input magnitude after block scaling (2¹³).
 const PEAK: f32 = 8192.0;
 
+/// An 8×8 fixed-point block, `[row][column]`.
+type QBlock = [[i32; 8]; 8];
+
+/// The 1-D transform (DST-IV if `SINE`) down every column, in place: rows are the eight
+/// variables, columns the lanes. The column loop is the one LLVM vectorises.
+#[inline(always)]
+fn column_pass<const SINE: bool>(b: &mut QBlock) {
+    for col in 0..8 {
+        let x: [Q1; 8] = std::array::from_fn(|n| Q1(b[n][col]));
+        let y = dtt4_8(x, SINE);
+        for (row, v) in b.iter_mut().zip(y) {
+            row[col] = v.0;
+        }
+    }
+}
+
+/// In-place transpose.
+#[inline(always)]
+fn transpose(b: &mut QBlock) {
+    let t = *b;
+    for (i, row) in b.iter_mut().enumerate() {
+        *row = std::array::from_fn(|j| t[j][i]);
+    }
+}
+
+/// The 2-D transform for one choice of kernels (`H`/`V`: DST-IV horizontally/vertically).
+#[inline(always)]
+fn dtt_2d_fixed_in<const H: bool, const V: bool>(b: &mut QBlock) {
+    column_pass::<V>(b);
+    transpose(b);
+    column_pass::<H>(b);
+    transpose(b);
+}
+
 /// In-place fixed-point 2-D transform of an i32 block (`h_sine`/`v_sine` select DST-IV).
+/// Inputs below 2¹³ in magnitude cannot overflow (see the module docs).
 #[inline(never)]
-pub fn dtt_2d_fixed(block: &mut [[i32; 8]; 8], h_sine: bool, v_sine: bool) {
-    let rows = [
-        Q8(block[0]),
-        Q8(block[1]),
-        Q8(block[2]),
-        Q8(block[3]),
-        Q8(block[4]),
-        Q8(block[5]),
-        Q8(block[6]),
-        Q8(block[7]),
-    ];
-    let out = dtt_2d_q(rows, h_sine, v_sine);
-    for (dst, src) in block.iter_mut().zip(out.iter()) {
-        *dst = src.0;
+pub fn dtt_2d_fixed(block: &mut QBlock, h_sine: bool, v_sine: bool) {
+    match (h_sine, v_sine) {
+        (false, false) => dtt_2d_fixed_in::<false, false>(block),
+        (true, false) => dtt_2d_fixed_in::<true, false>(block),
+        (false, true) => dtt_2d_fixed_in::<false, true>(block),
+        (true, true) => dtt_2d_fixed_in::<true, true>(block),
     }
 }
 
@@ -62,7 +98,42 @@ pub fn dtt_2d_via_fixed(b: &mut Block8, h_sine: bool, v_sine: bool) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tileproc::kernels::dtt::dtt_2d_portable;
+    use crate::tileproc::kernels::dtt::{dtt_2d_portable, dtt_2d_q};
+    use crate::tileproc::kernels::lanes::Q8;
+
+    /// The eight-lane reference ([`dtt_2d_q`] on [`Q8`]) of a block.
+    fn reference(block: &QBlock, h_sine: bool, v_sine: bool) -> QBlock {
+        let out = dtt_2d_q(block.map(Q8), h_sine, v_sine);
+        out.map(|r| r.0)
+    }
+
+    #[test]
+    fn vectorised_kernel_is_bit_exact_with_the_lane_reference() {
+        // Deterministic pseudo-random blocks over the whole admissible input range (|x| < 2¹³),
+        // plus the extremes: all +peak, all −peak, alternating signs.
+        let mut state = 0x2545_f491_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state % 16383) as i32 - 8191
+        };
+        let mut blocks: Vec<QBlock> = (0..200)
+            .map(|_| std::array::from_fn(|_| std::array::from_fn(|_| next())))
+            .collect();
+        blocks.push([[8191; 8]; 8]);
+        blocks.push([[-8191; 8]; 8]);
+        blocks.push(std::array::from_fn(|y| {
+            std::array::from_fn(|x| if (x + y) % 2 == 0 { 8191 } else { -8191 })
+        }));
+        for block in &blocks {
+            for (hs, vs) in [(false, false), (true, false), (false, true), (true, true)] {
+                let mut got = *block;
+                dtt_2d_fixed(&mut got, hs, vs);
+                assert_eq!(got, reference(block, hs, vs), "h_sine {hs} v_sine {vs}");
+            }
+        }
+    }
 
     #[test]
     fn fixed_point_matches_float_to_1e_minus_3_of_peak() {

@@ -6,11 +6,15 @@
 //! for:
 //! - [`F8`] (f32): LLVM turns the lane loops into AVX/FMA `ymm` instructions inside functions
 //!   compiled with `#[target_feature(enable = "avx2,fma")]`, and into SSE elsewhere on x86_64;
-//! - [`Q8`] (i32 fixed point, constants in Q[`Q_BITS`]): on armv7 LLVM does not vectorise f32
-//!   (NEON f32 is not IEEE-exact), but it does vectorise i32 `vmul`/`vadd`/`vshr` on `q`
-//!   registers, so the armv7 hot kernels use this instantiation.
+//! - [`Q8`] (i32 fixed point, constants in Q[`Q_BITS`]): the portable fixed-point reference;
+//! - [`Q1`]: one lane of [`Q8`] (the same arithmetic). On armv7 LLVM does not vectorise f32
+//!   (NEON f32 is not IEEE-exact), but it does vectorise i32 `vmul`/`vmla`/`vadd`/`vshr` on `q`
+//!   registers — when the transform is a loop over lanes whose body is the whole scalar 1-D
+//!   transform (the loop vectoriser), not a chain of small lane-wise maps (which SROA breaks into
+//!   scalars before the SLP vectoriser sees them). The armv7 hot kernel ([`super::fixed`]) is
+//!   written that way.
 
-use std::ops::{Add, Neg, Sub};
+use std::ops::{Add, Mul, Neg, Sub};
 
 /// Operations the transforms need from a lane vector.
 pub trait Lane: Copy + Add<Output = Self> + Sub<Output = Self> + Neg<Output = Self> {
@@ -18,6 +22,12 @@ pub trait Lane: Copy + Add<Output = Self> + Sub<Output = Self> + Neg<Output = Se
     fn lin2(a: Self, ca: f64, b: Self, cb: f64) -> Self;
     /// `a·c`.
     fn mulc(self, c: f64) -> Self;
+}
+
+/// Lane-wise map of two vectors (the loop LLVM vectorises).
+#[inline(always)]
+fn zip8<T: Copy>(a: [T; 8], b: [T; 8], f: impl Fn(T, T) -> T) -> [T; 8] {
+    std::array::from_fn(|i| f(a[i], b[i]))
 }
 
 /// Eight f32 lanes.
@@ -29,11 +39,7 @@ impl Add for F8 {
     type Output = F8;
     #[inline(always)]
     fn add(self, o: F8) -> F8 {
-        let mut r = [0.0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i] + o.0[i];
-        }
-        F8(r)
+        F8(zip8(self.0, o.0, |a, b| a + b))
     }
 }
 
@@ -41,11 +47,7 @@ impl Sub for F8 {
     type Output = F8;
     #[inline(always)]
     fn sub(self, o: F8) -> F8 {
-        let mut r = [0.0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i] - o.0[i];
-        }
-        F8(r)
+        F8(zip8(self.0, o.0, |a, b| a - b))
     }
 }
 
@@ -53,11 +55,16 @@ impl Neg for F8 {
     type Output = F8;
     #[inline(always)]
     fn neg(self) -> F8 {
-        let mut r = [0.0; 8];
-        for i in 0..8 {
-            r[i] = -self.0[i];
-        }
-        F8(r)
+        F8(self.0.map(|a| -a))
+    }
+}
+
+/// Lane-wise product.
+impl Mul for F8 {
+    type Output = F8;
+    #[inline(always)]
+    fn mul(self, o: F8) -> F8 {
+        F8(zip8(self.0, o.0, |a, b| a * b))
     }
 }
 
@@ -66,32 +73,15 @@ impl F8 {
     pub fn splat(v: f32) -> F8 {
         F8([v; 8])
     }
-    /// Lane-wise product.
-    #[inline(always)]
-    pub fn mul(self, o: F8) -> F8 {
-        let mut r = [0.0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i] * o.0[i];
-        }
-        F8(r)
-    }
     /// Lane-wise `self·a + b` (fused where the target has FMA).
     #[inline(always)]
     pub fn mul_add(self, a: F8, b: F8) -> F8 {
-        let mut r = [0.0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i] * a.0[i] + b.0[i];
-        }
-        F8(r)
+        F8(std::array::from_fn(|i| self.0[i] * a.0[i] + b.0[i]))
     }
     /// Lane-wise product by a scalar.
     #[inline(always)]
     pub fn scale(self, s: f32) -> F8 {
-        let mut r = [0.0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i] * s;
-        }
-        F8(r)
+        F8(self.0.map(|a| a * s))
     }
     /// Lanes in reverse order.
     #[inline(always)]
@@ -105,11 +95,7 @@ impl Lane for F8 {
     #[inline(always)]
     fn lin2(a: F8, ca: f64, b: F8, cb: f64) -> F8 {
         let (ca, cb) = (ca as f32, cb as f32);
-        let mut r = [0.0; 8];
-        for i in 0..8 {
-            r[i] = a.0[i] * ca + b.0[i] * cb;
-        }
-        F8(r)
+        F8(zip8(a.0, b.0, |x, y| x * ca + y * cb))
     }
     #[inline(always)]
     fn mulc(self, c: f64) -> F8 {
@@ -130,11 +116,7 @@ impl Add for Q8 {
     type Output = Q8;
     #[inline(always)]
     fn add(self, o: Q8) -> Q8 {
-        let mut r = [0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i].wrapping_add(o.0[i]);
-        }
-        Q8(r)
+        Q8(zip8(self.0, o.0, i32::wrapping_add))
     }
 }
 
@@ -142,11 +124,7 @@ impl Sub for Q8 {
     type Output = Q8;
     #[inline(always)]
     fn sub(self, o: Q8) -> Q8 {
-        let mut r = [0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i].wrapping_sub(o.0[i]);
-        }
-        Q8(r)
+        Q8(zip8(self.0, o.0, i32::wrapping_sub))
     }
 }
 
@@ -154,11 +132,7 @@ impl Neg for Q8 {
     type Output = Q8;
     #[inline(always)]
     fn neg(self) -> Q8 {
-        let mut r = [0; 8];
-        for i in 0..8 {
-            r[i] = self.0[i].wrapping_neg();
-        }
-        Q8(r)
+        Q8(self.0.map(i32::wrapping_neg))
     }
 }
 
@@ -172,30 +146,64 @@ const fn q(c: f64) -> i32 {
     }) as i32
 }
 
+/// Rounding of a Q[`Q_BITS`] product back to the value scale.
+const Q_ROUND: i32 = 1 << (Q_BITS - 1);
+
 impl Lane for Q8 {
     #[inline(always)]
     fn lin2(a: Q8, ca: f64, b: Q8, cb: f64) -> Q8 {
-        let (ca, cb) = (q(ca), q(cb));
-        let round = 1i32 << (Q_BITS - 1);
-        let mut r = [0; 8];
-        for i in 0..8 {
-            r[i] = (a.0[i]
-                .wrapping_mul(ca)
-                .wrapping_add(b.0[i].wrapping_mul(cb))
-                .wrapping_add(round))
-                >> Q_BITS;
-        }
-        Q8(r)
+        Q8(zip8(a.0, b.0, |x, y| Q1::lin2(Q1(x), ca, Q1(y), cb).0))
     }
     #[inline(always)]
     fn mulc(self, c: f64) -> Q8 {
-        let c = q(c);
-        let round = 1i32 << (Q_BITS - 1);
-        let mut r = [0; 8];
-        for i in 0..8 {
-            r[i] = (self.0[i].wrapping_mul(c).wrapping_add(round)) >> Q_BITS;
-        }
-        Q8(r)
+        Q8(self.0.map(|x| Q1(x).mulc(c).0))
+    }
+}
+
+/// One i32 fixed-point lane: the scalar arithmetic of [`Q8`] (which is this, lane for lane).
+/// For transforms written as a loop over lanes, each iteration a whole 1-D transform, which
+/// LLVM's loop vectoriser turns into `q`-register code on armv7 (see [`super::fixed`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Q1(pub i32);
+
+impl Add for Q1 {
+    type Output = Q1;
+    #[inline(always)]
+    fn add(self, o: Q1) -> Q1 {
+        Q1(self.0.wrapping_add(o.0))
+    }
+}
+
+impl Sub for Q1 {
+    type Output = Q1;
+    #[inline(always)]
+    fn sub(self, o: Q1) -> Q1 {
+        Q1(self.0.wrapping_sub(o.0))
+    }
+}
+
+impl Neg for Q1 {
+    type Output = Q1;
+    #[inline(always)]
+    fn neg(self) -> Q1 {
+        Q1(self.0.wrapping_neg())
+    }
+}
+
+impl Lane for Q1 {
+    #[inline(always)]
+    fn lin2(a: Q1, ca: f64, b: Q1, cb: f64) -> Q1 {
+        let (ca, cb) = (q(ca), q(cb));
+        Q1((a
+            .0
+            .wrapping_mul(ca)
+            .wrapping_add(b.0.wrapping_mul(cb))
+            .wrapping_add(Q_ROUND))
+            >> Q_BITS)
+    }
+    #[inline(always)]
+    fn mulc(self, c: f64) -> Q1 {
+        Q1((self.0.wrapping_mul(q(c)).wrapping_add(Q_ROUND)) >> Q_BITS)
     }
 }
 

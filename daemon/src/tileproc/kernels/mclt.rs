@@ -201,10 +201,10 @@ pub fn rotate_body(clt: &mut Clt, shift: [f32; 2]) {
         let cs = F8(clt.cs.0[ky]);
         let ss = F8(clt.ss.0[ky]);
         // Horizontal: (CC, SC) and (CS, SS) as (C, S) pairs.
-        let cc1 = cc.mul(ch) - sc.mul(sh);
-        let sc1 = cc.mul(sh) + sc.mul(ch);
-        let cs1 = cs.mul(ch) - ss.mul(sh);
-        let ss1 = cs.mul(sh) + ss.mul(ch);
+        let cc1 = cc * ch - sc * sh;
+        let sc1 = cc * sh + sc * ch;
+        let cs1 = cs * ch - ss * sh;
+        let ss1 = cs * sh + ss * ch;
         // Vertical: (CC, CS) and (SC, SS).
         clt.cc.0[ky] = (cc1.scale(c) - cs1.scale(s)).0;
         clt.cs.0[ky] = (cc1.scale(s) + cs1.scale(c)).0;
@@ -367,7 +367,7 @@ fn fold_lattice(g: &Block8, py: usize, px: usize, wx: &[f32; 16], wy: &[f32; 16]
             src[ci[0]], src[ci[1]], src[ci[2]], src[ci[3]], src[ci[4]], src[ci[5]], src[ci[6]],
             src[ci[7]],
         ]);
-        out[j] = row.mul(wh).scale(wv.0[j]);
+        out[j] = (row * wh).scale(wv.0[j]);
     }
     out
 }

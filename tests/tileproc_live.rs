@@ -1,0 +1,322 @@
+//! Live tile processing through the running binary on the simulator: sim scene → raw frame
+//! memory → tile processor (the simulated FPGA device, or software) → `/api/v1/dsi/...`,
+//! compared with `/api/v1/sim/truth` for the same frame; the DSI stream (read with curl)
+//! carries increasing frame numbers; the PLY parses with Python's `plyfile` and its points lie
+//! on the scene's surfaces; a hanging device is timed out, counted and replaced by software
+//! while acquisition goes on.
+
+mod common;
+
+use std::io::{BufRead, BufReader, Read};
+use std::net::SocketAddr;
+use std::process::{Child, ChildStdout, Command, Stdio};
+
+use common::{PATIENCE, get};
+
+/// A parsed `application/x-camd-dsi` body.
+struct Layers {
+    header: serde_json::Value,
+    layers: Vec<Vec<f32>>,
+}
+
+fn parse_bin(body: &[u8]) -> Layers {
+    assert_eq!(&body[..8], b"CAMDDSI1", "magic");
+    let n = u32::from_le_bytes(body[8..12].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&body[12..12 + n]).expect("header");
+    let mut pos = (12 + n).div_ceil(4) * 4;
+    let tiles =
+        header["tiles_x"].as_u64().unwrap() as usize * header["tiles_y"].as_u64().unwrap() as usize;
+    let mut layers = Vec::new();
+    for _ in header["layers"].as_array().unwrap() {
+        let l: Vec<f32> = body[pos..pos + 4 * tiles]
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        pos += 4 * tiles;
+        layers.push(l);
+    }
+    assert_eq!(pos, body.len(), "no trailing bytes");
+    Layers { header, layers }
+}
+
+/// `curl -sN` on the multipart DSI stream; parts are read as they come.
+struct Stream {
+    child: Child,
+    out: BufReader<ChildStdout>,
+}
+
+impl Stream {
+    fn open(addr: SocketAddr, format: &str) -> Stream {
+        let mut child = Command::new("curl")
+            .args(["-sN", "--max-time", "600"])
+            .arg(format!("http://{addr}/api/v1/dsi/stream?format={format}"))
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("curl");
+        let out = BufReader::new(child.stdout.take().unwrap());
+        Stream { child, out }
+    }
+
+    /// Next part: (frame number, body).
+    fn next(&mut self) -> (u32, Vec<u8>) {
+        let mut len = None;
+        let mut frame = None;
+        loop {
+            let mut line = String::new();
+            assert!(
+                self.out.read_line(&mut line).expect("stream") > 0,
+                "stream ended"
+            );
+            let line = line.trim_end();
+            if line.is_empty() && len.is_some() {
+                break;
+            }
+            if let Some((k, v)) = line.split_once(':') {
+                match k.to_ascii_lowercase().as_str() {
+                    "content-length" => len = v.trim().parse::<usize>().ok(),
+                    "x-frame-number" => frame = v.trim().parse::<u32>().ok(),
+                    _ => {}
+                }
+            }
+        }
+        let mut body = vec![0u8; len.unwrap()];
+        self.out.read_exact(&mut body).expect("part body");
+        (frame.expect("X-Frame-Number"), body)
+    }
+}
+
+impl Drop for Stream {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn frame_header(reply: &common::HttpReply) -> u32 {
+    reply
+        .header("x-frame-number")
+        .expect("X-Frame-Number")
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn live_dsi_matches_ground_truth_and_serves_every_format() {
+    let camd = common::start(&[]);
+    let addr = camd.addr;
+    let mut stream = Stream::open(addr, "bin");
+    // The first DSI is a full sweep; later ones follow it. Frame numbers increase.
+    let mut frames = Vec::new();
+    for _ in 0..3 {
+        let (frame, body) = stream.next();
+        let parsed = parse_bin(&body);
+        assert_eq!(parsed.header["frame"].as_u64(), Some(frame as u64));
+        frames.push(frame);
+    }
+    assert!(frames.windows(2).all(|w| w[0] < w[1]), "{frames:?}");
+    let frame = *frames.last().unwrap();
+
+    let status = get(addr, "/api/v1/status").json();
+    let tp = &status["tileproc"];
+    assert_eq!(tp["backend"], "fpga", "{tp}");
+    assert!(
+        tp["reason"].as_str().unwrap().contains("tile processor"),
+        "{tp}"
+    );
+
+    let dsi = get(addr, &format!("/api/v1/dsi/latest?frame={frame}"));
+    assert_eq!(dsi.status, 200, "{}", String::from_utf8_lossy(&dsi.body));
+    assert_eq!(frame_header(&dsi), frame);
+    let dsi = parse_bin(&dsi.body);
+    assert_eq!(dsi.header["backend"], "fpga");
+    let truth = get(addr, &format!("/api/v1/sim/truth?frame={frame}"));
+    assert_eq!(frame_header(&truth), frame);
+    let truth = parse_bin(&truth.body);
+    assert_eq!(truth.header["tiles_x"], dsi.header["tiles_x"]);
+    let (disparity, strength) = (&dsi.layers[0], &dsi.layers[1]);
+    let min_strength = dsi.header["min_strength"].as_f64().unwrap() as f32;
+    let (mut errors, mut textured) = (Vec::new(), 0);
+    for i in 0..disparity.len() {
+        if truth.layers[2][i] != 1.0 || !truth.layers[0][i].is_finite() {
+            continue;
+        }
+        textured += 1;
+        if disparity[i].is_finite() && strength[i] >= min_strength {
+            errors.push((disparity[i] - truth.layers[0][i]) as f64);
+        }
+    }
+    let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+    println!(
+        "frame {frame}: {} of {textured} textured tiles measured, RMS error {rms:.4} px",
+        errors.len()
+    );
+    assert!(
+        errors.len() * 10 >= textured * 9,
+        "{} of {textured}",
+        errors.len()
+    );
+    assert!(rms <= 0.1, "RMS {rms}");
+
+    // One layer as PFM and TIFF; bad parameters are typed errors.
+    let pfm = get(
+        addr,
+        &format!("/api/v1/dsi/latest?frame={frame}&format=pfm&layer=strength"),
+    );
+    assert_eq!(pfm.status, 200);
+    assert!(pfm.body.starts_with(b"Pf\n"));
+    let tiff = get(addr, "/api/v1/dsi/latest?format=tiff");
+    assert!(tiff.body.starts_with(b"II*\0"));
+    assert!(tiff.header("x-frame-number").is_some());
+    for bad in [
+        "/api/v1/dsi/latest?format=jpeg",
+        "/api/v1/dsi/latest?format=pfm&layer=nonsense",
+        "/api/v1/dsi/latest?frame=abc",
+        "/api/v1/dsi/latest?what=1",
+        "/api/v1/dsi/latest/points.ply?min_strength=2",
+    ] {
+        let r = get(addr, bad);
+        assert_eq!(r.status, 400, "{bad}");
+        assert!(r.json()["error"].is_string());
+    }
+    assert_eq!(get(addr, "/api/v1/dsi/latest?frame=1").status, 404);
+
+    // PNGs decode.
+    for path in ["/api/v1/dsi/latest.png", "/api/v1/textures/latest.png"] {
+        let r = get(addr, path);
+        assert_eq!(r.status, 200, "{path}");
+        assert!(r.header("x-frame-number").is_some());
+        let decoder = png::Decoder::new(std::io::Cursor::new(r.body));
+        let reader = decoder.read_info().expect("PNG");
+        assert_eq!(reader.info().color_type, png::ColorType::Rgba, "{path}");
+    }
+
+    // The point cloud parses with plyfile; each point's depth agrees with the scene's depth at
+    // its tile to the depth error of the disparity error (σz = z²/(B·f)·σd).
+    let ply = get(
+        addr,
+        &format!("/api/v1/dsi/latest/points.ply?frame={frame}"),
+    );
+    assert_eq!(frame_header(&ply), frame);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("points.ply");
+    std::fs::write(&path, &ply.body).unwrap();
+    let script = r#"
+import sys
+from plyfile import PlyData
+v = PlyData.read(sys.argv[1])['vertex']
+for p in v:
+    print(p['x'], p['y'], p['z'], p['tile_x'], p['tile_y'], p['red'])
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .arg(&path)
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let tiles_x = dsi.header["tiles_x"].as_u64().unwrap() as usize;
+    let bf = dsi.header["rig"]["baseline_m"].as_f64().unwrap()
+        * dsi.header["rig"]["focal_px"].as_f64().unwrap();
+    let (mut points, mut near) = (0, 0);
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|t| t.parse().unwrap())
+            .collect();
+        let i = v[4] as usize * tiles_x + v[3] as usize;
+        let z_true = truth.layers[1][i] as f64;
+        if truth.layers[2][i] != 1.0 || !z_true.is_finite() {
+            continue;
+        }
+        points += 1;
+        // Expected depth error for 0.3 px of disparity error.
+        let sigma_z = z_true * z_true / bf * 0.3;
+        if (v[2] - z_true).abs() <= sigma_z {
+            near += 1;
+        }
+    }
+    println!("PLY: {near} of {points} points on textured surfaces within the depth error");
+    assert!(points > 100, "{points} points");
+    assert!(near * 100 >= points * 95, "{near} of {points}");
+    drop(stream);
+    camd.terminate();
+}
+
+#[test]
+fn hanging_tile_processor_falls_back_to_software_and_acquisition_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camd.toml");
+    std::fs::write(
+        &config,
+        "[sim]\ntileproc_fault = \"hang\"\ntileproc_fault_after = 6\n\
+         [tileproc]\ntimeout_ms = 300\nrefine_passes = 2\n",
+    )
+    .unwrap();
+    let camd = common::start(&["--config", config.to_str().unwrap()]);
+    let addr = camd.addr;
+    let mut stream = Stream::open(addr, "bin");
+    // Six device runs succeed (the first DSI's passes), then the device hangs.
+    let (first, body) = stream.next();
+    assert_eq!(parse_bin(&body).header["backend"], "fpga");
+    let before = get(addr, "/api/v1/status").json();
+    let mut backends = Vec::new();
+    let mut last = first;
+    while backends.len() < 2 {
+        let (frame, body) = stream.next();
+        assert!(frame > last);
+        last = frame;
+        backends.push(
+            parse_bin(&body).header["backend"]
+                .as_str()
+                .unwrap()
+                .to_string(),
+        );
+    }
+    assert!(backends.iter().all(|b| b == "software"), "{backends:?}");
+    let after = get(addr, "/api/v1/status").json();
+    let tp = &after["tileproc"];
+    assert_eq!(tp["backend"], "software", "{tp}");
+    assert!(tp["faults"].as_u64().unwrap() >= 1, "{tp}");
+    assert!(tp["reason"].as_str().unwrap().contains("fallback"), "{tp}");
+    assert!(
+        tp["last_fault"]
+            .as_str()
+            .unwrap()
+            .contains("did not complete"),
+        "{tp}"
+    );
+    // Acquisition was not affected: frames went on, images are served.
+    let port_frame = |s: &serde_json::Value| s["port_status"][0]["frame"].as_u64().unwrap();
+    assert!(port_frame(&after) > port_frame(&before));
+    assert_eq!(get(addr, "/ports/0/img").status, 200);
+    // The fallback was logged.
+    let deadline = std::time::Instant::now() + PATIENCE;
+    let mut logged = false;
+    while !logged {
+        let line = camd
+            .log
+            .recv_timeout(deadline.saturating_duration_since(std::time::Instant::now()))
+            .expect("fallback log line");
+        logged = line.contains("falling back to software");
+    }
+    drop(stream);
+    camd.terminate();
+}
+
+#[test]
+fn software_backend_on_request() {
+    let camd = common::start(&["--tileproc", "software"]);
+    let mut stream = Stream::open(camd.addr, "png");
+    let (a, png_a) = stream.next();
+    assert!(png_a.starts_with(b"\x89PNG"));
+    let (b, _) = stream.next();
+    assert!(b > a);
+    let tp = &get(camd.addr, "/api/v1/status").json()["tileproc"];
+    assert_eq!(tp["backend"], "software");
+    assert_eq!(tp["reason"], "--tileproc software");
+    drop(stream);
+    camd.terminate();
+}
