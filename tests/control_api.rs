@@ -37,10 +37,11 @@ fn captured(rig: &ControlRig, port: usize, frame: u32) -> Value {
     reply.json()
 }
 
-/// Frame metadata, waiting (a bounded number of times) while the frame is still being
-/// compressed; `None` if the simulated compressor skipped the frame (an overloaded machine).
+/// Frame metadata, waiting (a bounded number of times, more under emulation) while the frame
+/// is still being compressed; `None` if the simulated compressor skipped the frame (an
+/// overloaded machine).
 fn meta(rig: &ControlRig, port: usize, frame: u32) -> Option<Value> {
-    for _ in 0..20 {
+    for _ in 0..20 * common::SLOWDOWN {
         let reply = rig.http_get(&format!("/ports/{port}/meta?frame={frame}"));
         let body = reply.json();
         match (reply.status, body["error"].as_str()) {

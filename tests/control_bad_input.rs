@@ -85,6 +85,15 @@ fn garbage_lines(lines: usize, seed: u64) -> Vec<u8> {
     out
 }
 
+/// An HTTP request (method, path, body) and the status and error code it must get.
+type HttpCase = (
+    &'static str,
+    &'static str,
+    Option<&'static [u8]>,
+    u16,
+    &'static str,
+);
+
 #[test]
 fn hostile_input_gets_clear_errors_and_changes_nothing() {
     let rig = ControlRig::start(
@@ -796,7 +805,7 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
     count += 1;
 
     // The HTTP routes: the same parser and the same codes, as HTTP statuses.
-    let http_cases: [(&str, &str, Option<&[u8]>, u16, &str); 10] = [
+    let http_cases: [HttpCase; 10] = [
         (
             "POST",
             "/api/v1/ports/0/params",

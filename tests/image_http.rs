@@ -176,7 +176,11 @@ fn curl_gets_frames_that_match_the_source() {
     let cam = camera(256 << 10, 30.0);
     let base = format!("http://{}", cam.addr);
     // The first frame waits for the scene render; let the stream settle.
-    curl(&format!("{base}/ports/0/img"));
+    let (_, first_headers, _) = curl(&format!("{base}/ports/0/img"));
+    let first_frame: u32 = header(&first_headers, "x-frame-number")
+        .expect("x-frame-number")
+        .parse()
+        .unwrap();
     std::thread::sleep(Duration::from_millis(500));
     let (status, headers, body) = curl(&format!("{base}/ports/0/img"));
     assert_eq!(status, 200);
@@ -188,35 +192,48 @@ fn curl_gets_frames_that_match_the_source() {
     );
     assert!(header(&headers, "x-timestamp").is_some_and(|t| t.contains('.')));
     let frame: u32 = header(&headers, "x-frame-number").unwrap().parse().unwrap();
+
+    // A frame a few ahead: the request waits for it. Every frame is fetched before any is
+    // decoded and compared: decoding is slow under emulation, and the ring laps within a second.
+    let ahead = frame + 3;
+    let (ahead_status, ahead_headers, ahead_body) =
+        curl(&format!("{base}/ports/0/img?frame={ahead}"));
+    // Older frames: from snapshots, or streamed from the ring; all match.
+    let older: Vec<_> = (1..=12)
+        .map(|back| {
+            let (status, _, body) =
+                curl(&format!("{base}/ports/0/img?frame={}&exif=0", ahead - back));
+            (ahead - back, status, body)
+        })
+        .collect();
+
     let q = check(&cam.sim, frame, &body);
     assert!(q >= 35.0, "PSNR {q:.1}");
-
-    // A frame a few ahead: the request waits for it.
-    let ahead = frame + 3;
-    let (status, headers, body) = curl(&format!("{base}/ports/0/img?frame={ahead}"));
-    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
     assert_eq!(
-        header(&headers, "x-frame-number"),
+        ahead_status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&ahead_body)
+    );
+    assert_eq!(
+        header(&ahead_headers, "x-frame-number"),
         Some(ahead.to_string().as_str())
     );
-    assert!(check(&cam.sim, ahead, &body) >= 35.0);
-
-    // Older frames: from snapshots, or streamed from the ring and checked; all match.
+    assert!(check(&cam.sim, ahead, &ahead_body) >= 35.0);
     let mut served = 0;
-    for back in 1..=12 {
-        let (status, _, body) = curl(&format!("{base}/ports/0/img?frame={}&exif=0", ahead - back));
-        if status == 200 {
-            assert!(check(&cam.sim, ahead - back, &body) >= 35.0);
+    for (older_frame, status, body) in &older {
+        if *status == 200 {
+            assert!(check(&cam.sim, *older_frame, body) >= 35.0);
             served += 1;
         } else {
-            assert_eq!(status, 404);
+            assert_eq!(*status, 404);
         }
     }
     // How many are still in the ring depends on timing; the newest of them always is.
     assert!(served >= 1, "served {served} of 12 recent frames");
 
-    // Long gone: JSON 404.
-    let (status, headers, body) = curl(&format!("{base}/ports/0/img?frame=1"));
+    // Long gone (the 256 KiB ring holds a few frames): JSON 404 "overwritten".
+    let (status, headers, body) = curl(&format!("{base}/ports/0/img?frame={first_frame}"));
     assert_eq!(status, 404);
     assert_eq!(header(&headers, "content-type"), Some("application/json"));
     let error: serde_json::Value = serde_json::from_slice(&body).unwrap();

@@ -303,7 +303,8 @@ fn slow_reader_of_a_fast_ring_gets_only_intact_frames() {
             aborted += 1;
             continue;
         }
-        // Slow copy: 1 KiB pieces with pauses (longer than a frame period in all).
+        // Slow copy: 1 KiB pieces with pauses (longer than a frame period in all; under
+        // emulation the writer is slower too, so the reader is slowed down as much).
         let mut data = vec![0u8; info.length()];
         let mut at = 0;
         while at < data.len() {
@@ -312,7 +313,7 @@ fn slow_reader_of_a_fast_ring_gets_only_intact_frames() {
                 .copy_data_range(&info, at, &mut data[at..at + n])
                 .unwrap();
             at += n;
-            std::thread::sleep(Duration::from_millis(2));
+            std::thread::sleep(Duration::from_millis(2 * u64::from(common::SLOWDOWN)));
         }
         if reader.validate(&info).is_err() {
             aborted += 1;

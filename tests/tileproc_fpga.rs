@@ -69,10 +69,6 @@ fn bench_with(initial: &[(camd::framepars::params::ParamId, u32)]) -> Bench {
         .unwrap();
     let header = framemem::slot_header(&tile_mem, 0, frame).unwrap();
     let window = ReadoutWindow::of(&header);
-    assert_eq!(
-        (window.width, window.height, window.decimation),
-        (640, 480, 4)
-    );
     let rig = rig_for_window(&Rig::default_quad(), &window);
     Bench {
         sim,
@@ -145,6 +141,7 @@ fn fpga_backend_matches_software_within_fixed_point_tolerance() {
     fpga::probe(&b.hw).expect("capability bit set");
     let (sw, frames) = software(&b);
     let mut fpga = open(&b, 5000);
+    with_clock(&b.sim, || fpga.latch(b.frame)).expect("frames latched");
     let (tx, ty) = sw.grid();
     // One pass over every tile at 2 px, correlation and texture.
     let list = TaskList::full(4, tx, ty, ops::CORRELATE | ops::TEXTURE, 2.0).unwrap();

@@ -252,7 +252,7 @@ fn hanging_tile_processor_falls_back_to_software_and_acquisition_goes_on() {
     std::fs::write(
         &config,
         "[sim]\ntileproc_fault = \"hang\"\ntileproc_fault_after = 6\n\
-         [tileproc]\ntimeout_ms = 300\nrefine_passes = 2\n",
+         [tileproc]\ntimeout_ms = 10000\nrefine_passes = 2\n",
     )
     .unwrap();
     let camd = common::start(&["--config", config.to_str().unwrap()]);

@@ -17,6 +17,7 @@ import collections
 import json
 import os
 import socket
+import time
 import urllib.error
 import urllib.request
 
@@ -190,24 +191,25 @@ class Http:
             except ValueError:
                 raise CamdError({"error": "http_%d" % e.code, "message": text.decode("replace")}) from None
 
-    def _frame(self, path, attempts):
+    def _frame(self, path, patience):
         # camd waits a few frame periods for a frame still being compressed and answers
-        # "timeout" after that; on a loaded machine asking again is all it takes.
-        for attempt in range(attempts):
+        # "timeout" after that; on a loaded (or emulated) machine asking again is all it takes,
+        # for up to ``patience`` seconds.
+        deadline = time.monotonic() + patience
+        while True:
             try:
                 return self._open(path)
             except CamdError as e:
-                if e.code != "timeout" or attempt + 1 == attempts:
+                if e.code != "timeout" or time.monotonic() >= deadline:
                     raise
-        raise AssertionError("unreachable")
 
-    def image(self, port, frame, attempts=10):
-        """The JPEG of ``frame`` (waiting for a frame still being compressed)."""
-        return self._frame("/ports/%d/img?frame=%d" % (port, frame), attempts)
+    def image(self, port, frame, patience=30.0):
+        """The JPEG of ``frame`` (waiting up to ``patience`` s for a frame still being compressed)."""
+        return self._frame("/ports/%d/img?frame=%d" % (port, frame), patience)
 
-    def meta(self, port, frame, attempts=10):
+    def meta(self, port, frame, patience=30.0):
         """Metadata of ``frame``: timestamp, format, and ``settings`` (exposure, gains, window)."""
-        return json.loads(self._frame("/ports/%d/meta?frame=%d" % (port, frame), attempts))
+        return json.loads(self._frame("/ports/%d/meta?frame=%d" % (port, frame), patience))
 
     def get_params(self, port, names=(), frame="now"):
         query = "names=%s&frame=%s" % (",".join(names), urllib.request.quote(str(frame), safe="+-"))

@@ -216,7 +216,13 @@ fn main() {
         if quality_at.get(&frame) != expected_quality.get(&frame) {
             if wrong_quality < 5 {
                 let around: Vec<(u32, Option<u32>, Option<u32>)> = (frame - 2..=frame + 2)
-                    .map(|f| (f, quality_at.get(&f).copied(), expected_quality.get(&f).copied()))
+                    .map(|f| {
+                        (
+                            f,
+                            quality_at.get(&f).copied(),
+                            expected_quality.get(&f).copied(),
+                        )
+                    })
                     .collect();
                 eprintln!(
                     "  wrong quality at frame {frame}: (frame, got, want) {around:?}; applied (queued?, ring this, hw) {:?}",
@@ -263,7 +269,8 @@ fn main() {
         "  frame thread per sync: max {:.1} µs, p99 {:.1} µs",
         report.frame_work_max_us, report.frame_work_p99_us
     );
-    if wrong_gain + wrong_quality > 0 || stats.late.max(seq_late) > 0 || stats.sequencer_errors > 0 {
+    if wrong_gain + wrong_quality > 0 || stats.late.max(seq_late) > 0 || stats.sequencer_errors > 0
+    {
         println!("  RESULT: FAIL");
         std::process::exit(1);
     }

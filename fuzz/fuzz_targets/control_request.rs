@@ -13,7 +13,10 @@ fuzz_target!(|data: &[u8]| {
             if let Op::Set(set) = &request.op {
                 assert!(!set.params.is_empty() && set.params.len() <= camd::framepars::MAX_WRITES);
                 assert!(!set.ports.is_empty());
-                assert!(set.ports.windows(2).all(|w| w[0] < w[1]), "ports sorted, distinct");
+                assert!(
+                    set.ports.windows(2).all(|w| w[0] < w[1]),
+                    "ports sorted, distinct"
+                );
             }
             // The id is echoed in the answer: it must serialize.
             assert!(serde_json::to_string(&request.id).is_ok());

@@ -35,10 +35,27 @@ def main():
     parser.add_argument("--lead", type=int, default=10, help="frames between now and the bracket")
     parser.add_argument("--out", default=None, help="directory for the JPEG files")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument(
+        "--rounds", type=int, default=3,
+        help="times to bracket again when the compressor skipped a frame (overloaded machine)",
+    )
     args = parser.parse_args()
     exposures = [int(e) for e in args.exposures.split(",")]
     port = args.port
 
+    for round_ in range(args.rounds):
+        try:
+            return bracket(args, exposures, port)
+        except CamdError as e:
+            if e.code != "not_compressed" or round_ + 1 == args.rounds:
+                raise
+            print("the compressor skipped a frame (%s): bracketing again" % e, file=sys.stderr)
+    return 1
+
+
+def bracket(args, exposures, port):
+    """One bracket: set, wait, download and check; raises CamdError("not_compressed") when the
+    compressor skipped one of the frames."""
     with Control(args.socket or default_socket()) as camd:
         now = camd.get(port, ["EXPOS"])
         first = now["frame"] + args.lead

@@ -97,6 +97,8 @@ pub struct StoreStats {
 
 struct Inner {
     index: VecDeque<FrameInfo>,
+    /// The first frame indexed since the store started: older frames were never seen.
+    first_frame: Option<u32>,
     snapshots: VecDeque<Arc<FrameSnapshot>>,
     snapshot_bytes: usize,
     stats: StoreStats,
@@ -115,6 +117,7 @@ impl PortStore {
             reader,
             inner: Mutex::new(Inner {
                 index: VecDeque::with_capacity(INDEX_FRAMES),
+                first_frame: None,
                 snapshots: VecDeque::new(),
                 snapshot_bytes: 0,
                 stats: StoreStats::default(),
@@ -183,6 +186,16 @@ impl PortStore {
     /// Indexed frames, oldest first.
     pub fn index(&self) -> Vec<FrameInfo> {
         self.inner().index.iter().copied().collect()
+    }
+
+    /// The oldest frame still indexed.
+    pub fn oldest_frame(&self) -> Option<u32> {
+        self.inner().index.front().map(FrameInfo::frame)
+    }
+
+    /// The first frame indexed since the store started.
+    pub fn first_frame(&self) -> Option<u32> {
+        self.inner().first_frame
     }
 
     pub fn newest_frame(&self) -> Option<u32> {
@@ -286,6 +299,7 @@ impl PortStore {
             if inner.index.len() == INDEX_FRAMES {
                 inner.index.pop_front();
             }
+            inner.first_frame.get_or_insert(info.frame());
             inner.index.push_back(*info);
         }
         for snap in &fresh {

@@ -347,7 +347,7 @@ fn truth_layers(sim: &Simulator, d: &DsiFrame) -> Vec<Vec<f32>> {
     let scene = sim.radiance_source();
     let (tx, ty) = (d.dsi.tiles_x, d.dsi.tiles_y);
     let dec = d.window.decimation as f64;
-    let mut out = vec![Vec::with_capacity(tx * ty); 3];
+    let mut out: Vec<Vec<f32>> = (0..3).map(|_| Vec::with_capacity(tx * ty)).collect();
     for y in 0..ty {
         for x in 0..tx {
             let [cx, cy] = tile_centre(x, y);
@@ -405,7 +405,7 @@ struct Units {
     depth: &'static str,
 }
 
-fn header_of<'a>(d: &'a DsiFrame, layers: &'a [&'a str]) -> Vec<u8> {
+fn header_of(d: &DsiFrame, layers: &[&str]) -> Vec<u8> {
     let h = Header {
         frame: d.frame,
         tiles_x: d.dsi.tiles_x,
@@ -603,7 +603,7 @@ fn draw_text(img: &mut [u8], w: usize, x0: usize, y0: usize, text: &str, scale: 
         let g = glyph(c);
         for (row, bits) in g.iter().enumerate() {
             for col in 0..3 {
-                if bits >> (2 - col) & 1 == 0 {
+                if (bits >> (2 - col)) & 1 == 0 {
                     continue;
                 }
                 for dy in 0..scale {
@@ -752,4 +752,37 @@ pub fn points_ply(d: &DsiFrame, min_strength: f32) -> Vec<u8> {
     let mut out = header.into_bytes();
     out.extend_from_slice(points.as_bytes());
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pfm_and_tiff_layouts() {
+        let v = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let p = pfm(3, 2, &v);
+        assert!(p.starts_with(b"Pf\n3 2\n-1\n"));
+        // Bottom row first.
+        let body = &p[p.len() - 24..];
+        assert_eq!(f32::from_le_bytes(body[0..4].try_into().unwrap()), 4.0);
+        let t = tiff(3, 2, &v);
+        assert_eq!(&t[..4], b"II*\0");
+        let ifd = u32::from_le_bytes(t[4..8].try_into().unwrap()) as usize;
+        assert_eq!(ifd, 8 + 24);
+        assert_eq!(f32::from_le_bytes(t[8..12].try_into().unwrap()), 1.0);
+        let entries = u16::from_le_bytes([t[ifd], t[ifd + 1]]) as usize;
+        assert_eq!(t.len(), ifd + 2 + 12 * entries + 4);
+    }
+
+    #[test]
+    fn queries_are_checked() {
+        assert!(parse_query(Some("frame=12&format=pfm"), &["frame", "format"]).is_ok());
+        for bad in ["frame=-1", "frame=x", "other=1", "min_strength=nan"] {
+            assert!(
+                parse_query(Some(bad), &["frame", "min_strength"]).is_err(),
+                "{bad}"
+            );
+        }
+    }
 }

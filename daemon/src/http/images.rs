@@ -382,7 +382,22 @@ pub async fn locate(
     }
     match store.info(frame) {
         Some(info) if store.reader().validate(&info).is_ok() => Ok(Located::Ring(info)),
-        _ => Err(not_found(port, Some(frame))),
+        Some(_) => Err(not_found(port, Some(frame))),
+        // Not indexed: before the first frame compressed since start-up, or a gap in the
+        // index (a frame the compressor skipped) — never compressed, not overwritten.
+        None => {
+            let is_before =
+                |other: Option<u32>| other.is_some_and(|o| (frame.wrapping_sub(o) as i32) < 0);
+            if is_before(store.first_frame()) || !is_before(store.oldest_frame()) {
+                Err(error_response(
+                    StatusCode::NOT_FOUND,
+                    "not_compressed",
+                    format!("frame {frame} of port {port} was not compressed"),
+                ))
+            } else {
+                Err(not_found(port, Some(frame)))
+            }
+        }
     }
 }
 

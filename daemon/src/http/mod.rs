@@ -87,10 +87,22 @@ pub fn error_response(status: StatusCode, code: &str, message: impl Into<String>
 }
 
 async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpResponse {
-    if params::handles(request.uri().path()) {
+    let path = request.uri().path();
+    if let Some(service) = &state.dsi {
+        if dsi::handles(path) {
+            if request.method() != Method::GET && request.method() != Method::HEAD {
+                return error_response(
+                    StatusCode::METHOD_NOT_ALLOWED,
+                    "method_not_allowed",
+                    format!("{} is not supported on {path}", request.method()),
+                );
+            }
+            return dsi::route(service, path, request.uri().query()).await;
+        }
+    }
+    if params::handles(path) {
         return params::route(request, &state).await;
     }
-    let path = request.uri().path();
     if let Some(images) = &state.images {
         if path.starts_with("/ports/") {
             if request.method() != Method::GET && request.method() != Method::HEAD {
@@ -103,18 +115,6 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
             if let Some(response) = images::route(images, path, request.uri().query()).await {
                 return response;
             }
-        }
-    }
-    if let Some(service) = &state.dsi {
-        if dsi::handles(path) {
-            if request.method() != Method::GET && request.method() != Method::HEAD {
-                return error_response(
-                    StatusCode::METHOD_NOT_ALLOWED,
-                    "method_not_allowed",
-                    format!("{} is not supported on {path}", request.method()),
-                );
-            }
-            return dsi::route(service, path, request.uri().query()).await;
         }
     }
     match (request.method(), path) {

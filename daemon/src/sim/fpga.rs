@@ -372,10 +372,7 @@ impl Fpga {
         match word {
             ext::ID => return (ext::ID_MAGIC << 16) | 1,
             ext::CAPS => {
-                let tile = self
-                    .tileproc
-                    .as_ref()
-                    .is_some_and(|tp| tp.config.present);
+                let tile = self.tileproc.as_ref().is_some_and(|tp| tp.config.present);
                 return ext::CAP_SIMULATED | if tile { ext::CAP_TILE_PROCESSOR } else { 0 };
             }
             global::RTC_USEC => return (self.timestamp_us(self.now_ns) % 1_000_000) as u32,

@@ -4,9 +4,13 @@
 //! integer window and the fractional remainder → Bayer (or mono/RGB) MCLT with the shifted
 //! window and phase rotator → optional aberration kernels → pair correlation → DSI entry, and
 //! optionally the texture tile. Tasks are split into chunks that a crossbeam worker pool takes
-//! from a channel; each worker owns its scratch. On x86_64 with AVX2+FMA the per-task body is
-//! compiled a second time with those features and chosen at run time; on armv7 the 2-D
-//! transforms run the fixed-point NEON kernels.
+//! from a channel; each worker owns its scratch (no per-tile allocation). Each camera is
+//! transformed once per tile, straight into the quadrant form the pair products use, with the
+//! colour weights folded in as gains; only the correlation-tile rows the peak search reads are
+//! evaluated unless the task keeps the tile. On x86_64 with AVX2+FMA the per-task body is
+//! compiled a second time with those features ([`Simd8`] on `M256`) and chosen at run time;
+//! elsewhere it runs on portable `F8` lanes (SSE on x86_64; on armv7 the 2-D transforms run the
+//! fixed-point NEON kernels).
 
 use std::time::Instant;
 
@@ -15,9 +19,13 @@ use super::correlation::{self, CorrelationConfig, Prepared};
 use super::dsi::{Dsi, DsiEntry};
 use super::geometry::{Mat3, Rig, TileCentre, tile_grid};
 use super::image::{Frame, FrameKind};
-use super::kernels::corr::{Corr15, Peak};
-use super::kernels::dtt::{Block8, Simd, simd};
+use super::kernels::corr::{Corr15, Peak, Spectrum};
+use super::kernels::dtt::{Simd, simd};
+use super::kernels::lanes::F8;
+#[cfg(target_arch = "x86_64")]
+use super::kernels::lanes::M256;
 use super::kernels::mclt::{self, Clt};
+use super::kernels::simd8::Simd8;
 use super::tasks::{Task, TaskError, TaskList, ops};
 use super::texture::{self, TextureConfig, TextureTile};
 
@@ -113,11 +121,17 @@ pub struct SoftwareBackend {
     kernels: Option<AberrationKernels>,
 }
 
-/// Per-worker scratch: every camera's colour components of the current tile.
+/// Per-worker scratch, reused for every tile (no per-tile allocation).
 struct Scratch {
-    clts: Vec<[Clt; 3]>,
+    /// Every camera's colours of the current tile in quadrant form, scaled by the correlation
+    /// gains ([`Prepared::gains`]).
+    spectra: Vec<[Spectrum; 3]>,
     /// Window-weighted mean of each camera's colour, removed before the transform.
     means: Vec<[f32; 3]>,
+    /// The cameras' tile centres.
+    centres: Vec<TileCentre>,
+    /// Unscaled colour components, only for textures.
+    clts: Vec<[Clt; 3]>,
 }
 
 impl SoftwareBackend {
@@ -246,9 +260,12 @@ impl SoftwareBackend {
     }
 
     fn scratch(&self) -> Scratch {
+        let n = self.rig.cameras.len();
         Scratch {
-            clts: vec![[Clt::default(); 3]; self.rig.cameras.len()],
-            means: vec![[0.0; 3]; self.rig.cameras.len()],
+            spectra: vec![[Spectrum::default(); 3]; n],
+            means: vec![[0.0; 3]; n],
+            centres: vec![TileCentre::default(); n],
+            clts: vec![[Clt::default(); 3]; n],
         }
     }
 
@@ -259,18 +276,17 @@ impl SoftwareBackend {
             // SAFETY: AVX2 and FMA were detected at run time.
             return unsafe { self.process_avx2(task, frames, scratch) };
         }
-        let _ = simd();
-        self.process_body::<false>(task, frames, scratch)
+        self.process_body::<F8>(task, frames, scratch)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn process_avx2(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
-        self.process_body::<true>(task, frames, scratch)
+        self.process_body::<M256>(task, frames, scratch)
     }
 
     #[inline(always)]
-    fn process_body<const AVX: bool>(
+    fn process_body<V: Simd8>(
         &self,
         task: &Task,
         frames: &[Frame],
@@ -282,33 +298,33 @@ impl SoftwareBackend {
             ..TileResult::default()
         };
         let [cx, cy] = task.reference_centre();
-        let Some(mut centres) =
-            self.rig
-                .tile_centres_with(&self.rotations, cx, cy, task.disparity as f64)
-        else {
+        let centres = &mut scratch.centres;
+        if !self
+            .rig
+            .tile_centres_into(&self.rotations, cx, cy, task.disparity as f64, centres)
+        {
             return result; // behind a camera: nothing to measure
-        };
+        }
         for (c, o) in centres.iter_mut().zip(&task.centres) {
             if o[0].is_finite() && o[1].is_finite() {
                 c.centre = [o[0] as f64, o[1] as f64];
             }
         }
-        let colours = self.transform_cameras::<AVX>(task, frames, &centres, scratch);
+        let colours = self.transform_cameras::<V>(task, frames, scratch);
         let cameras = self.rig.cameras.len();
-        let mut views: [&[Clt]; MAX_CAMERAS] = [&[]; MAX_CAMERAS];
-        for (v, c) in views.iter_mut().zip(scratch.clts.iter()) {
-            *v = &c[..colours];
-        }
-        let views = &views[..cameras];
         if task.ops & ops::CORRELATE != 0 {
+            let mut views: [&[Spectrum]; MAX_CAMERAS] = [&[]; MAX_CAMERAS];
+            for (v, c) in views.iter_mut().zip(scratch.spectra.iter()) {
+                *v = &c[..colours];
+            }
             let mut scales = [1.0f32; 64];
             for (s, pair) in scales.iter_mut().zip(&self.rig.pairs) {
-                *s = correlation::pair_scale(pair, &centres);
+                *s = correlation::pair_scale(pair, &scratch.centres);
             }
-            let corr = correlation::correlate(
+            let corr = correlation::correlate_spectra::<V>(
                 &self.prepared,
                 &self.rig.pairs,
-                views,
+                &views[..cameras],
                 &scales[..self.rig.pairs.len().min(64)],
                 task.ops & ops::PER_PAIR != 0,
                 task.ops & ops::KEEP_CORRELATION != 0,
@@ -329,75 +345,79 @@ impl SoftwareBackend {
             result.correlation = corr.tile;
         }
         if task.ops & ops::TEXTURE != 0 {
+            // The texture works on the plain components: undo the quadrant form and the gains.
+            let gains = self.prepared.gains(colours);
+            for (clts, spectra) in scratch.clts.iter_mut().zip(&scratch.spectra) {
+                for c in 0..colours {
+                    clts[c] = mclt::components_of::<V>(&spectra[c], 0.5 / gains[c]);
+                }
+            }
+            let mut views: [&[Clt]; MAX_CAMERAS] = [&[]; MAX_CAMERAS];
+            for (v, c) in views.iter_mut().zip(scratch.clts.iter()) {
+                *v = &c[..colours];
+            }
             result.texture = Some(Box::new(texture::texture_tile(
                 &self.config.texture,
                 frames[0].kind,
-                views,
+                &views[..cameras],
                 &scratch.means,
             )));
         }
         result
     }
 
-    /// Transforms every camera's tile into `scratch`; returns the number of colour components.
+    /// Transforms every camera's tile (centres in `scratch.centres`) into `scratch.spectra`;
+    /// returns the number of colours.
     #[inline(always)]
-    fn transform_cameras<const AVX: bool>(
+    fn transform_cameras<V: Simd8>(
         &self,
         task: &Task,
         frames: &[Frame],
-        centres: &[TileCentre],
         scratch: &mut Scratch,
     ) -> usize {
         let mut colours = 1;
-        for (cam, (frame, tc)) in frames.iter().zip(centres).enumerate() {
+        let cams = frames
+            .iter()
+            .zip(&scratch.centres)
+            .zip(scratch.spectra.iter_mut().zip(scratch.means.iter_mut()));
+        for (cam, ((frame, tc), (out, means))) in cams.enumerate() {
             // Window of 16 pixels whose centre (x0 + 7.5) is nearest the tile centre.
             let fx = tc.centre[0] - 7.5;
             let fy = tc.centre[1] - 7.5;
             let (ix, iy) = (fx.round(), fy.round());
             let frac = [(fx - ix) as f32, (fy - iy) as f32];
             let (x0, y0) = (ix as i64 - frame.origin[0], iy as i64 - frame.origin[1]);
-            let out = &mut scratch.clts[cam];
-            let means = &mut scratch.means[cam];
-            let (wx, wy) = (mclt::sine_window(frac[0]), mclt::sine_window(frac[1]));
             colours = match frame.kind {
                 FrameKind::Bayer(pattern) => {
-                    let mut lat = frame.lattices(x0, y0);
-                    let mut sum = [0.0f32; 3];
-                    let mut count = [0.0f32; 3];
-                    for (l, block) in lat.iter_mut().enumerate() {
-                        let (py, px) = (l / 2, l % 2);
-                        let colour = pattern.colour_of_parity(
-                            (y0 + py as i64).rem_euclid(2) as usize,
-                            (x0 + px as i64).rem_euclid(2) as usize,
-                        );
-                        let m = remove_lattice_mean(block, &wx, &wy, py, px);
-                        sum[colour] += m;
-                        count[colour] += 1.0;
-                    }
-                    for c in 0..3 {
-                        means[c] = sum[c] / count[c].max(1.0);
-                    }
-                    *out = mclt::mclt_bayer_inline::<AVX>(&lat, pattern, x0, y0, frac);
+                    let lat = frame.lattices(x0, y0);
+                    let gains = self.prepared.gains(3);
+                    (*out, *means) =
+                        mclt::bayer_spectra::<V>(&lat, pattern, x0, y0, frac, gains, true);
                     3
                 }
                 FrameKind::Mono => {
+                    let (wx, wy) = (mclt::sine_window(frac[0]), mclt::sine_window(frac[1]));
                     let mut t = frame.tile(0, x0, y0);
                     means[0] = remove_tile_mean(&mut t, &wx, &wy);
-                    out[0] = mclt::mclt_mono_inline::<AVX>(&t, frac);
+                    let clt = mclt::mclt_mono_inline::<V>(&t, frac);
+                    out[0] = mclt::quadrants_of::<V>(&clt, 1.0);
                     1
                 }
                 FrameKind::Rgb => {
+                    let (wx, wy) = (mclt::sine_window(frac[0]), mclt::sine_window(frac[1]));
+                    let gains = self.prepared.gains(3);
                     for (c, o) in out.iter_mut().enumerate() {
                         let mut t = frame.tile(c, x0, y0);
                         means[c] = remove_tile_mean(&mut t, &wx, &wy);
-                        *o = mclt::mclt_mono_inline::<AVX>(&t, frac);
+                        let clt = mclt::mclt_mono_inline::<V>(&t, frac);
+                        *o = mclt::quadrants_of::<V>(&clt, gains[c]);
                     }
                     3
                 }
             };
             if let Some(k) = &self.kernels {
                 for (c, o) in out.iter_mut().take(colours).enumerate() {
-                    mclt::apply_kernel(
+                    mclt::apply_kernel_quadrants::<V>(
                         o,
                         k.get(cam, task.tile_x as usize, task.tile_y as usize, c),
                     );
@@ -408,34 +428,10 @@ impl SoftwareBackend {
     }
 }
 
-/// Removes the window-weighted mean of a lattice (its samples sit at window rows `py + 2r`,
-/// columns `px + 2c`); returns the mean. A tile's mean carries no disparity but its windowed
-/// transform is the same in every camera: left in, it would "match" at zero residual — a pull
-/// toward the probe, and confident strength on untextured tiles.
-#[inline(always)]
-fn remove_lattice_mean(
-    block: &mut Block8,
-    wx: &[f32; 16],
-    wy: &[f32; 16],
-    py: usize,
-    px: usize,
-) -> f32 {
-    let (mut sw, mut sv) = (0.0f32, 0.0f32);
-    for r in 0..8 {
-        for c in 0..8 {
-            let w = wy[py + 2 * r] * wx[px + 2 * c];
-            sw += w;
-            sv += w * block.0[r][c];
-        }
-    }
-    let m = sv / sw;
-    for v in block.0.iter_mut().flatten() {
-        *v -= m;
-    }
-    m
-}
-
-/// [`remove_lattice_mean`] for a full tile.
+/// Removes the window-weighted mean of a tile and returns it. A tile's mean carries no
+/// disparity but its windowed transform is the same in every camera: left in, it would "match"
+/// at zero residual — a pull toward the probe, and confident strength on untextured tiles
+/// (Bayer tiles do the same per lattice inside [`mclt::bayer_spectra`]).
 #[inline(always)]
 fn remove_tile_mean(t: &mut mclt::Tile16, wx: &[f32; 16], wy: &[f32; 16]) -> f32 {
     let (mut sw, mut sv) = (0.0f32, 0.0f32);

@@ -10,7 +10,12 @@ use serde::{Deserialize, Serialize};
 
 use super::geometry::{CameraPair, PairDirection, TileCentre};
 use super::kernels::corr::{self, Corr15, Peak, PeakFit, Spectrum};
-use super::kernels::mclt::Clt;
+use super::kernels::dtt::{Block8, Simd, simd};
+use super::kernels::lanes::F8;
+#[cfg(target_arch = "x86_64")]
+use super::kernels::lanes::M256;
+use super::kernels::mclt::{Clt, quadrants_of};
+use super::kernels::simd8::Simd8;
 
 /// Correlation settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -71,6 +76,8 @@ impl CorrelationConfig {
 pub struct Prepared {
     pub config: CorrelationConfig,
     pub lowpass: [f32; 8],
+    /// The low-pass as a block, `lowpass[k_x]·lowpass[k_y]`.
+    pub lowpass_2d: Block8,
     /// Window-overlap compensation of the pixel-domain tile, `[y + 7][x + 7]` (see [`window_overlap`]).
     pub debias: Corr15,
 }
@@ -92,14 +99,6 @@ pub fn window_overlap(s: usize) -> f32 {
 impl Prepared {
     pub fn new(config: CorrelationConfig) -> Prepared {
         let lowpass = corr::lowpass(config.lowpass_sigma);
-        let mut s = Spectrum::default();
-        for ky in 0..8 {
-            for kx in 0..8 {
-                s.q1re.0[ky][kx] = lowpass[kx] * lowpass[ky];
-                s.q2re.0[ky][kx] = lowpass[kx] * lowpass[ky];
-            }
-        }
-        let _ = s;
         let mut debias = [[1.0f32; 15]; 15];
         if config.debias {
             for (y, row) in debias.iter_mut().enumerate() {
@@ -111,7 +110,20 @@ impl Prepared {
         Prepared {
             config,
             lowpass,
+            lowpass_2d: corr::lowpass_2d(&lowpass),
             debias,
+        }
+    }
+
+    /// Per-colour gains the cameras' quadrant-form spectra carry for [`correlate_spectra`]:
+    /// `√weight`, so each pair product carries the colour weight; 1 for single-colour tiles.
+    /// Weights below 10⁻¹² (zero or negative) count as 10⁻¹²: the gain must stay invertible
+    /// for the textures.
+    pub fn gains(&self, colours: usize) -> [f32; 3] {
+        if colours == 1 {
+            [1.0; 3]
+        } else {
+            self.config.colour_weights.map(|w| w.max(1e-12).sqrt())
         }
     }
 }
@@ -153,39 +165,8 @@ pub fn pair_scale(pair: &CameraPair, centres: &[TileCentre]) -> f32 {
     if s.abs() < 1e-6 { 1.0 } else { s as f32 }
 }
 
-/// A pair's normalised spectrum and its perfect-match peak value.
-#[inline(always)]
-fn pair_spectrum(p: &Prepared, a: &[Clt], b: &[Clt]) -> (Spectrum, f32) {
-    let mut s = Spectrum::default();
-    if a.len() == 1 {
-        corr::accumulate_pair(&mut s, &a[0], &b[0], 1.0);
-    } else {
-        for c in 0..a.len().min(3) {
-            corr::accumulate_pair(&mut s, &a[c], &b[c], p.config.colour_weights[c]);
-        }
-    }
-    let mean = corr::mean_amplitude(&s);
-    let fz = p.config.fat_zero * mean + 1e-20;
-    let unit = corr::normalise(&mut s, fz, &p.lowpass);
-    // Strength = coherence × contrast: the unit grows for tiles well above the noise floor.
-    let contrast = mean / (mean + p.config.noise_floor);
-    (s, unit.max(1e-20) / contrast.max(1e-6))
-}
-
-#[inline(always)]
-fn debiased(tile: &Corr15, debias: &Corr15) -> Corr15 {
-    let mut out = *tile;
-    for (o, d) in out.iter_mut().zip(debias.iter()) {
-        for (v, f) in o.iter_mut().zip(d.iter()) {
-            *v *= f;
-        }
-    }
-    out
-}
-
 /// Correlates the pairs of one tile. `clts[camera]` holds the camera's colour components;
 /// `scales[pair]` the pairs' disparity scales ([`pair_scale`]).
-#[inline(always)]
 pub fn correlate(
     p: &Prepared,
     pairs: &[CameraPair],
@@ -194,8 +175,99 @@ pub fn correlate(
     per_pair: bool,
     keep_tile: bool,
 ) -> TileCorrelation {
-    let (cos_t, sin_t) = corr::tables();
+    #[cfg(target_arch = "x86_64")]
+    if simd() == Simd::Avx2Fma {
+        // SAFETY: AVX2 and FMA were detected at run time.
+        return unsafe { correlate_avx2(p, pairs, clts, scales, per_pair, keep_tile) };
+    }
+    correlate_clts::<F8>(p, pairs, clts, scales, per_pair, keep_tile)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn correlate_avx2(
+    p: &Prepared,
+    pairs: &[CameraPair],
+    clts: &[&[Clt]],
+    scales: &[f32],
+    per_pair: bool,
+    keep_tile: bool,
+) -> TileCorrelation {
+    correlate_clts::<M256>(p, pairs, clts, scales, per_pair, keep_tile)
+}
+
+#[inline(always)]
+fn correlate_clts<V: Simd8>(
+    p: &Prepared,
+    pairs: &[CameraPair],
+    clts: &[&[Clt]],
+    scales: &[f32],
+    per_pair: bool,
+    keep_tile: bool,
+) -> TileCorrelation {
+    let mut spectra: Vec<Vec<Spectrum>> = Vec::with_capacity(clts.len());
+    for c in clts {
+        let gains = p.gains(c.len());
+        let mut q = Vec::with_capacity(c.len());
+        for (t, g) in c.iter().zip(gains) {
+            q.push(quadrants_of::<V>(t, g));
+        }
+        spectra.push(q);
+    }
+    let views: Vec<&[Spectrum]> = spectra.iter().map(Vec::as_slice).collect();
+    correlate_spectra::<V>(p, pairs, &views, scales, per_pair, keep_tile)
+}
+
+/// Adds the computed rows of `tile` into `acc`.
+#[inline(always)]
+fn add_tile(acc: &mut Corr15, tile: &Corr15) {
+    for (a, t) in acc.iter_mut().zip(tile.iter()) {
+        for (x, y) in a.iter_mut().zip(t.iter()) {
+            *x += y;
+        }
+    }
+}
+
+/// Pixel-domain rows of a spectrum, in the horizontal frame when `transposed`.
+#[inline(always)]
+fn tile_of<V: Simd8>(s: &Spectrum, transposed: bool, half_rows: usize) -> Corr15 {
+    let mut tile = [[0.0f32; 15]; 15];
+    if transposed {
+        corr::tile_rows::<V, true>(s, half_rows, &mut tile);
+    } else {
+        corr::tile_rows::<V, false>(s, half_rows, &mut tile);
+    }
+    tile
+}
+
+/// Residual (peak x over the mean disparity scale) and strength (peak over `unit`) of a
+/// direction's tile, after the window-overlap debias.
+#[inline(always)]
+fn direction_peak(p: &Prepared, tile: &Corr15, scale: f32, unit: f32) -> (f32, f32) {
     let cfg = &p.config;
+    let peak = corr::find_peak_weighted(tile, &p.debias, cfg.search_x, cfg.search_y, cfg.peak_fit);
+    (peak.x / scale, peak.strength / unit)
+}
+
+/// [`correlate`] from the cameras' quadrant-form spectra (`spectra[camera][colour]`, each colour
+/// scaled by [`Prepared::gains`]): per pair the weighted cross spectrum, phase normalisation,
+/// horizontal and vertical sums; only the tile rows the peak search reads are evaluated unless
+/// `keep_tile`.
+#[inline(always)]
+pub fn correlate_spectra<V: Simd8>(
+    p: &Prepared,
+    pairs: &[CameraPair],
+    spectra: &[&[Spectrum]],
+    scales: &[f32],
+    per_pair: bool,
+    keep_tile: bool,
+) -> TileCorrelation {
+    let cfg = &p.config;
+    let half_rows = if keep_tile {
+        8
+    } else {
+        cfg.search_y.min(6) + 2
+    };
     let mut horizontal = Spectrum::default();
     let mut vertical = Spectrum::default();
     let (mut nh, mut nv) = (0usize, 0usize);
@@ -203,28 +275,33 @@ pub fn correlate(
     let (mut unit_h, mut unit_v) = (0.0f32, 0.0f32);
     let mut out = TileCorrelation::default();
     for (i, pair) in pairs.iter().enumerate() {
-        let (s, unit) = pair_spectrum(p, clts[pair.a], clts[pair.b]);
+        let mut s = corr::cross_spectrum::<V>(spectra[pair.a], spectra[pair.b]);
+        let (mean, coherent) = corr::phase_normalise::<V>(&mut s, cfg.fat_zero, &p.lowpass_2d);
+        // Strength = coherence × contrast: the unit grows for tiles well above the noise floor.
+        let contrast = mean / (mean + cfg.noise_floor);
+        let unit = coherent.max(1e-20) / contrast.max(1e-6);
         if per_pair {
-            let frame = if pair.direction == PairDirection::Vertical {
-                corr::transposed(&s)
-            } else {
-                s
-            };
-            let tile = debiased(&corr::to_pixels(&frame, cos_t, sin_t), &p.debias);
-            let mut peak = corr::find_peak(&tile, cfg.search_x, cfg.search_y, cfg.peak_fit);
+            let tile = tile_of::<V>(&s, pair.direction == PairDirection::Vertical, half_rows);
+            let mut peak = corr::find_peak_weighted(
+                &tile,
+                &p.debias,
+                cfg.search_x,
+                cfg.search_y,
+                cfg.peak_fit,
+            );
             peak.x /= scales[i];
             peak.strength /= unit;
             out.pairs.push(peak);
         }
         match pair.direction {
             PairDirection::Horizontal => {
-                corr::add_spectrum(&mut horizontal, &s);
+                corr::add_spectrum_lanes::<V>(&mut horizontal, &s);
                 nh += 1;
                 scale_h += scales[i];
                 unit_h += unit;
             }
             PairDirection::Vertical => {
-                corr::add_spectrum(&mut vertical, &s);
+                corr::add_spectrum_lanes::<V>(&mut vertical, &s);
                 nv += 1;
                 scale_v += scales[i];
                 unit_v += unit;
@@ -235,45 +312,25 @@ pub fn correlate(
         }
     }
     let mut combined = [[0.0f32; 15]; 15];
-    let measure = |spec: &Spectrum,
-                   n: usize,
-                   scale: f32,
-                   unit: f32,
-                   transposed: bool,
-                   combined: &mut Corr15| {
-        let frame = if transposed {
-            corr::transposed(spec)
-        } else {
-            *spec
-        };
-        let tile = corr::to_pixels(&frame, cos_t, sin_t);
-        for (c, t) in combined.iter_mut().zip(tile.iter()) {
-            for (cv, tv) in c.iter_mut().zip(t.iter()) {
-                *cv += tv;
-            }
-        }
-        let peak = corr::find_peak(
-            &debiased(&tile, &p.debias),
-            cfg.search_x,
-            cfg.search_y,
-            cfg.peak_fit,
-        );
-        (peak.x / (scale / n as f32), peak.strength / unit)
-    };
     (out.residual_h, out.strength_h) = if nh > 0 {
-        measure(&horizontal, nh, scale_h, unit_h, false, &mut combined)
+        let tile = tile_of::<V>(&horizontal, false, half_rows);
+        add_tile(&mut combined, &tile);
+        direction_peak(p, &tile, scale_h / nh as f32, unit_h)
     } else {
         (f32::NAN, 0.0)
     };
     (out.residual_v, out.strength_v) = if nv > 0 {
-        measure(&vertical, nv, scale_v, unit_v, true, &mut combined)
+        let tile = tile_of::<V>(&vertical, true, half_rows);
+        add_tile(&mut combined, &tile);
+        direction_peak(p, &tile, scale_v / nv as f32, unit_v)
     } else {
         (f32::NAN, 0.0)
     };
     let n = nh + nv;
     if n > 0 {
-        let peak = corr::find_peak(
-            &debiased(&combined, &p.debias),
+        let peak = corr::find_peak_weighted(
+            &combined,
+            &p.debias,
             cfg.search_x,
             cfg.search_y,
             cfg.peak_fit,

@@ -525,25 +525,42 @@ impl Rig {
         y: f64,
         disparity: f64,
     ) -> Option<Vec<TileCentre>> {
+        let mut out = vec![TileCentre::default(); self.cameras.len()];
+        self.tile_centres_into(rotations, x, y, disparity, &mut out)
+            .then_some(out)
+    }
+
+    /// [`Rig::tile_centres_with`] into a caller's buffer (one entry per camera; no allocation);
+    /// false when the point is behind a camera.
+    #[inline]
+    pub fn tile_centres_into(
+        &self,
+        rotations: &[Mat3],
+        x: f64,
+        y: f64,
+        disparity: f64,
+        out: &mut [TileCentre],
+    ) -> bool {
         const H: f64 = 0.25;
         let (origin, dir) = self.reference.pixel_ray(x, y);
-        self.cameras
-            .iter()
-            .zip(rotations)
-            .map(|(cam, rot)| {
-                let c = self.project_on_ray(cam, rot, origin, dir, disparity)?;
-                let p = self.project_on_ray(cam, rot, origin, dir, disparity + H)?;
-                Some(TileCentre {
-                    centre: c,
-                    d_centre_d_disparity: [(p[0] - c[0]) / H, (p[1] - c[1]) / H],
-                })
-            })
-            .collect()
+        for ((cam, rot), o) in self.cameras.iter().zip(rotations).zip(out.iter_mut()) {
+            let (Some(c), Some(p)) = (
+                self.project_on_ray(cam, rot, origin, dir, disparity),
+                self.project_on_ray(cam, rot, origin, dir, disparity + H),
+            ) else {
+                return false;
+            };
+            *o = TileCentre {
+                centre: c,
+                d_centre_d_disparity: [(p[0] - c[0]) / H, (p[1] - c[1]) / H],
+            };
+        }
+        true
     }
 }
 
 /// Where one camera's tile lands.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TileCentre {
     /// Tile centre in the camera's pixels.
     pub centre: [f64; 2],

@@ -35,6 +35,7 @@ use super::rawframe::{ReadoutWindow, frame_from_raw, rig_for_window};
 use super::tasks::{Task, TaskList, ops};
 use super::texture::overlap_add;
 use crate::hw::framemem::{self, RawFrameHeader};
+use crate::hw::regmap::tileproc as tp;
 use crate::hw::{Hardware, IrqKind, SharedBuffer};
 
 /// Which backend to use.
@@ -379,14 +380,11 @@ impl Worker {
             if irq.wait(Duration::from_millis(50), &mut events).is_err() {
                 std::thread::sleep(Duration::from_millis(50));
             }
-            let Some(newest) = (0..self.ports)
-                .map(|p| framemem::newest_frame(&self.mem, p))
-                .collect::<Option<Vec<_>>>()
-                .and_then(|v| v.into_iter().min())
-            else {
+            // The newest due frame that every port holds (a port's compressor may have
+            // skipped a frame under load).
+            let Some(due) = self.newest_common(every) else {
                 continue;
             };
-            let due = newest - newest % every;
             if last.is_some_and(|l| due <= l) {
                 continue;
             }
@@ -409,6 +407,20 @@ impl Worker {
                 }
             }
         }
+    }
+
+    fn newest_common(&self, every: u32) -> Option<u32> {
+        let slots = crate::hw::regmap::tileproc::mem::FRAME_SLOTS as u32;
+        let mut candidates: Vec<u32> = (0..slots)
+            .filter_map(|slot| framemem::slot_header(&self.mem, 0, slot))
+            .map(|h| h.frame)
+            .filter(|&f| f != u32::MAX && f % every == 0)
+            .collect();
+        candidates.sort_unstable_by(|a, b| b.cmp(a));
+        candidates.into_iter().find(|&f| {
+            (1..self.ports)
+                .all(|p| framemem::slot_header(&self.mem, p, f).is_some_and(|h| h.frame == f))
+        })
     }
 
     fn headers(&self, frame: u32) -> Result<RawFrameHeader, FrameError> {
@@ -469,7 +481,7 @@ impl Worker {
             .cloned();
         if let Active::Fpga(fpga) = &mut self.active {
             let outcome = fpga.set_geometry(&rig).and_then(|()| {
-                fpga.frame = frame;
+                fpga.latch(frame)?;
                 run_plan(
                     fpga.as_mut(),
                     &plan,
@@ -481,6 +493,15 @@ impl Worker {
                 Ok(mut out) => {
                     out.texture = out.texture.or_else(|| fpga.take_texture());
                     return Ok(out.finish(frame, window, rig, "fpga", &plan, start, 0.0));
+                }
+                Err(
+                    e @ FpgaError::Device {
+                        code: tp::ERR_FRAME,
+                    },
+                ) => {
+                    // The frame left the frame memory before the device latched it: this
+                    // frame is lost (counted as an error), the device is fine.
+                    return Err(FrameError::Fpga(e));
                 }
                 Err(e) => {
                     let message = format!("frame {frame}: {e}");

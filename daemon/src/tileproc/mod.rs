@@ -8,7 +8,10 @@
 //! window and a phase rotator ([`kernels::mclt`]) — images are never resampled. Camera pairs are
 //! phase-correlated in the transform domain ([`kernels::corr`], [`correlation`]) into a DSI
 //! ([`dsi`]); textures combine all cameras ([`texture`]). [`backend`] runs a task list on all
-//! cores, [`planner`] sweeps and refines disparities, [`cli`] is `camd process`.
+//! cores, [`planner`] sweeps and refines disparities, [`cli`] is `camd process`. In the daemon,
+//! [`live`] computes the DSI of the running camera from the raw frame memory ([`rawframe`]) on
+//! the FPGA tile processor ([`fpga`], the driver of the device in docs/registers.md) or the
+//! software backend (docs/dsi.md).
 //! docs/tileproc.md has the formats, the accuracy and the benchmark figures.
 
 // Tile kernels index several same-shaped arrays (pixels, windows, coefficients) with the same

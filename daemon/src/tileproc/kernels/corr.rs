@@ -6,17 +6,21 @@
 //! to phase correlation with a fat zero, `R/(|R| + fz)`, low-pass filtered, and brought back to
 //! pixels by the direct form (x, y = −7..7):
 //! `c(y, x) = 2 Σ [CC cos(ω_x x)cos(ω_y y) + SC sin(ω_x x)cos(ω_y y) + CS cos(ω_x x)sin(ω_y y)
-//! + SS sin(ω_x x)sin(ω_y y)]` with the components of R, evaluated separably (vertical pass over
-//! 8 lanes of k_x, then horizontal over 16 lanes of y). With `B(x) = A(x − d)` the correlation of
+//! + SS sin(ω_x x)sin(ω_y y)]` with the components of R, evaluated separably ([`tile_rows`]:
+//! a horizontal then a vertical 8×8 matrix product, lanes over x, only the rows the peak search
+//! needs). With `B(x) = A(x − d)` the correlation of
 //! A against B (`R = A·conj(B)`) peaks at `x = −d`; the tile processor correlates left against
 //! right, which peaks at `+residual disparity`.
 //!
 //! Transposing the pixel domain (vertical pairs into the horizontal frame) is
 //! `Q₁′ = Q₁ᵀ`, `Q₂′ = conj(Q₂ᵀ)` in the transform domain.
 
-use super::dtt::Block8;
+use super::dtt::{Block8, Simd, simd};
 use super::lanes::F8;
-use super::mclt::Clt;
+#[cfg(target_arch = "x86_64")]
+use super::lanes::M256;
+use super::mclt::{Clt, quadrants_of};
+use super::simd8::Simd8;
 
 /// A correlation spectrum: the two quadrants as (re, im) blocks, `[k_y][k_x]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -67,59 +71,98 @@ pub fn accumulate_pair(acc: &mut Spectrum, a: &Clt, b: &Clt, weight: f32) {
     }
 }
 
-/// Mean modulus over both quadrants.
+/// `Σ_c A_c·conj(B_c)` per quadrant over the colours of two tiles in quadrant form (colour
+/// weights already folded into the tiles' gains).
 #[inline(always)]
-pub fn mean_amplitude(s: &Spectrum) -> f32 {
-    let mut sum = F8::default();
+pub fn cross_spectrum<V: Simd8>(a: &[Spectrum], b: &[Spectrum]) -> Spectrum {
+    let mut s = Spectrum::default();
+    let colours = a.len().min(b.len());
     for ky in 0..8 {
-        let (r1, i1, r2, i2) = (
-            F8(s.q1re.0[ky]),
-            F8(s.q1im.0[ky]),
-            F8(s.q2re.0[ky]),
-            F8(s.q2im.0[ky]),
-        );
-        let m1 = r1.mul_add(r1, i1 * i1);
-        let m2 = r2.mul_add(r2, i2 * i2);
-        for k in 0..8 {
-            sum.0[k] += m1.0[k].sqrt() + m2.0[k].sqrt();
+        let z = V::splat(0.0);
+        let (mut r1, mut i1, mut r2, mut i2) = (z, z, z, z);
+        for (a, b) in a.iter().zip(b).take(colours) {
+            let (a1r, a1i) = (V::load(&a.q1re.0[ky]), V::load(&a.q1im.0[ky]));
+            let (a2r, a2i) = (V::load(&a.q2re.0[ky]), V::load(&a.q2im.0[ky]));
+            let (b1r, b1i) = (V::load(&b.q1re.0[ky]), V::load(&b.q1im.0[ky]));
+            let (b2r, b2i) = (V::load(&b.q2re.0[ky]), V::load(&b.q2im.0[ky]));
+            // (ar + j ai)(br − j bi) = (ar br + ai bi) + j(ai br − ar bi)
+            r1 = V::fma(a1i, b1i, V::fma(a1r, b1r, r1));
+            i1 = V::fnma(a1r, b1i, V::fma(a1i, b1r, i1));
+            r2 = V::fma(a2i, b2i, V::fma(a2r, b2r, r2));
+            i2 = V::fnma(a2r, b2i, V::fma(a2i, b2r, i2));
         }
+        r1.store(&mut s.q1re.0[ky]);
+        i1.store(&mut s.q1im.0[ky]);
+        r2.store(&mut s.q2re.0[ky]);
+        i2.store(&mut s.q2im.0[ky]);
     }
-    sum.0.iter().sum::<f32>() / 128.0
+    s
+}
+
+/// Moduli of both quadrants (`[quadrant][k_y][k_x]`) and their sum.
+#[inline(always)]
+fn moduli<V: Simd8>(s: &Spectrum) -> ([Block8; 2], f32) {
+    let mut m = [Block8::ZERO; 2];
+    let mut sum = V::splat(0.0);
+    for ky in 0..8 {
+        let (r1, i1) = (V::load(&s.q1re.0[ky]), V::load(&s.q1im.0[ky]));
+        let (r2, i2) = (V::load(&s.q2re.0[ky]), V::load(&s.q2im.0[ky]));
+        let m1 = V::fma(r1, r1, V::prod(i1, i1)).sqrt();
+        let m2 = V::fma(r2, r2, V::prod(i2, i2)).sqrt();
+        m1.store(&mut m[0].0[ky]);
+        m2.store(&mut m[1].0[ky]);
+        sum = sum + m1 + m2;
+    }
+    (m, sum.hsum())
+}
+
+/// `R ← R·lpf / (|R| + fat_zero)` with the moduli from [`moduli`]; returns `Σ|R|·lpf/(|R|+fz)`.
+#[inline(always)]
+fn apply_normalisation<V: Simd8>(
+    s: &mut Spectrum,
+    m: &[Block8; 2],
+    fat_zero: f32,
+    lpf2: &Block8,
+) -> f32 {
+    let fz = V::splat(fat_zero);
+    let mut coherent = V::splat(0.0);
+    for ky in 0..8 {
+        let l = V::load(&lpf2.0[ky]);
+        let (m1, m2) = (V::load(&m[0].0[ky]), V::load(&m[1].0[ky]));
+        let n1 = V::quot(l, m1 + fz);
+        let n2 = V::quot(l, m2 + fz);
+        coherent = V::fma(m2, n2, V::fma(m1, n1, coherent));
+        V::prod(V::load(&s.q1re.0[ky]), n1).store(&mut s.q1re.0[ky]);
+        V::prod(V::load(&s.q1im.0[ky]), n1).store(&mut s.q1im.0[ky]);
+        V::prod(V::load(&s.q2re.0[ky]), n2).store(&mut s.q2re.0[ky]);
+        V::prod(V::load(&s.q2im.0[ky]), n2).store(&mut s.q2im.0[ky]);
+    }
+    coherent.hsum()
+}
+
+/// Phase-correlation normalisation with the fat zero relative to the spectrum's mean modulus
+/// (`fz = fat_zero_rel · mean|R| + 10⁻²⁰`) and the 2-D low-pass `lpf2` ([`lowpass_2d`]).
+/// Returns the mean modulus and the value a perfect match would peak at (see [`normalise`]).
+#[inline(always)]
+pub fn phase_normalise<V: Simd8>(s: &mut Spectrum, fat_zero_rel: f32, lpf2: &Block8) -> (f32, f32) {
+    let (m, sum) = moduli::<V>(s);
+    let mean = sum / 128.0;
+    let coherent = apply_normalisation::<V>(s, &m, fat_zero_rel * mean + 1e-20, lpf2);
+    (mean, coherent)
+}
+
+/// Mean modulus over both quadrants.
+pub fn mean_amplitude(s: &Spectrum) -> f32 {
+    moduli::<F8>(s).1 / 128.0
 }
 
 /// Phase-correlation normalisation with a fat zero and a low-pass filter:
 /// `R ← R · lpf / (|R| + fat_zero)`; `lpf` is separable, one weight per frequency index.
 /// Returns the centre value the pixel-domain tile would have if all phases agreed (the sum of
 /// the normalised moduli) — the scale that makes a perfect match's strength 1.
-#[inline(always)]
 pub fn normalise(s: &mut Spectrum, fat_zero: f32, lpf: &[f32; 8]) -> f32 {
-    let mut coherent = F8::default();
-    let lx = F8(*lpf);
-    for ky in 0..8 {
-        let (r1, i1, r2, i2) = (
-            F8(s.q1re.0[ky]),
-            F8(s.q1im.0[ky]),
-            F8(s.q2re.0[ky]),
-            F8(s.q2im.0[ky]),
-        );
-        let m1 = r1.mul_add(r1, i1 * i1);
-        let m2 = r2.mul_add(r2, i2 * i2);
-        let mut n1 = [0.0; 8];
-        let mut n2 = [0.0; 8];
-        for k in 0..8 {
-            n1[k] = lx.0[k] * lpf[ky] / (m1.0[k].sqrt() + fat_zero);
-            n2[k] = lx.0[k] * lpf[ky] / (m2.0[k].sqrt() + fat_zero);
-        }
-        let (n1, n2) = (F8(n1), F8(n2));
-        for k in 0..8 {
-            coherent.0[k] += m1.0[k].sqrt() * n1.0[k] + m2.0[k].sqrt() * n2.0[k];
-        }
-        s.q1re.0[ky] = (r1 * n1).0;
-        s.q1im.0[ky] = (i1 * n1).0;
-        s.q2re.0[ky] = (r2 * n2).0;
-        s.q2im.0[ky] = (i2 * n2).0;
-    }
-    coherent.0.iter().sum()
+    let (m, _) = moduli::<F8>(s);
+    apply_normalisation::<F8>(s, &m, fat_zero, &lowpass_2d(lpf))
 }
 
 /// Gaussian low-pass weights `exp(−(σ ωₖ)²/2)`; σ in pixels (0 = no filter).
@@ -128,6 +171,13 @@ pub fn lowpass(sigma: f32) -> [f32; 8] {
         let w = (k as f32 + 0.5) * std::f32::consts::PI / 8.0;
         (-(sigma * w).powi(2) / 2.0).exp()
     })
+}
+
+/// The separable low-pass as a block: `lpf[k_x]·lpf[k_y]`.
+pub fn lowpass_2d(lpf: &[f32; 8]) -> Block8 {
+    Block8(std::array::from_fn(|ky| {
+        std::array::from_fn(|kx| lpf[kx] * lpf[ky])
+    }))
 }
 
 /// Transposition of the pixel domain: `Q₁′ = Q₁ᵀ`, `Q₂′ = conj(Q₂ᵀ)`.
@@ -147,8 +197,13 @@ pub fn transposed(s: &Spectrum) -> Spectrum {
 }
 
 /// `a += b`.
-#[inline(always)]
 pub fn add_spectrum(a: &mut Spectrum, b: &Spectrum) {
+    add_spectrum_lanes::<F8>(a, b)
+}
+
+/// [`add_spectrum`] on lanes `V`.
+#[inline(always)]
+pub fn add_spectrum_lanes<V: Simd8>(a: &mut Spectrum, b: &Spectrum) {
     for (x, y) in [
         (&mut a.q1re, &b.q1re),
         (&mut a.q1im, &b.q1im),
@@ -156,120 +211,190 @@ pub fn add_spectrum(a: &mut Spectrum, b: &Spectrum) {
         (&mut a.q2im, &b.q2im),
     ] {
         for ky in 0..8 {
-            x.0[ky] = (F8(x.0[ky]) + F8(y.0[ky])).0;
+            (V::load(&x.0[ky]) + V::load(&y.0[ky])).store(&mut x.0[ky]);
         }
     }
 }
 
-/// `cos(ωₖ x)`, x = 0..7 (rows), k = 0..7 (columns).
-fn cos_table() -> &'static [[f32; 8]; 8] {
+/// `cos(ωₖ n)` and `sin(ωₖ n)`, `[k][n]`, k, n = 0..7.
+struct InverseTables {
+    cos: [[f32; 8]; 8],
+    sin: [[f32; 8]; 8],
+}
+
+fn inverse_tables() -> &'static InverseTables {
     use std::sync::OnceLock;
-    static T: OnceLock<[[f32; 8]; 8]> = OnceLock::new();
+    static T: OnceLock<InverseTables> = OnceLock::new();
     T.get_or_init(|| {
-        std::array::from_fn(|x| {
-            std::array::from_fn(|k| {
-                ((k as f64 + 0.5) * std::f64::consts::PI / 8.0 * x as f64).cos() as f32
-            })
-        })
+        let arg = |k: usize, n: usize| (k as f64 + 0.5) * std::f64::consts::PI / 8.0 * n as f64;
+        InverseTables {
+            cos: std::array::from_fn(|k| std::array::from_fn(|n| arg(k, n).cos() as f32)),
+            sin: std::array::from_fn(|k| std::array::from_fn(|n| arg(k, n).sin() as f32)),
+        }
     })
 }
 
-/// `sin(ωₖ x)`, x = 0..7, k = 0..7.
-fn sin_table() -> &'static [[f32; 8]; 8] {
-    use std::sync::OnceLock;
-    static T: OnceLock<[[f32; 8]; 8]> = OnceLock::new();
-    T.get_or_init(|| {
-        std::array::from_fn(|x| {
-            std::array::from_fn(|k| {
-                ((k as f64 + 0.5) * std::f64::consts::PI / 8.0 * x as f64).sin() as f32
-            })
-        })
-    })
-}
-
-/// 16 lanes (two F8).
-#[derive(Clone, Copy, Default)]
-struct F16([F8; 2]);
-
-/// The pixel-domain correlation tile of a (normalised) spectrum.
+/// Rows `7 − half_rows + 1 ..= 7 + half_rows − 1` (|y| < `half_rows`, at most 8) of the
+/// pixel-domain tile of a normalised spectrum, written into `out` (other rows untouched);
+/// `TRANSPOSED` gives the tile of the transposed pixel domain (a vertical pair in the
+/// horizontal frame) without transposing the spectrum.
+///
+/// Two separable passes, each an 8×8 matrix product with the operand broadcast from memory:
+/// horizontal (lanes over x = 0..7, `Σ_kx comp·cos/sin(ω_kx x)`), then vertical (lanes still
+/// over x, `Σ_ky · cos/sin(ω_ky y)`); the four sign combinations of (±x, ±y) come from the
+/// parities of cos and sin, the x < 0 half as a lane reversal.
 #[inline(always)]
-pub fn to_pixels(s: &Spectrum, cos_t: &[[f32; 8]; 8], sin_t: &[[f32; 8]; 8]) -> Corr15 {
-    // Components of R (the factor 2 of the direct form cancels the ½ of the conversion).
-    let mut cc = [F8::default(); 8];
-    let mut ss = [F8::default(); 8];
-    let mut sc = [F8::default(); 8];
-    let mut cs = [F8::default(); 8];
+pub fn tile_rows<V: Simd8, const TRANSPOSED: bool>(
+    s: &Spectrum,
+    half_rows: usize,
+    out: &mut Corr15,
+) {
+    let t = inverse_tables();
+    // Components of R (the factor 2 of the direct form cancels the ½ of the conversion):
+    // [CC, SC, CS, SS], each [k_y][k_x].
+    let mut comp = [Block8::ZERO; 4];
     for ky in 0..8 {
-        let (r1, i1, r2, i2) = (
-            F8(s.q1re.0[ky]),
-            F8(s.q1im.0[ky]),
-            F8(s.q2re.0[ky]),
-            F8(s.q2im.0[ky]),
-        );
-        cc[ky] = r1 + r2;
-        ss[ky] = r2 - r1;
-        sc[ky] = -(i1 + i2);
-        cs[ky] = i2 - i1;
+        let (r1, i1) = (V::load(&s.q1re.0[ky]), V::load(&s.q1im.0[ky]));
+        let (r2, i2) = (V::load(&s.q2re.0[ky]), V::load(&s.q2im.0[ky]));
+        (r1 + r2).store(&mut comp[0].0[ky]);
+        (-(i1 + i2)).store(&mut comp[1].0[ky]);
+        (i2 - i1).store(&mut comp[2].0[ky]);
+        (r2 - r1).store(&mut comp[3].0[ky]);
     }
-    // Vertical pass: for y = 0..7, lanes over k_x.
-    let mut hc = [F8::default(); 15];
-    let mut hs = [F8::default(); 15];
-    for y in 0..8 {
-        let (cy, sy) = (&cos_t[y], &sin_t[y]);
-        let mut vcc = F8::default();
-        let mut vcs = F8::default();
-        let mut vsc = F8::default();
-        let mut vss = F8::default();
-        for ky in 0..8 {
-            let (c, s) = (F8::splat(cy[ky]), F8::splat(sy[ky]));
-            vcc = cc[ky].mul_add(c, vcc);
-            vcs = cs[ky].mul_add(s, vcs);
-            vsc = sc[ky].mul_add(c, vsc);
-            vss = ss[ky].mul_add(s, vss);
+    // Component `m` at (vertical frequency `r`, horizontal frequency `k`) of the tile's own
+    // frame: transposition swaps the frequency indices and the roles of SC and CS.
+    let at = |m: usize, r: usize, k: usize| {
+        if TRANSPOSED {
+            comp[[0, 2, 1, 3][m]].0[k][r]
+        } else {
+            comp[m].0[r][k]
         }
-        hc[7 + y] = vcc + vcs;
-        hc[7 - y] = vcc - vcs;
-        hs[7 + y] = vsc + vss;
-        hs[7 - y] = vsc - vss;
-    }
-    // Transpose to lanes over y (15 rows padded to 16).
-    let mut tc = [F16::default(); 8];
-    let mut ts = [F16::default(); 8];
-    for row in 0..15 {
+    };
+    // Horizontal pass: for each vertical frequency, (cos + sin) and (cos − sin) sums over k_x
+    // for the x ≥ 0 and the mirrored x ≤ 0 halves, of the (CC, SC) and (CS, SS) pairs.
+    let z = V::splat(0.0);
+    let mut u = [z; 8];
+    let mut v = [z; 8];
+    let mut w = [z; 8];
+    let mut q = [z; 8];
+    for g in 0..4 {
+        let mut acc = [[z; 4]; 2];
         for k in 0..8 {
-            tc[k].0[row / 8].0[row % 8] = hc[row].0[k];
-            ts[k].0[row / 8].0[row % 8] = hs[row].0[k];
-        }
-    }
-    let mut out = [[0.0f32; 15]; 15];
-    for x in 0..8 {
-        let (cx, sx) = (&cos_t[x], &sin_t[x]);
-        let mut p = [F8::default(); 2];
-        let mut q = [F8::default(); 2];
-        for k in 0..8 {
-            let (c, s) = (F8::splat(cx[k]), F8::splat(sx[k]));
-            for h in 0..2 {
-                p[h] = tc[k].0[h].mul_add(c, p[h]);
-                q[h] = ts[k].0[h].mul_add(s, q[h]);
+            let (c, sn) = (V::load(&t.cos[k]), V::load(&t.sin[k]));
+            for (i, a) in acc.iter_mut().enumerate() {
+                let r = 2 * g + i;
+                a[0] = V::fma(V::splat(at(0, r, k)), c, a[0]);
+                a[1] = V::fma(V::splat(at(1, r, k)), sn, a[1]);
+                a[2] = V::fma(V::splat(at(2, r, k)), c, a[2]);
+                a[3] = V::fma(V::splat(at(3, r, k)), sn, a[3]);
             }
         }
-        for row in 0..15 {
-            let (pv, qv) = (p[row / 8].0[row % 8], q[row / 8].0[row % 8]);
-            out[row][7 + x] = pv + qv;
-            out[row][7 - x] = pv - qv;
+        for (i, a) in acc.iter().enumerate() {
+            let r = 2 * g + i;
+            u[r] = a[0] + a[1];
+            v[r] = a[0] - a[1];
+            w[r] = a[2] + a[3];
+            q[r] = a[2] - a[3];
         }
     }
+    // Vertical pass, rows ±y.
+    for y in 0..half_rows.min(8) {
+        let (mut pu, mut pv, mut pw, mut pq) = (z, z, z, z);
+        for k in 0..8 {
+            let (c, sn) = (V::splat(t.cos[k][y]), V::splat(t.sin[k][y]));
+            pu = V::fma(u[k], c, pu);
+            pv = V::fma(v[k], c, pv);
+            pw = V::fma(w[k], sn, pw);
+            pq = V::fma(q[k], sn, pq);
+        }
+        store_row(&mut out[7 + y], pu + pw, pv + pq);
+        if y > 0 {
+            store_row(&mut out[7 - y], pu - pw, pv - pq);
+        }
+    }
+}
+
+/// Writes a 15-wide row from its x ≥ 0 half (`right`, lanes x = 0..7) and its x ≤ 0 half
+/// (`left`, lane x holding the value at −x).
+#[inline(always)]
+fn store_row<V: Simd8>(row: &mut [f32; 15], right: V, left: V) {
+    let (l, r) = row.split_at_mut(7);
+    let mut tmp = [0.0f32; 8];
+    left.rev().store(&mut tmp);
+    l.copy_from_slice(&tmp[..7]);
+    let r: &mut [f32; 8] = r.try_into().expect("8 columns from the centre");
+    right.store(r);
+}
+
+#[inline(always)]
+fn correlation_tile_body<V: Simd8>(s: &Spectrum) -> Corr15 {
+    let mut out = [[0.0f32; 15]; 15];
+    tile_rows::<V, false>(s, 8, &mut out);
     out
 }
 
-/// [`to_pixels`] with the shared tables.
+/// The pixel-domain correlation tile of a (normalised) spectrum.
 pub fn correlation_tile(s: &Spectrum) -> Corr15 {
-    to_pixels(s, cos_table(), sin_table())
+    #[cfg(target_arch = "x86_64")]
+    if simd() == Simd::Avx2Fma {
+        // SAFETY: AVX2 and FMA were detected at run time.
+        return unsafe { correlation_tile_avx2(s) };
+    }
+    correlation_tile_body::<F8>(s)
 }
 
-/// The shared tables (for callers that inline [`to_pixels`]).
-pub fn tables() -> (&'static [[f32; 8]; 8], &'static [[f32; 8]; 8]) {
-    (cos_table(), sin_table())
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn correlation_tile_avx2(s: &Spectrum) -> Corr15 {
+    correlation_tile_body::<M256>(s)
+}
+
+/// Settings of [`pair_peak`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairSettings {
+    /// Colour weights (one per colour of the tiles).
+    pub weights: [f32; 3],
+    /// Fat zero relative to the mean modulus.
+    pub fat_zero: f32,
+    /// [`lowpass_2d`] of the low-pass.
+    pub lowpass: Block8,
+    pub max_x: usize,
+    pub max_y: usize,
+    pub fit: PeakFit,
+}
+
+#[inline(always)]
+fn pair_peak_body<V: Simd8>(a: &[Clt], b: &[Clt], p: &PairSettings) -> Peak {
+    let n = a.len().min(b.len()).min(3);
+    let (mut qa, mut qb) = ([Spectrum::default(); 3], [Spectrum::default(); 3]);
+    for c in 0..n {
+        let gain = p.weights[c].max(0.0).sqrt();
+        qa[c] = quadrants_of::<V>(&a[c], gain);
+        qb[c] = quadrants_of::<V>(&b[c], gain);
+    }
+    let mut s = cross_spectrum::<V>(&qa[..n], &qb[..n]);
+    phase_normalise::<V>(&mut s, p.fat_zero, &p.lowpass);
+    let mut tile = [[0.0f32; 15]; 15];
+    tile_rows::<V, false>(&s, p.max_y.min(6) + 2, &mut tile);
+    find_peak(&tile, p.max_x, p.max_y, p.fit)
+}
+
+/// One tile-pair correlation: the colours' weighted products, phase normalisation with a
+/// relative fat zero and the low-pass, the rows of the 15×15 tile the peak search needs, and
+/// the sub-pixel peak (unscaled strength).
+pub fn pair_peak(a: &[Clt], b: &[Clt], settings: &PairSettings) -> Peak {
+    #[cfg(target_arch = "x86_64")]
+    if simd() == Simd::Avx2Fma {
+        // SAFETY: AVX2 and FMA were detected at run time.
+        return unsafe { pair_peak_avx2(a, b, settings) };
+    }
+    pair_peak_body::<F8>(a, b, settings)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn pair_peak_avx2(a: &[Clt], b: &[Clt], settings: &PairSettings) -> Peak {
+    pair_peak_body::<M256>(a, b, settings)
 }
 
 /// A located correlation maximum.
@@ -293,18 +418,42 @@ pub enum PeakFit {
 
 /// Finds the maximum within `|x| ≤ max_x`, `|y| ≤ max_y` and refines it.
 pub fn find_peak(c: &Corr15, max_x: usize, max_y: usize, fit: PeakFit) -> Peak {
+    find_peak_by(|y, x| c[y][x], max_x, max_y, fit)
+}
+
+/// [`find_peak`] of the tile `c` multiplied pointwise by `weights` (without forming it).
+#[inline]
+pub fn find_peak_weighted(
+    c: &Corr15,
+    weights: &Corr15,
+    max_x: usize,
+    max_y: usize,
+    fit: PeakFit,
+) -> Peak {
+    find_peak_by(|y, x| c[y][x] * weights[y][x], max_x, max_y, fit)
+}
+
+/// [`find_peak`] over a tile given by its values `v(y + 7, x + 7)`; reads only
+/// `|x| ≤ max_x + 1`, `|y| ≤ max_y + 1` (max 6).
+#[inline(always)]
+pub fn find_peak_by(
+    v: impl Fn(usize, usize) -> f32,
+    max_x: usize,
+    max_y: usize,
+    fit: PeakFit,
+) -> Peak {
     let (max_x, max_y) = (max_x.min(6), max_y.min(6));
     let (mut bx, mut by, mut best) = (7usize, 7usize, f32::NEG_INFINITY);
     for y in 7 - max_y..=7 + max_y {
         for x in 7 - max_x..=7 + max_x {
-            if c[y][x] > best {
-                best = c[y][x];
+            let c = v(y, x);
+            if c > best {
+                best = c;
                 bx = x;
                 by = y;
             }
         }
     }
-    let v = |y: usize, x: usize| c[y][x];
     match fit {
         PeakFit::Quadratic => {
             let fit1 = |m: f32, z: f32, p: f32| {

@@ -22,11 +22,22 @@
 //! `CC = X₊`, `SC = (−1)^{p_x} flipH(X₋)`, `CS = (−1)^{p_y} flipV(X₋)`, `SS = (−1)^{p_x+p_y} flipHV(X₊)`
 //! with G₁'s parities — four 2-D DCT-IVs per tile for three colours.
 //!
+//! **Quadrant form.** The backend keeps each colour as the two complex quadrants
+//! `Q₁ = (CC−SS) − j(SC+CS)`, `Q₂ = (CC+SS) − j(SC−CS)` ([`Spectrum`], what the correlation
+//! multiplies): there the phase rotator is one complex product per quadrant,
+//! `Q₁·e^{−j(φx+φy)}`, `Q₂·e^{−j(φx−φy)}`, and [`bayer_spectra`] goes from the folded lattices
+//! straight to rotated quadrants (flips as row indexing and lane reversals). [`mclt_bayer`] is the
+//! same computation converted back to the four components.
+//!
 //! **Inverse.** Each component reconstructs the tile on its own after overlap-add (TDAC), so the
 //! inverse averages the four: `x̂ = ¼ w⊗w · Σ unfold(DTT(component))`, windowed for overlap-add.
 
-use super::dtt::{Block8, Simd, dtt_2d, dtt_2d_in, simd};
+use super::corr::Spectrum;
+use super::dtt::{Block8, Simd, dtt_2d, simd};
 use super::lanes::F8;
+#[cfg(target_arch = "x86_64")]
+use super::lanes::M256;
+use super::simd8::Simd8;
 
 /// A 16×16 pixel tile, `[row][column]`.
 pub type Tile16 = [[f32; 16]; 16];
@@ -162,33 +173,6 @@ fn fold_tile(t: &Tile16, h_sine: bool, v_sine: bool) -> Block8 {
     b
 }
 
-#[inline(always)]
-fn flip_h(b: &Block8) -> Block8 {
-    let mut o = *b;
-    for row in o.0.iter_mut() {
-        row.reverse();
-    }
-    o
-}
-
-#[inline(always)]
-fn flip_v(b: &Block8) -> Block8 {
-    let mut o = *b;
-    o.0.reverse();
-    o
-}
-
-#[inline(always)]
-fn scaled(b: &Block8, s: f32) -> Block8 {
-    let mut o = *b;
-    for row in o.0.iter_mut() {
-        for v in row.iter_mut() {
-            *v *= s;
-        }
-    }
-    o
-}
-
 /// Phase rotation of all four components: content moved by `shift = [δx, δy]` pixels.
 #[inline(always)]
 pub fn rotate_body(clt: &mut Clt, shift: [f32; 2]) {
@@ -230,7 +214,7 @@ fn windowed(tile: &Tile16, wx: &[f32; 16], wy: &[f32; 16]) -> Tile16 {
 }
 
 #[inline(always)]
-fn mclt_mono_body<const AVX: bool>(tile: &Tile16, frac: [f32; 2]) -> Clt {
+fn mclt_mono_body<V: Simd8>(tile: &Tile16, frac: [f32; 2]) -> Clt {
     let t = windowed(tile, &sine_window(frac[0]), &sine_window(frac[1]));
     let mut clt = Clt {
         cc: fold_tile(&t, false, false),
@@ -244,7 +228,7 @@ fn mclt_mono_body<const AVX: bool>(tile: &Tile16, frac: [f32; 2]) -> Clt {
         (&mut clt.cs, false, true),
         (&mut clt.ss, true, true),
     ] {
-        dtt_block::<AVX>(b, hs, vs);
+        V::store_block(&V::dtt_2d(V::load_block(b), hs, vs), b);
     }
     rotate_body(&mut clt, [-frac[0], -frac[1]]);
     clt
@@ -257,13 +241,13 @@ pub fn mclt_mono(tile: &Tile16, frac: [f32; 2]) -> Clt {
         // SAFETY: AVX2 and FMA were detected at run time.
         return unsafe { mclt_mono_avx2(tile, frac) };
     }
-    mclt_mono_body::<false>(tile, frac)
+    mclt_mono_body::<F8>(tile, frac)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn mclt_mono_avx2(tile: &Tile16, frac: [f32; 2]) -> Clt {
-    mclt_mono_body::<true>(tile, frac)
+    mclt_mono_body::<M256>(tile, frac)
 }
 
 /// The colour of a Bayer lattice.
@@ -307,84 +291,90 @@ impl BayerPattern {
 }
 
 /// Source index (within its lattice, 0..8) and fold sign for fold position m of an axis whose
-/// lattice has parity `p`.
+/// lattice has parity `p` (cosine fold).
 #[inline(always)]
-const fn lattice_fold_source(m: usize, p: usize, sine: bool) -> (usize, f32) {
-    // Positions m < 4 take samples 11−m (sign + for sine, − for cosine) or 12+m (sign −);
-    // positions m ≥ 4 take m−4 (sign +) or 11−m (sign + for sine, − for cosine).
-    let s = if sine { 1.0 } else { -1.0 };
+const fn lattice_fold_source(m: usize, p: usize) -> (usize, f32) {
+    // Positions m < 4 take samples 11−m (sign −) or 12+m (sign −); positions m ≥ 4 take m−4
+    // (sign +) or 11−m (sign −).
     if m < 4 {
         if m % 2 == p {
             ((12 + m - p) / 2, -1.0)
         } else {
-            ((11 - m - p) / 2, s)
+            ((11 - m - p) / 2, -1.0)
         }
     } else if m % 2 == p {
         ((m - 4 - p) / 2, 1.0)
     } else {
-        ((11 - m - p) / 2, s)
+        ((11 - m - p) / 2, -1.0)
     }
 }
 
-const fn lattice_index_table(p: usize) -> [usize; 8] {
-    let mut t = [0; 8];
-    let mut m = 0;
-    while m < 8 {
-        t[m] = lattice_fold_source(m, p, false).0;
-        m += 1;
+/// Per parity: which lattice sample feeds each fold position (a lane permutation).
+const LATTICE_INDEX: [[i32; 8]; 2] = {
+    let mut t = [[0; 8]; 2];
+    let mut p = 0;
+    while p < 2 {
+        let mut m = 0;
+        while m < 8 {
+            t[p][m] = lattice_fold_source(m, p).0 as i32;
+            m += 1;
+        }
+        p += 1;
     }
     t
-}
+};
 
-const LATTICE_INDEX: [[usize; 8]; 2] = [lattice_index_table(0), lattice_index_table(1)];
-
-/// Signed window values for the cosine fold of a lattice of parity `p` along one axis.
-#[inline(always)]
-fn lattice_fold_weights(window: &[f32; 16], p: usize) -> F8 {
-    let mut w = [0.0; 8];
-    for (m, wm) in w.iter_mut().enumerate() {
-        let (src, sign) = lattice_fold_source(m, p, false);
-        *wm = sign * window[2 * src + p];
+/// Signed `sin` and `cos` parts of the cosine-fold weights of a lattice of parity `p`: the
+/// fold weight of position m for a window moved by `frac` is `S[p][m]·cos θ − C[p][m]·sin θ`
+/// with θ = π·frac/16 (the shifted sine window at the source sample, times the fold sign).
+const FOLD_WINDOW: [[[f32; 8]; 2]; 2] = {
+    let mut t = [[[0.0; 8]; 2]; 2];
+    let mut p = 0;
+    while p < 2 {
+        let mut m = 0;
+        while m < 8 {
+            let (src, sign) = lattice_fold_source(m, p);
+            t[0][p][m] = sign * SIN_TABLE[2 * src + p];
+            t[1][p][m] = sign * COS_TABLE[2 * src + p];
+            m += 1;
+        }
+        p += 1;
     }
-    F8(w)
-}
+    t
+};
 
 /// The four lattices of a 16×16 Bayer window: `lattice[2·p_y + p_x][r][c]` is the window pixel
 /// at row `p_y + 2r`, column `p_x + 2c` (parities relative to the window's top-left pixel).
 pub type Lattices = [Block8; 4];
 
-/// Cosine-folded, windowed input of one lattice.
-#[inline(always)]
-fn fold_lattice(g: &Block8, py: usize, px: usize, wx: &[f32; 16], wy: &[f32; 16]) -> [F8; 8] {
-    let wh = lattice_fold_weights(wx, px);
-    let wv = lattice_fold_weights(wy, py);
-    let ci = &LATTICE_INDEX[px];
-    let ri = &LATTICE_INDEX[py];
-    let mut out = [F8::default(); 8];
-    for j in 0..8 {
-        let src = &g.0[ri[j]];
-        let row = F8([
-            src[ci[0]], src[ci[1]], src[ci[2]], src[ci[3]], src[ci[4]], src[ci[5]], src[ci[6]],
-            src[ci[7]],
-        ]);
-        out[j] = (row * wh).scale(wv.0[j]);
+/// One axis of a Bayer tile: the cosine-fold window weights per lattice parity and the phase
+/// rotator that moves the content back by the window's fractional offset.
+struct Axis {
+    /// Signed fold weights, `[parity][fold position]`.
+    fold: [[f32; 8]; 2],
+    /// Σ|fold weight| per parity (the window mass a lattice sees).
+    mass: [f32; 2],
+    /// `cos φₖ`, `sin φₖ` of φₖ = −ωₖ·frac.
+    cos: [f32; 8],
+    sin: [f32; 8],
+}
+
+impl Axis {
+    #[inline(always)]
+    fn new(frac: f32) -> Axis {
+        let (s, c) = small_sin_cos(std::f32::consts::PI * frac.clamp(-0.5, 0.5) / 16.0);
+        let fold: [[f32; 8]; 2] = std::array::from_fn(|p| {
+            std::array::from_fn(|m| FOLD_WINDOW[0][p][m] * c - FOLD_WINDOW[1][p][m] * s)
+        });
+        let mass = [0, 1].map(|p| fold[p].iter().map(|w| w.abs()).sum());
+        let (cos, sin) = rotator(-frac);
+        Axis {
+            fold,
+            mass,
+            cos: cos.0,
+            sin: sin.0,
+        }
     }
-    out
-}
-
-/// 2-D DCT-IV of lane rows (AVX registers inside AVX2 bodies; armv7: the fixed-point NEON
-/// kernel).
-#[inline(always)]
-fn dct_2d_rows<const AVX: bool>(r: [F8; 8]) -> Block8 {
-    let mut b = Block8::from_rows(r);
-    dtt_2d_in::<AVX>(&mut b, false, false);
-    b
-}
-
-/// In-place 2-D DCT-IV/DST-IV of a block inside an inlined body.
-#[inline(always)]
-fn dtt_block<const AVX: bool>(b: &mut Block8, h_sine: bool, v_sine: bool) {
-    dtt_2d_in::<AVX>(b, h_sine, v_sine);
 }
 
 #[inline(always)]
@@ -392,62 +382,198 @@ fn sign(p: usize) -> f32 {
     if p & 1 == 0 { 1.0 } else { -1.0 }
 }
 
+/// Phase factors of the rotator in quadrant form, per row k_y: `e^{−j(φx+φy)}` for Q₁ and
+/// `e^{−j(φx−φy)}` for Q₂ as (cos, sin) rows over k_x.
+struct Rotor {
+    c1: [[f32; 8]; 8],
+    s1: [[f32; 8]; 8],
+    c2: [[f32; 8]; 8],
+    s2: [[f32; 8]; 8],
+}
+
+impl Rotor {
+    #[inline(always)]
+    fn new<V: Simd8>(h: &Axis, v: &Axis) -> Rotor {
+        let mut r = Rotor {
+            c1: [[0.0; 8]; 8],
+            s1: [[0.0; 8]; 8],
+            c2: [[0.0; 8]; 8],
+            s2: [[0.0; 8]; 8],
+        };
+        let (cx, sx) = (V::load(&h.cos), V::load(&h.sin));
+        for ky in 0..8 {
+            let (cy, sy) = (V::splat(v.cos[ky]), V::splat(v.sin[ky]));
+            let (cxcy, sxcy) = (V::prod(cx, cy), V::prod(sx, cy));
+            V::fnma(sx, sy, cxcy).store(&mut r.c1[ky]);
+            V::fma(sx, sy, cxcy).store(&mut r.c2[ky]);
+            V::fma(cx, sy, sxcy).store(&mut r.s1[ky]);
+            V::fnma(cx, sy, sxcy).store(&mut r.s2[ky]);
+        }
+        r
+    }
+}
+
+/// Quadrant form of a Bayer colour from its 2-D DCT-IVs, rotated: `xc` gives CC and SS,
+/// `xs` gives SC and CS (the same block for R and B; X₊ and X₋ for green), `(py, px)` the
+/// lattice parities. With CC = xc, SC = (−1)^{px} flipH(xs), CS = (−1)^{py} flipV(xs),
+/// SS = (−1)^{px+py} flipHV(xc): `Q₁ = CC − SS − j(SC + CS)`, `Q₂ = CC + SS − j(SC − CS)`,
+/// then `Q₁·e^{−j(φx+φy)}`, `Q₂·e^{−j(φx−φy)}`.
 #[inline(always)]
-fn mclt_bayer_body<const AVX: bool>(
+fn rotated_quadrants<V: Simd8>(
+    xc: &[V; 8],
+    xs: &[V; 8],
+    py: usize,
+    px: usize,
+    rot: &Rotor,
+    out: &mut Spectrum,
+) {
+    let (sx, sy) = (V::splat(sign(px)), V::splat(sign(py)));
+    let sxy = V::splat(sign(px + py));
+    for ky in 0..8 {
+        let a = xc[ky];
+        let hv = xc[7 - ky].rev();
+        let t = V::prod(sx, xs[ky].rev());
+        let v = xs[7 - ky];
+        let q1r = V::fnma(sxy, hv, a);
+        let q2r = V::fma(sxy, hv, a);
+        let q1i = -V::fma(sy, v, t);
+        let q2i = V::fms(sy, v, t);
+        let (c1, s1) = (V::load(&rot.c1[ky]), V::load(&rot.s1[ky]));
+        let (c2, s2) = (V::load(&rot.c2[ky]), V::load(&rot.s2[ky]));
+        // (r + j i)(cos θ − j sin θ) = (r cos θ + i sin θ) + j(i cos θ − r sin θ)
+        V::fma(q1r, c1, V::prod(q1i, s1)).store(&mut out.q1re.0[ky]);
+        V::fms(q1i, c1, V::prod(q1r, s1)).store(&mut out.q1im.0[ky]);
+        V::fma(q2r, c2, V::prod(q2i, s2)).store(&mut out.q2re.0[ky]);
+        V::fms(q2i, c2, V::prod(q2r, s2)).store(&mut out.q2im.0[ky]);
+    }
+}
+
+/// The Bayer MCLT of one tile in quadrant form ([`Spectrum`]: `Q₁ = (CC−SS) − j(SC+CS)`,
+/// `Q₂ = (CC+SS) − j(SC−CS)`), phase-rotated, each colour scaled by `gain[colour]`. With
+/// `remove_mean` each lattice's window-weighted mean is subtracted before the transform; the
+/// second result is the per-colour mean of those means (0 without).
+///
+/// Per lattice: the 64 samples are permuted into cosine-fold order (rows by index, columns by a
+/// lane permutation) and weighted by the shifted window; R and B take one 2-D DCT-IV each,
+/// green `X± = DCT(F₁ ± F₂)`; the four components follow by flips (module docs), and the phase
+/// rotator is one complex product per quadrant.
+#[inline(always)]
+pub fn bayer_spectra<V: Simd8>(
+    lat: &Lattices,
+    pattern: BayerPattern,
+    x0: i64,
+    y0: i64,
+    frac: [f32; 2],
+    gain: [f32; 3],
+    remove_mean: bool,
+) -> ([Spectrum; 3], [f32; 3]) {
+    let (h, v) = (Axis::new(frac[0]), Axis::new(frac[1]));
+    let mut folded = [[V::splat(0.0); 8]; 4];
+    let mut colour_of = [0usize; 4];
+    let (mut sum, mut count) = ([0.0f32; 3], [0.0f32; 3]);
+    for (l, f) in folded.iter_mut().enumerate() {
+        let (py, px) = (l / 2, l % 2);
+        let c = pattern.colour_of_parity(
+            (y0 as usize).wrapping_add(py) & 1,
+            (x0 as usize).wrapping_add(px) & 1,
+        );
+        colour_of[l] = c;
+        let rows = &LATTICE_INDEX[py];
+        let mut g = [V::splat(0.0); 8];
+        for (gj, &r) in g.iter_mut().zip(rows) {
+            *gj = V::load(&lat[l].0[r as usize]).permute(&LATTICE_INDEX[px]);
+        }
+        let wh = V::load(&h.fold[px]);
+        let mean = if remove_mean {
+            let mut acc = V::splat(0.0);
+            for j in 0..8 {
+                acc = V::fma(g[j], V::splat(v.fold[py][j].abs()), acc);
+            }
+            V::prod(acc, wh.abs()).hsum() / (h.mass[px] * v.mass[py])
+        } else {
+            0.0
+        };
+        sum[c] += mean;
+        count[c] += 1.0;
+        let m = V::splat(mean);
+        for j in 0..8 {
+            let w = V::prod(wh, V::splat(v.fold[py][j] * gain[c]));
+            f[j] = V::prod(g[j] - m, w);
+        }
+    }
+    let rot = Rotor::new::<V>(&h, &v);
+    let mut out = [Spectrum::default(); 3];
+    let mut green: Option<usize> = None;
+    for l in 0..4 {
+        let (py, px) = (l / 2, l % 2);
+        match (colour_of[l], green) {
+            (1, None) => green = Some(l),
+            (1, Some(g1)) => {
+                let (f1, f2) = (&folded[g1], &folded[l]);
+                let (mut plus, mut minus) = (*f1, *f1);
+                for j in 0..8 {
+                    plus[j] = f1[j] + f2[j];
+                    minus[j] = f1[j] - f2[j];
+                }
+                let (plus, minus) = (V::dct_2d(plus), V::dct_2d(minus));
+                rotated_quadrants(&plus, &minus, g1 / 2, g1 % 2, &rot, &mut out[1]);
+            }
+            (c, _) => {
+                let x = V::dct_2d(folded[l]);
+                rotated_quadrants(&x, &x, py, px, &rot, &mut out[c]);
+            }
+        }
+    }
+    let means = std::array::from_fn(|c| sum[c] / count[c].max(1.0));
+    (out, means)
+}
+
+/// Components of a quadrant-form spectrum: `CC = s(Q₁ᵣ+Q₂ᵣ)`, `SS = s(Q₂ᵣ−Q₁ᵣ)`,
+/// `SC = −s(Q₁ᵢ+Q₂ᵢ)`, `CS = s(Q₂ᵢ−Q₁ᵢ)` (s = ½ inverts the quadrant form exactly).
+#[inline(always)]
+pub fn components_of<V: Simd8>(q: &Spectrum, s: f32) -> Clt {
+    let mut c = Clt::default();
+    let s = V::splat(s);
+    for ky in 0..8 {
+        let (r1, i1) = (V::load(&q.q1re.0[ky]), V::load(&q.q1im.0[ky]));
+        let (r2, i2) = (V::load(&q.q2re.0[ky]), V::load(&q.q2im.0[ky]));
+        V::prod(r1 + r2, s).store(&mut c.cc.0[ky]);
+        V::prod(r2 - r1, s).store(&mut c.ss.0[ky]);
+        V::prod(-(i1 + i2), s).store(&mut c.sc.0[ky]);
+        V::prod(i2 - i1, s).store(&mut c.cs.0[ky]);
+    }
+    c
+}
+
+/// Quadrant form of a transformed tile, scaled by `gain` (inverse of [`components_of`]).
+#[inline(always)]
+pub fn quadrants_of<V: Simd8>(c: &Clt, gain: f32) -> Spectrum {
+    let mut q = Spectrum::default();
+    let g = V::splat(gain);
+    for ky in 0..8 {
+        let (cc, sc) = (V::load(&c.cc.0[ky]), V::load(&c.sc.0[ky]));
+        let (cs, ss) = (V::load(&c.cs.0[ky]), V::load(&c.ss.0[ky]));
+        V::prod(cc - ss, g).store(&mut q.q1re.0[ky]);
+        V::prod(-(sc + cs), g).store(&mut q.q1im.0[ky]);
+        V::prod(cc + ss, g).store(&mut q.q2re.0[ky]);
+        V::prod(cs - sc, g).store(&mut q.q2im.0[ky]);
+    }
+    q
+}
+
+#[inline(always)]
+fn mclt_bayer_body<V: Simd8>(
     lat: &Lattices,
     pattern: BayerPattern,
     x0: i64,
     y0: i64,
     frac: [f32; 2],
 ) -> [Clt; 3] {
-    let wx = sine_window(frac[0]);
-    let wy = sine_window(frac[1]);
-    // Window parity (py, px) ↦ colour, from the absolute parity of the window origin.
-    let colour = |py: usize, px: usize| {
-        pattern.colour_of_parity(
-            (y0 as usize).wrapping_add(py) & 1,
-            (x0 as usize).wrapping_add(px) & 1,
-        )
-    };
+    // Gain ½ makes the plain sums of `components_of` the exact inverse of the quadrant form.
+    let (q, _) = bayer_spectra::<V>(lat, pattern, x0, y0, frac, [0.5; 3], false);
     let mut out = [Clt::default(); 3];
-    let mut green: Option<(usize, usize, [F8; 8])> = None;
-    for py in 0..2 {
-        for px in 0..2 {
-            let c = colour(py, px);
-            let f = fold_lattice(&lat[2 * py + px], py, px, &wx, &wy);
-            if c == 1 {
-                match green.take() {
-                    None => green = Some((py, px, f)),
-                    Some((gy, gx, f1)) => {
-                        let mut plus = [F8::default(); 8];
-                        let mut minus = [F8::default(); 8];
-                        for j in 0..8 {
-                            plus[j] = f1[j] + f[j];
-                            minus[j] = f1[j] - f[j];
-                        }
-                        let xp = dct_2d_rows::<AVX>(plus);
-                        let xm = dct_2d_rows::<AVX>(minus);
-                        out[1] = Clt {
-                            cc: xp,
-                            sc: scaled(&flip_h(&xm), sign(gx)),
-                            cs: scaled(&flip_v(&xm), sign(gy)),
-                            ss: scaled(&flip_v(&flip_h(&xp)), sign(gx + gy)),
-                        };
-                    }
-                }
-            } else {
-                let x = dct_2d_rows::<AVX>(f);
-                out[c] = Clt {
-                    cc: x,
-                    sc: scaled(&flip_h(&x), sign(px)),
-                    cs: scaled(&flip_v(&x), sign(py)),
-                    ss: scaled(&flip_v(&flip_h(&x)), sign(px + py)),
-                };
-            }
-        }
-    }
-    for clt in out.iter_mut() {
-        rotate_body(clt, [-frac[0], -frac[1]]);
+    for (o, s) in out.iter_mut().zip(&q) {
+        *o = components_of::<V>(s, 1.0);
     }
     out
 }
@@ -467,7 +593,7 @@ pub fn mclt_bayer(
         // SAFETY: AVX2 and FMA were detected at run time.
         return unsafe { mclt_bayer_avx2(lat, pattern, x0, y0, frac) };
     }
-    mclt_bayer_body::<false>(lat, pattern, x0, y0, frac)
+    mclt_bayer_body::<F8>(lat, pattern, x0, y0, frac)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -479,26 +605,14 @@ fn mclt_bayer_avx2(
     y0: i64,
     frac: [f32; 2],
 ) -> [Clt; 3] {
-    mclt_bayer_body::<true>(lat, pattern, x0, y0, frac)
+    mclt_bayer_body::<M256>(lat, pattern, x0, y0, frac)
 }
 
-/// Inline form for callers that are compiled twice (`AVX` = inside an AVX2+FMA function,
-/// after detection) — the backend's tile loop.
+/// Inline form of [`mclt_mono`] for callers compiled once per lane type (the backend's tile
+/// loop; `M256` only inside AVX2+FMA code).
 #[inline(always)]
-pub fn mclt_bayer_inline<const AVX: bool>(
-    lat: &Lattices,
-    pattern: BayerPattern,
-    x0: i64,
-    y0: i64,
-    frac: [f32; 2],
-) -> [Clt; 3] {
-    mclt_bayer_body::<AVX>(lat, pattern, x0, y0, frac)
-}
-
-/// Inline form of [`mclt_mono`] (see [`mclt_bayer_inline`]).
-#[inline(always)]
-pub fn mclt_mono_inline<const AVX: bool>(tile: &Tile16, frac: [f32; 2]) -> Clt {
-    mclt_mono_body::<AVX>(tile, frac)
+pub fn mclt_mono_inline<V: Simd8>(tile: &Tile16, frac: [f32; 2]) -> Clt {
+    mclt_mono_body::<V>(tile, frac)
 }
 
 /// Splits a 16×16 tile into its four parity lattices (see [`Lattices`]).
@@ -577,6 +691,23 @@ pub fn apply_kernel(clt: &mut Clt, kernel: &Clt) {
             clt.ss.0[ky][kx] = 0.5 * (p2.0 - p1.0);
             clt.sc.0[ky][kx] = -0.5 * (p1.1 + p2.1);
             clt.cs.0[ky][kx] = 0.5 * (p2.1 - p1.1);
+        }
+    }
+}
+
+/// [`apply_kernel`] for a tile in quadrant form: `Q₁·K₁`, `Q₂·K₂` with K the kernel's quadrants.
+#[inline(always)]
+pub fn apply_kernel_quadrants<V: Simd8>(q: &mut Spectrum, kernel: &Clt) {
+    let k = quadrants_of::<V>(kernel, 1.0);
+    for ky in 0..8 {
+        for (re, im, kre, kim) in [
+            (&mut q.q1re, &mut q.q1im, &k.q1re, &k.q1im),
+            (&mut q.q2re, &mut q.q2im, &k.q2re, &k.q2im),
+        ] {
+            let (r, i) = (V::load(&re.0[ky]), V::load(&im.0[ky]));
+            let (kr, ki) = (V::load(&kre.0[ky]), V::load(&kim.0[ky]));
+            V::fnma(i, ki, V::prod(r, kr)).store(&mut re.0[ky]);
+            V::fma(r, ki, V::prod(i, kr)).store(&mut im.0[ky]);
         }
     }
 }
