@@ -56,7 +56,8 @@ fn meta(rig: &ControlRig, port: usize, frame: u32) -> Option<Value> {
 
 #[test]
 fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
-    let rig = ControlRig::start(&["--ports", "1", "--fps", "10"], None);
+    let fps = common::sim_fps(10.0).to_string();
+    let rig = ControlRig::start(&["--ports", "1", "--fps", &fps], None);
     let mut client = rig.client();
     let exposures = [1000u32, 2000, 4000, 8000, 16000];
     let base =

@@ -142,7 +142,8 @@ fn camctl_commands_and_exit_codes() {
 
 #[test]
 fn the_python_bracket_example_downloads_exactly_its_frames() {
-    let rig = ControlRig::start(&["--ports", "1", "--fps", "10"], None);
+    let fps = common::sim_fps(10.0).to_string();
+    let rig = ControlRig::start(&["--ports", "1", "--fps", &fps], None);
     let example =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../clients/python/examples/bracket.py");
     let out = rig.dir.path().join("bracket");

@@ -59,6 +59,7 @@ impl Drop for Camera {
 }
 
 fn camera(ring_bytes: usize, fps: f64) -> Camera {
+    let fps = common::sim_fps(fps);
     let sim = Simulator::new(SimConfig {
         ports: 1,
         clock: ClockMode::FreeRunning,

@@ -23,6 +23,13 @@ pub const SLOWDOWN: u32 = if cfg!(target_arch = "arm") { 10 } else { 1 };
 /// ([`SLOWDOWN`] times that on armv7).
 pub const PATIENCE: Duration = patience(Duration::from_secs(60));
 
+/// A frame rate for the simulated camera that is `native` on the build machine and
+/// [`SLOWDOWN`] times lower under emulation, where the simulated compressor (rendering and JPEG
+/// coding in software) would otherwise skip frames the test needs.
+pub fn sim_fps(native: f64) -> f64 {
+    native / SLOWDOWN as f64
+}
+
 /// A safety deadline that is `native` on the build machine, scaled by [`SLOWDOWN`].
 pub const fn patience(native: Duration) -> Duration {
     Duration::from_millis(native.as_millis() as u64 * SLOWDOWN as u64)

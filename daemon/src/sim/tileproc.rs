@@ -571,6 +571,12 @@ fn execute(mem: &SharedBuffer, job: &Job, latched: &mut Latched) -> Result<Outpu
 }
 
 fn run_worker(mem: SharedBuffer, jobs: Receiver<Job>, outputs: Sender<JobResult>) {
+    // The device's work stands in for FPGA logic: it must not take CPU from the simulated
+    // camera's own threads or camd's frame thread (its kernel pool inherits this).
+    // SAFETY: setpriority with who = 0 changes only the calling thread's nice value.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, 10);
+    }
     let mut latched: Latched = None;
     while let Ok(job) = jobs.recv() {
         let output = execute(&mem, &job, &mut latched);
