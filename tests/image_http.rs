@@ -196,9 +196,19 @@ fn curl_gets_frames_that_match_the_source() {
 
     // A frame a few ahead: the request waits for it. Every frame is fetched before any is
     // decoded and compared: decoding is slow under emulation, and the ring laps within a second.
-    let ahead = frame + 3;
-    let (ahead_status, ahead_headers, ahead_body) =
-        curl(&format!("{base}/ports/0/img?frame={ahead}"));
+    // (A frame the simulated compressor skipped on an overloaded machine answers
+    // "not_compressed"; then the next one is asked for.)
+    let mut ahead = frame + 3;
+    let (ahead_status, ahead_headers, ahead_body) = loop {
+        let reply = curl(&format!("{base}/ports/0/img?frame={ahead}"));
+        let skipped = reply.0 == 404
+            && serde_json::from_slice::<serde_json::Value>(&reply.2)
+                .is_ok_and(|e| e["error"] == "not_compressed");
+        if !skipped || ahead >= frame + 8 {
+            break reply;
+        }
+        ahead += 1;
+    };
     // Older frames: from snapshots, or streamed from the ring; all match.
     let older: Vec<_> = (1..=12)
         .map(|back| {

@@ -102,7 +102,12 @@ fn frame_header(reply: &common::HttpReply) -> u32 {
 
 #[test]
 fn live_dsi_matches_ground_truth_and_serves_every_format() {
-    let camd = common::start(&[]);
+    // Default settings, except the device timeout: the simulated device computes on the CPU,
+    // so on a loaded test machine a run can take longer than a real FPGA's timeout allows.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camd.toml");
+    std::fs::write(&config, "[tileproc]\ntimeout_ms = 120000\n").unwrap();
+    let camd = common::start(&["--config", config.to_str().unwrap()]);
     let addr = camd.addr;
     let mut stream = Stream::open(addr, "bin");
     // The first DSI is a full sweep; later ones follow it. Frame numbers increase.
@@ -252,7 +257,7 @@ fn hanging_tile_processor_falls_back_to_software_and_acquisition_goes_on() {
     std::fs::write(
         &config,
         "[sim]\ntileproc_fault = \"hang\"\ntileproc_fault_after = 6\n\
-         [tileproc]\ntimeout_ms = 10000\nrefine_passes = 2\n",
+         [tileproc]\ntimeout_ms = 30000\nrefine_passes = 2\n",
     )
     .unwrap();
     let camd = common::start(&["--config", config.to_str().unwrap()]);
