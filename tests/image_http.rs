@@ -182,7 +182,10 @@ fn curl_gets_frames_that_match_the_source() {
         .expect("x-frame-number")
         .parse()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(500));
+    // Wait (on the server, for the frame to arrive) until the small ring has lapped the first.
+    for later in [8, 16] {
+        curl(&format!("{base}/ports/0/img?frame={}", first_frame + later));
+    }
     let (status, headers, body) = curl(&format!("{base}/ports/0/img"));
     assert_eq!(status, 200);
     assert_eq!(header(&headers, "content-type"), Some("image/jpeg"));
