@@ -182,7 +182,7 @@ fn curl_gets_frames_that_match_the_source() {
         .expect("x-frame-number")
         .parse()
         .unwrap();
-    // Wait (on the server, for the frame to arrive) until the small ring has lapped the first.
+    // Let the small ring fill (each request waits on the server for its frame to arrive).
     for later in [8, 16] {
         curl(&format!("{base}/ports/0/img?frame={}", first_frame + later));
     }
@@ -246,8 +246,18 @@ fn curl_gets_frames_that_match_the_source() {
     // How many are still in the ring depends on timing; the newest of them always is.
     assert!(served >= 1, "served {served} of 12 recent frames");
 
-    // Long gone (the 256 KiB ring holds a few frames): JSON 404 "overwritten".
-    let (status, headers, body) = curl(&format!("{base}/ports/0/img?frame={first_frame}"));
+    // Long gone: JSON 404 "overwritten". How many frames the 256 KiB ring (and the snapshots,
+    // half of it) hold depends on the JPEG sizes, so wait, frame by frame on the server, until
+    // the first frame served has been lapped — bounded by 25 rings' worth of small frames.
+    let mut later = ahead;
+    let (status, headers, body) = loop {
+        let reply = curl(&format!("{base}/ports/0/img?frame={first_frame}"));
+        if reply.0 != 200 || later > ahead + 400 {
+            break reply;
+        }
+        later += 8;
+        curl(&format!("{base}/ports/0/img?frame={later}"));
+    };
     assert_eq!(status, 404);
     assert_eq!(header(&headers, "content-type"), Some("application/json"));
     let error: serde_json::Value = serde_json::from_slice(&body).unwrap();
@@ -256,7 +266,7 @@ fn curl_gets_frames_that_match_the_source() {
     assert_eq!(curl(&format!("{base}/ports/0/img?frame=abc")).0, 400);
     assert_eq!(curl(&format!("{base}/ports/7/img")).0, 404);
     assert_eq!(
-        curl(&format!("{base}/ports/0/img?frame={}", ahead + 1000)).0,
+        curl(&format!("{base}/ports/0/img?frame={}", later + 1000)).0,
         404
     );
 
