@@ -5,6 +5,7 @@
 
 mod common;
 
+use common::mjpeg::Dechunk;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::process::{Child, Command, Stdio};
@@ -289,29 +290,8 @@ fn curl_gets_frames_that_match_the_source() {
 
 /// Reads one multipart part: (frame, body).
 fn read_part(reader: &mut impl BufRead) -> Option<(u32, Vec<u8>)> {
-    let mut line = String::new();
-    let mut length = None;
-    let mut frame = None;
-    loop {
-        line.clear();
-        if reader.read_line(&mut line).ok()? == 0 {
-            return None;
-        }
-        let l = line.trim_end();
-        if l.is_empty() && length.is_some() {
-            break;
-        }
-        if let Some((k, v)) = l.split_once(':') {
-            match k.to_ascii_lowercase().as_str() {
-                "content-length" => length = v.trim().parse::<usize>().ok(),
-                "x-frame-number" => frame = v.trim().parse::<u32>().ok(),
-                _ => {}
-            }
-        }
-    }
-    let mut body = vec![0u8; length?];
-    reader.read_exact(&mut body).ok()?;
-    Some((frame?, body))
+    let part = common::mjpeg::read_part(reader)?;
+    Some((part.header("x-frame-number")?, part.body))
 }
 
 fn mjpeg_connect(addr: SocketAddr, query: &str) -> BufReader<TcpStream> {
@@ -341,38 +321,6 @@ fn mjpeg_connect(addr: SocketAddr, query: &str) -> BufReader<TcpStream> {
     reader
 }
 
-/// Chunked transfer coding wraps the parts: strip it.
-struct Dechunk<R> {
-    inner: R,
-    left: usize,
-}
-
-impl<R: BufRead> Read for Dechunk<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if self.left == 0 {
-            let mut line = String::new();
-            loop {
-                line.clear();
-                if self.inner.read_line(&mut line)? == 0 {
-                    return Ok(0);
-                }
-                if !line.trim().is_empty() {
-                    break;
-                }
-            }
-            self.left = usize::from_str_radix(line.trim(), 16)
-                .map_err(|e| std::io::Error::other(format!("chunk size '{line}': {e}")))?;
-            if self.left == 0 {
-                return Ok(0);
-            }
-        }
-        let n = buf.len().min(self.left);
-        let got = self.inner.read(&mut buf[..n])?;
-        self.left -= got;
-        Ok(got)
-    }
-}
-
 #[test]
 fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
     // A 128 KiB ring at 60 fps is overwritten several times a second.
@@ -381,10 +329,7 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
         let addr = cam.addr;
         move || {
             let reader = mjpeg_connect(addr, "");
-            let mut parts = BufReader::new(Dechunk {
-                inner: reader,
-                left: 0,
-            });
+            let mut parts = BufReader::new(Dechunk::new(reader));
             let mut frames = Vec::new();
             let deadline = Instant::now() + common::patience(Duration::from_secs(20));
             while frames.len() < 60 && Instant::now() < deadline {
@@ -398,13 +343,7 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
     });
     // The slow client reads 2 KiB every 5 ms (≈ 400 KB/s, below the stream's rate).
     let reader = mjpeg_connect(cam.addr, "?every=1");
-    let mut slow = BufReader::with_capacity(
-        2048,
-        Dechunk {
-            inner: reader,
-            left: 0,
-        },
-    );
+    let mut slow = BufReader::with_capacity(2048, Dechunk::new(reader));
     let (mut received, mut skipped) = (0u32, 0u32);
     let mut last: Option<u32> = None;
     let deadline = Instant::now() + common::patience(Duration::from_secs(30));

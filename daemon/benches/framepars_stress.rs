@@ -14,8 +14,8 @@ use camd::camera::{CameraSetup, FrameThread};
 use camd::framepars::params::{GAIN_ONE, p};
 use camd::framepars::{ParamWrite, TargetFrame};
 use camd::hw::mt9p006;
-use camd::hw::regmap::cmprs;
-use camd::sim::{ClockMode, SimConfig, Simulator, WriteVia};
+use camd::hw::regmap::{cmdseq, cmprs};
+use camd::sim::{ClockMode, I2cDelivery, RegWrite, SimConfig, Simulator, WriteVia};
 
 fn arg(name: &str, default: f64) -> f64 {
     let args: Vec<String> = std::env::args().collect();
@@ -24,6 +24,26 @@ fn arg(name: &str, default: f64) -> f64 {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
+}
+
+/// What the simulator recorded: the sensor's captured gains, I²C deliveries, register writes.
+#[derive(Default)]
+struct Records {
+    captured: BTreeMap<u32, [u16; 4]>,
+    i2c_log: Vec<I2cDelivery>,
+    history: Vec<RegWrite>,
+}
+
+impl Records {
+    fn collect(&mut self, sim: &Simulator) {
+        self.captured.extend(
+            sim.drain_captured(0)
+                .into_iter()
+                .map(|c| (c.frame, c.gain_codes)),
+        );
+        self.i2c_log.extend(sim.drain_i2c_log());
+        self.history.extend(sim.drain_register_history());
+    }
 }
 
 fn main() {
@@ -36,8 +56,10 @@ fn main() {
     let frames = arg("--frames", if quick { 5_000.0 } else { 60_000.0 }) as u32;
     let fps = arg("--fps", 5_000.0);
     // One change per frame: a gain (one I²C write, 94 µs of the 200 µs frame) and the JPEG
-    // quality (a command-sequencer write), so each page carries one of each.
-    let lead = 4;
+    // quality (a command-sequencer write), so each page carries one of each. Submitted 4 frames
+    // (0.8 ms) ahead: a stall of the script longer than that between its check and its writes
+    // makes them late (counted, and shown apart below).
+    let lead = arg("--lead", 4.0) as u32;
     let sim = Simulator::new(SimConfig {
         ports: 1,
         clock: ClockMode::FreeRunning,
@@ -76,6 +98,7 @@ fn main() {
     let mut submitted = 0u32;
     let mut refused = 0u32;
     let mut next = first;
+    let mut records = Records::default();
     while submitted < frames && Instant::now() < deadline {
         // Wait for the frame clock: one transaction per frame, `lead` frames ahead.
         let tick = port
@@ -118,6 +141,11 @@ fn main() {
             Err(_) => refused += 1,
         }
         next = target + 1;
+        // The simulator's records are bounded (65,536 frames of sensor settings): collect
+        // them as the run goes so that every frame is checked.
+        if target % 8192 == 0 {
+            records.collect(&sim);
+        }
     }
     let elapsed = started.elapsed();
     // Let the last changes land.
@@ -132,21 +160,20 @@ fn main() {
     frame_thread.stop().expect("frame thread");
 
     // Wrong frames: the sensor's record and the FPGA's register history against the script.
-    let i2c_log = sim.drain_i2c_log();
-    let captured: BTreeMap<u32, [u16; 4]> = sim
-        .drain_captured(0)
-        .into_iter()
-        .map(|c| (c.frame, c.gain_codes))
-        .collect();
+    records.collect(&sim);
+    let Records {
+        i2c_log,
+        captured,
+        history,
+    } = records;
     let format_register = cmprs::base(0) + cmprs::FORMAT;
     let mut quality_at: BTreeMap<u32, u32> = BTreeMap::new();
-    let history = sim.drain_register_history();
     let format_writes: Vec<_> = history
         .iter()
         .filter(|w| w.target == format_register)
         .cloned()
         .collect();
-    for write in history {
+    for write in &history {
         if let (WriteVia::Page { frame, .. }, true) = (write.via, write.target == format_register) {
             quality_at.insert(
                 frame,
@@ -178,6 +205,13 @@ fn main() {
     }
     let mut wrong_gain = 0;
     let mut wrong_quality = 0;
+    // Wrong frames whose transaction ended with the hardware already at (or past) the target:
+    // the script was stalled between its check and its writes, and the writes went late.
+    let written_late = |frame: u32| {
+        how.get(&frame)
+            .is_some_and(|(_, _, hw)| (hw.wrapping_sub(frame) as i32) >= 0)
+    };
+    let mut wrong_frames = std::collections::BTreeSet::new();
     let mut checked = 0;
     for (&frame, &code) in &expected_gain {
         if let Some(codes) = captured.get(&frame) {
@@ -211,6 +245,7 @@ fn main() {
                     }
                 }
                 wrong_gain += 1;
+                wrong_frames.insert(frame);
             }
         }
         if quality_at.get(&frame) != expected_quality.get(&frame) {
@@ -233,6 +268,19 @@ fn main() {
                     WriteVia::Page { frame: f, .. } => f.abs_diff(frame) <= 40,
                     _ => true,
                 };
+                // The bus writes that built commands with that quality, with their neighbours.
+                let seq_block = cmdseq::base(0)..cmdseq::base(0) + 0x20;
+                for (i, _) in history.iter().enumerate().filter(|(i, w)| {
+                    w.via == WriteVia::Cpu
+                        && seq_block.contains(&w.target)
+                        && *i > 0
+                        && history[i - 1].data == format_register
+                        && cmprs::Format::decode(w.data).map(|f| f.quality as u32) == want
+                }) {
+                    for w in &history[i.saturating_sub(3)..(i + 3).min(history.len())] {
+                        eprintln!("     bus {w:?}");
+                    }
+                }
                 for w in format_writes.iter().filter(|w| {
                     cmprs::Format::decode(w.data).map(|f| f.quality as u32) == want && near(&w.via)
                 }) {
@@ -240,6 +288,7 @@ fn main() {
                 }
             }
             wrong_quality += 1;
+            wrong_frames.insert(frame);
         }
     }
     println!(
@@ -248,6 +297,11 @@ fn main() {
     );
     println!(
         "  frames checked: {checked}; wrong-frame gains: {wrong_gain}; wrong-frame quality writes: {wrong_quality}"
+    );
+    let explained = wrong_frames.iter().filter(|&&f| written_late(f)).count();
+    println!(
+        "  wrong frames: {}, of which written after the target frame had started: {explained}",
+        wrong_frames.len()
     );
     println!(
         "  late sequencer commands: {} (framepars {} / driver {seq_late}); missed frame syncs caught up: {} (interrupts missed: {})",

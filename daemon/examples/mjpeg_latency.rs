@@ -5,7 +5,7 @@
 //!
 //! usage: mjpeg_latency HOST:PORT PATH CLIENTS FRAMES
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -16,36 +16,8 @@ fn now_us() -> u64 {
         .unwrap_or(0)
 }
 
-/// Strips HTTP/1.1 chunked coding.
-struct Dechunk<R> {
-    inner: R,
-    left: usize,
-}
-
-impl<R: BufRead> Read for Dechunk<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if self.left == 0 {
-            let mut line = String::new();
-            loop {
-                line.clear();
-                if self.inner.read_line(&mut line)? == 0 {
-                    return Ok(0);
-                }
-                if !line.trim().is_empty() {
-                    break;
-                }
-            }
-            self.left = usize::from_str_radix(line.trim(), 16).map_err(std::io::Error::other)?;
-            if self.left == 0 {
-                return Ok(0);
-            }
-        }
-        let n = buf.len().min(self.left);
-        let got = self.inner.read(&mut buf[..n])?;
-        self.left -= got;
-        Ok(got)
-    }
-}
+#[path = "../../tests/common/mjpeg.rs"]
+mod mjpeg;
 
 fn client(addr: String, path: String, frames: usize) -> Result<Vec<u64>, String> {
     let mut stream = TcpStream::connect(&addr).map_err(|e| format!("connect {addr}: {e}"))?;
@@ -62,43 +34,20 @@ fn client(addr: String, path: String, frames: usize) -> Result<Vec<u64>, String>
             break;
         }
     }
-    let mut body = BufReader::with_capacity(
-        256 * 1024,
-        Dechunk {
-            inner: head,
-            left: 0,
-        },
-    );
+    let mut body = BufReader::with_capacity(256 * 1024, mjpeg::Dechunk::new(head));
     let mut out = Vec::with_capacity(frames);
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut skip_first = true;
     while out.len() < frames && Instant::now() < deadline {
-        let (mut length, mut done_us) = (None, None);
-        loop {
-            line.clear();
-            if body.read_line(&mut line).map_err(|e| e.to_string())? == 0 {
-                return Ok(out);
-            }
-            let l = line.trim_end();
-            if l.is_empty() && length.is_some() {
-                break;
-            }
-            if let Some((k, v)) = l.split_once(':') {
-                match k.to_ascii_lowercase().as_str() {
-                    "content-length" => length = v.trim().parse::<usize>().ok(),
-                    "x-compressed-us" => done_us = v.trim().parse::<u64>().ok(),
-                    _ => {}
-                }
-            }
-        }
-        let mut part = vec![0u8; length.unwrap_or(0)];
-        body.read_exact(&mut part).map_err(|e| e.to_string())?;
+        let Some(part) = mjpeg::read_part(&mut body) else {
+            return Ok(out);
+        };
         let arrived = now_us();
         // The first part is the frame that was newest at connect time: not a live delivery.
         if std::mem::take(&mut skip_first) {
             continue;
         }
-        if let Some(done) = done_us {
+        if let Some(done) = part.header::<u64>("x-compressed-us") {
             out.push(arrived.saturating_sub(done));
         }
     }

@@ -157,6 +157,24 @@ struct Parts {
     remaining: u64,
 }
 
+impl Parts {
+    fn new(parts: impl IntoIterator<Item = Bytes>) -> Self {
+        let parts: std::collections::VecDeque<Bytes> = parts.into_iter().collect();
+        let remaining = parts.iter().map(|p| p.len() as u64).sum();
+        Parts { parts, remaining }
+    }
+
+    fn next_part(&mut self) -> Option<Bytes> {
+        while let Some(part) = self.parts.pop_front() {
+            if !part.is_empty() {
+                self.remaining -= part.len() as u64;
+                return Some(part);
+            }
+        }
+        None
+    }
+}
+
 impl Body for Parts {
     type Data = Bytes;
     type Error = BoxError;
@@ -164,13 +182,7 @@ impl Body for Parts {
         mut self: Pin<&mut Self>,
         _cx: &mut Context<'_>,
     ) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
-        while let Some(part) = self.parts.pop_front() {
-            if !part.is_empty() {
-                self.remaining -= part.len() as u64;
-                return Poll::Ready(Some(Ok(Frame::data(part))));
-            }
-        }
-        Poll::Ready(None)
+        Poll::Ready(self.next_part().map(|part| Ok(Frame::data(part))))
     }
     fn is_end_stream(&self) -> bool {
         self.remaining == 0
@@ -181,9 +193,7 @@ impl Body for Parts {
 }
 
 pub fn parts_body(parts: impl IntoIterator<Item = Bytes>) -> HttpBody {
-    let parts: std::collections::VecDeque<Bytes> = parts.into_iter().collect();
-    let remaining = parts.iter().map(|p| p.len() as u64).sum();
-    HttpBody::new(Parts { parts, remaining })
+    HttpBody::new(Parts::new(parts))
 }
 
 /// A frame streamed from the ring: header pieces, data in pieces, and a validation before the
@@ -192,9 +202,26 @@ pub fn parts_body(parts: impl IntoIterator<Item = Bytes>) -> HttpBody {
 struct RingBody {
     reader: CircbufReader,
     info: FrameInfo,
-    head: Vec<Bytes>,
+    head: Parts,
     sent: usize,
+    /// Bytes of the frame data and EOI still to send.
     remaining: u64,
+}
+
+impl RingBody {
+    fn new(reader: CircbufReader, info: FrameInfo, head: Vec<Bytes>) -> Self {
+        RingBody {
+            reader,
+            info,
+            head: Parts::new(head),
+            sent: 0,
+            remaining: (info.length() + EOI.len()) as u64,
+        }
+    }
+
+    fn len(&self) -> u64 {
+        self.head.remaining + self.remaining
+    }
 }
 
 impl Body for RingBody {
@@ -205,9 +232,7 @@ impl Body for RingBody {
         _cx: &mut Context<'_>,
     ) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
         let this = &mut *self;
-        if !this.head.is_empty() {
-            let part = this.head.remove(0);
-            this.remaining -= part.len() as u64;
+        if let Some(part) = this.head.next_part() {
             return Poll::Ready(Some(Ok(Frame::data(part))));
         }
         let length = this.info.length();
@@ -240,10 +265,10 @@ impl Body for RingBody {
         Poll::Ready(Some(Ok(Frame::data(Bytes::from(piece)))))
     }
     fn is_end_stream(&self) -> bool {
-        self.remaining == 0
+        self.len() == 0
     }
     fn size_hint(&self) -> SizeHint {
-        SizeHint::with_exact(self.remaining)
+        SizeHint::with_exact(self.len())
     }
 }
 
@@ -454,14 +479,9 @@ pub fn frame_response(
                 )));
             }
             head.push(store.tables(key));
-            let len = head.iter().map(Bytes::len).sum::<usize>() + info.length() + EOI.len();
-            let mut response = Response::new(HttpBody::new(RingBody {
-                reader: store.reader().clone(),
-                info,
-                head,
-                sent: 0,
-                remaining: len as u64,
-            }));
+            let body = RingBody::new(store.reader().clone(), info, head);
+            let len = body.len() as usize;
+            let mut response = Response::new(HttpBody::new(body));
             image_headers(&mut response, &info, len);
             response
         }

@@ -249,6 +249,8 @@ impl Fpga {
     pub fn write_word(&mut self, word: u32, value: u32, via: WriteVia) {
         let word = word & regmap::WORD_ADDR_MASK;
         if let Some((port, loc)) = Self::cmdseq_location(word) {
+            // Recorded too: the bus writes that built each command (address, then data).
+            self.record(word, value, via);
             let frame = self.ports[port].frame;
             if let CmdSeqAction::ExecuteNow { target, data } =
                 self.ports[port].cmdseq.write(loc, value, frame)

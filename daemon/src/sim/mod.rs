@@ -31,7 +31,7 @@ use crate::hw::bus::{Region, RegisterBackend};
 use crate::hw::regmap::{self, PORTS};
 use crate::hw::{BackendKind, Hardware, SharedBuffer};
 
-pub use fpga::{RegWrite, WriteVia};
+pub use fpga::{I2cDelivery, RegWrite, WriteVia};
 pub use sensor::{CapturedSettings, SensorWindow};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -20,6 +20,7 @@ use super::dsi::{Dsi, DsiEntry};
 use super::geometry::{Mat3, Rig, TileCentre, tile_grid};
 use super::image::{Frame, FrameKind};
 use super::kernels::corr::{Corr15, Peak, Spectrum};
+#[cfg(target_arch = "x86_64")]
 use super::kernels::dtt::{Simd, simd};
 use super::kernels::lanes::F8;
 #[cfg(target_arch = "x86_64")]

@@ -10,7 +10,9 @@ use serde::{Deserialize, Serialize};
 
 use super::geometry::{CameraPair, PairDirection, TileCentre};
 use super::kernels::corr::{self, Corr15, Peak, PeakFit, Spectrum};
-use super::kernels::dtt::{Block8, Simd, simd};
+use super::kernels::dtt::Block8;
+#[cfg(target_arch = "x86_64")]
+use super::kernels::dtt::{Simd, simd};
 use super::kernels::lanes::F8;
 #[cfg(target_arch = "x86_64")]
 use super::kernels::lanes::M256;

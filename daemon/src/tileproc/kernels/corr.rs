@@ -15,7 +15,9 @@
 //! Transposing the pixel domain (vertical pairs into the horizontal frame) is
 //! `Q₁′ = Q₁ᵀ`, `Q₂′ = conj(Q₂ᵀ)` in the transform domain.
 
-use super::dtt::{Block8, Simd, simd};
+use super::dtt::Block8;
+#[cfg(target_arch = "x86_64")]
+use super::dtt::{Simd, simd};
 use super::lanes::F8;
 #[cfg(target_arch = "x86_64")]
 use super::lanes::M256;

@@ -33,7 +33,9 @@
 //! inverse averages the four: `x̂ = ¼ w⊗w · Σ unfold(DTT(component))`, windowed for overlap-add.
 
 use super::corr::Spectrum;
-use super::dtt::{Block8, Simd, dtt_2d, simd};
+use super::dtt::{Block8, dtt_2d};
+#[cfg(target_arch = "x86_64")]
+use super::dtt::{Simd, simd};
 use super::lanes::F8;
 #[cfg(target_arch = "x86_64")]
 use super::lanes::M256;
