@@ -151,615 +151,416 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
     );
     let set = |extra: &str| format!(r#"{{"id":1,"op":"set","port":0{extra}}}"#);
     // (request line, expected error code, whether the answer must carry id 1)
+    fn case(line: impl AsRef<[u8]>, code: &str, with_id: bool) -> (Vec<u8>, &str, bool) {
+        (line.as_ref().to_vec(), code, with_id)
+    }
     let cases: Vec<(Vec<u8>, &str, bool)> = vec![
-        ("not json at all".as_bytes().to_vec(), "invalid_json", false),
-        ("{".as_bytes().to_vec(), "invalid_json", false),
-        (
-            r#"{"id":1,"op":"get","port":0,}"#.as_bytes().to_vec(),
+        case("not json at all", "invalid_json", false),
+        case("{", "invalid_json", false),
+        case(r#"{"id":1,"op":"get","port":0,}"#, "invalid_json", false),
+        case(
+            r#"{"id":1,"op":"status"} {"id":2,"op":"status"}"#,
             "invalid_json",
             false,
         ),
-        (
-            r#"{"id":1,"op":"status"} {"id":2,"op":"status"}"#.as_bytes().to_vec(),
-            "invalid_json",
-            false,
-        ),
-        (
-            "{\"id\":1,\"op\":\"status\"}\0".as_bytes().to_vec(),
-            "invalid_json",
-            false,
-        ),
-        ("[]".as_bytes().to_vec(), "bad_request", false),
-        (r#""status""#.as_bytes().to_vec(), "bad_request", false),
-        ("42".as_bytes().to_vec(), "bad_request", false),
-        ("null".as_bytes().to_vec(), "bad_request", false),
-        ("{}".as_bytes().to_vec(), "bad_request", false),
-        (r#"{"id":1}"#.as_bytes().to_vec(), "bad_request", true),
-        (
-            r#"{"id":{"a":1},"op":"status"}"#.as_bytes().to_vec(),
+        case("{\"id\":1,\"op\":\"status\"}\0", "invalid_json", false),
+        case("[]", "bad_request", false),
+        case(r#""status""#, "bad_request", false),
+        case("42", "bad_request", false),
+        case("null", "bad_request", false),
+        case("{}", "bad_request", false),
+        case(r#"{"id":1}"#, "bad_request", true),
+        case(r#"{"id":{"a":1},"op":"status"}"#, "bad_request", false),
+        case(r#"{"id":1.5,"op":"status"}"#, "bad_request", false),
+        case(
+            format!(r#"{{"id":"{long_id}","op":"status"}}"#),
             "bad_request",
             false,
         ),
-        (
-            r#"{"id":1.5,"op":"status"}"#.as_bytes().to_vec(),
-            "bad_request",
-            false,
-        ),
-        (
-            format!(r#"{{"id":"{long_id}","op":"status"}}"#)
-                .as_bytes()
-                .to_vec(),
-            "bad_request",
-            false,
-        ),
-        (
-            r#"{"id":1,"id":2,"op":"status"}"#.as_bytes().to_vec(),
-            "bad_request",
-            false,
-        ),
-        (
-            r#"{"id":1,"op":"frobnicate"}"#.as_bytes().to_vec(),
+        case(r#"{"id":1,"id":2,"op":"status"}"#, "bad_request", false),
+        case(r#"{"id":1,"op":"frobnicate"}"#, "unknown_op", true),
+        case(
+            r#"{"id":1,"op":"SET","port":0,"params":{"EXPOS":1}}"#,
             "unknown_op",
             true,
         ),
-        (
-            r#"{"id":1,"op":"SET","port":0,"params":{"EXPOS":1}}"#
-                .as_bytes()
-                .to_vec(),
-            "unknown_op",
-            true,
-        ),
-        (
-            r#"{"id":1,"op":7}"#.as_bytes().to_vec(),
+        case(r#"{"id":1,"op":7}"#, "bad_request", true),
+        case(
+            r#"{"id":1,"op":"status","extra":true}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"status","extra":true}"#.as_bytes().to_vec(),
+        case(r#"{"id":1,"op":"status","token":5}"#, "bad_request", true),
+        case(nested, "invalid_json", false),
+        case(set(r#","params":{"EXPOS":"2000"}"#), "bad_request", true),
+        case(set(r#","params":{"EXPOS":true}"#), "bad_request", true),
+        case(set(r#","params":{"EXPOS":-1}"#), "bad_request", true),
+        case(
+            set(r#","params":{"EXPOS":4294967296}"#),
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"status","token":5}"#.as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (nested.as_bytes().to_vec(), "invalid_json", false),
-        (
-            set(r#","params":{"EXPOS":"2000"}"#).as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            set(r#","params":{"EXPOS":true}"#).as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            set(r#","params":{"EXPOS":-1}"#).as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            set(r#","params":{"EXPOS":4294967296}"#).as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            set(r#","params":{"EXPOS":2000.5}"#).as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            set(r#","params":{"EXPOS":NaN}"#).as_bytes().to_vec(),
+        case(set(r#","params":{"EXPOS":2000.5}"#), "bad_request", true),
+        case(set(r#","params":{"EXPOS":NaN}"#), "invalid_json", false),
+        case(
+            set(r#","params":{"EXPOS":Infinity}"#),
             "invalid_json",
             false,
         ),
-        (
-            set(r#","params":{"EXPOS":Infinity}"#).as_bytes().to_vec(),
+        case(
+            set(r#","params":{"EXPOS":-Infinity}"#),
             "invalid_json",
             false,
         ),
-        (
-            set(r#","params":{"EXPOS":-Infinity}"#).as_bytes().to_vec(),
-            "invalid_json",
-            false,
-        ),
-        (
-            set(r#","params":{"EXPOS":1e999}"#).as_bytes().to_vec(),
-            "invalid_json",
-            false,
-        ),
-        (
-            set(r#","params":{"EXPOS":1000,"EXPOS":3000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(set(r#","params":{"EXPOS":1e999}"#), "invalid_json", false),
+        case(
+            set(r#","params":{"EXPOS":1000,"EXPOS":3000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":{"value":1,"value":2}}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"EXPOS":{"value":1,"value":2}}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":1000,"expos":3000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"EXPOS":1000,"expos":3000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":1000,"141":3000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"EXPOS":1000,"141":3000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"NOPE":1}"#).as_bytes().to_vec(),
+        case(set(r#","params":{"NOPE":1}"#), "unknown_parameter", true),
+        case(
+            set(r#","params":{"EXPOS":1000,"NOPE":1}"#),
             "unknown_parameter",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":1000,"NOPE":1}"#)
-                .as_bytes()
-                .to_vec(),
-            "unknown_parameter",
-            true,
-        ),
-        (
-            set(r#","params":{"SENSOR":1}"#).as_bytes().to_vec(),
+        case(set(r#","params":{"SENSOR":1}"#), "read_only", true),
+        case(
+            set(r#","params":{"EXPOS":1000,"ACTUAL_WIDTH":5}"#),
             "read_only",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":1000,"ACTUAL_WIDTH":5}"#)
-                .as_bytes()
-                .to_vec(),
-            "read_only",
-            true,
-        ),
-        (
-            set(r#","params":{"EXPOS":0}"#).as_bytes().to_vec(),
+        case(set(r#","params":{"EXPOS":0}"#), "out_of_range", true),
+        case(
+            set(r#","params":{"EXPOS":1000,"WOI_WIDTH":99999}"#),
             "out_of_range",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":1000,"WOI_WIDTH":99999}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"EXPOS":{"value":1,"start":40,"width":1}}"#),
+            "bad_request",
+            true,
+        ),
+        case(
+            set(r#","params":{"TRIG":{"value":9,"start":0,"width":2}}"#),
             "out_of_range",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":{"value":1,"start":40,"width":1}}"#)
-                .as_bytes()
-                .to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            set(r#","params":{"TRIG":{"value":9,"start":0,"width":2}}"#)
-                .as_bytes()
-                .to_vec(),
-            "out_of_range",
-            true,
-        ),
-        (
-            set(r#","params":{}"#).as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            set(r#","params":[1,2]"#).as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
-        (set("").as_bytes().to_vec(), "bad_request", true),
-        (
+        case(set(r#","params":{}"#), "bad_request", true),
+        case(set(r#","params":[1,2]"#), "bad_request", true),
+        case(set(""), "bad_request", true),
+        case(
             format!(
                 r#"{{"id":1,"op":"set","port":0,"params":{}}}"#,
                 Value::Object(too_many)
-            )
-            .as_bytes()
-            .to_vec(),
+            ),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":-5,"params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":-5,"params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":4294967296,"params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":4294967296,"params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":"+99999999999","params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":"+99999999999","params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":"+4294967296","params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":"+4294967296","params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":"tomorrow","params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":"tomorrow","params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":"now","params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":"now","params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":"+2000000","params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":"+2000000","params":{"EXPOS":1000}"#),
             "too_early",
             true,
         ),
-        (
+        case(
             set(&format!(
                 r#","frame":{},"params":{{"EXPOS":1000}}"#,
                 now + 3_000_000
-            ))
-            .as_bytes()
-            .to_vec(),
+            )),
             "too_early",
             true,
         ),
-        (
-            set(r#","frame":"+0","params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":"+0","params":{"EXPOS":1000}"#),
             "too_late",
             true,
         ),
-        (
+        case(
             set(&format!(
                 r#","frame":{},"params":{{"EXPOS":1000}}"#,
                 now.saturating_sub(10)
-            ))
-            .as_bytes()
-            .to_vec(),
+            )),
             "too_late",
             true,
         ),
-        (
-            r#"{"id":1,"op":"set","port":9,"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","port":9,"params":{"EXPOS":1000}}"#,
             "no_such_port",
             true,
         ),
-        (
-            r#"{"id":1,"op":"set","port":-1,"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","port":-1,"params":{"EXPOS":1000}}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"set","port":"0","params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","port":"0","params":{"EXPOS":1000}}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"set","ports":[0,0],"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","ports":[0,0],"params":{"EXPOS":1000}}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"set","port":0,"ports":[0],"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","port":0,"ports":[0],"params":{"EXPOS":1000}}"#,
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":1000},"options":{"force_new":"yes"}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"EXPOS":1000},"options":{"force_new":"yes"}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"EXPOS":1000},"options":{"later":true}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"EXPOS":1000},"options":{"later":true}"#),
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"frame":"-100000","names":["EXPOS"]}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"frame":"-100000","names":["EXPOS"]}"#,
             "no_longer_available",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"names":["NOPE"]}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"names":["NOPE"]}"#,
             "unknown_parameter",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"frame":"-1","names":["TRIG_DELAY"]}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"frame":"-1","names":["TRIG_DELAY"]}"#,
             "not_kept",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"frame":"+2000000"}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"frame":"+2000000"}"#,
             "too_early",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"names":"EXPOS"}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"names":"EXPOS"}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0,"frame":"+2000000"}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"wait","port":0,"frame":"+2000000"}"#,
             "too_early",
             true,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0,"frame":"soon"}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"wait","port":0,"frame":"soon"}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0}"#.as_bytes().to_vec(),
+        case(r#"{"id":1,"op":"wait","port":0}"#, "bad_request", true),
+        case(
+            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":-1}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":-1}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"subscribe","events":["frame","bogus"]}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"subscribe","events":["frame","bogus"]}"#
-                .as_bytes()
-                .to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            r#"{"id":1,"op":"params","all":"yes"}"#.as_bytes().to_vec(),
-            "bad_request",
-            true,
-        ),
+        case(r#"{"id":1,"op":"params","all":"yes"}"#, "bad_request", true),
         // Frames, ports, ids and timeouts past their integer ranges.
-        (
-            r#"{"id":1,"op":"get","port":0,"frame":4294967296}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"frame":4294967296}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"frame":"-4294967296"}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"frame":"-4294967296"}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0,"frame":-1}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"wait","port":0,"frame":-1}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0,"frame":"+4294967296"}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"wait","port":0,"frame":"+4294967296"}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0,"frame":"now"}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"wait","port":0,"frame":"now"}"#,
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":"+-1","params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":"+-1","params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":1.0,"params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":1.0,"params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":true,"params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":true,"params":{"EXPOS":1000}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","frame":-Infinity,"params":{"EXPOS":1000}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","frame":-Infinity,"params":{"EXPOS":1000}"#),
             "invalid_json",
             false,
         ),
-        (
-            r#"{"id":1,"op":"set","port":4294967296,"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","port":4294967296,"params":{"EXPOS":1000}}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"set","port":256,"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","port":256,"params":{"EXPOS":1000}}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"set","ports":[],"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set","ports":[],"params":{"EXPOS":1000}}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":18446744073709551616,"op":"status"}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":18446744073709551616,"op":"status"}"#,
             "bad_request",
             false,
         ),
-        (
-            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":86400001}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"wait","port":0,"frame":"+1","timeout_ms":86400001}"#,
             "bad_request",
             true,
         ),
         // Bit fields that do not fit, or are half given.
-        (
-            set(r#","params":{"TRIG":{"value":1,"start":4,"width":0}}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"TRIG":{"value":1,"start":4,"width":0}}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"TRIG":{"value":1,"start":30,"width":8}}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"TRIG":{"value":1,"start":30,"width":8}}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"TRIG":{"value":1,"start":2}}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"TRIG":{"value":1,"start":2}}"#),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"TRIG":{"value":1,"mask":3}}"#)
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(r#","params":{"TRIG":{"value":1,"mask":3}}"#),
             "bad_request",
             true,
         ),
         // Names: too many, too long, empty, twice.
-        (
+        case(
             format!(
                 r#"{{"id":1,"op":"get","port":0,"names":{}}}"#,
                 json!(vec!["EXPOS"; 257])
-            )
-            .as_bytes()
-            .to_vec(),
+            ),
             "bad_request",
             true,
         ),
-        (
-            set(&format!(r#","params":{{"{}":1}}"#, "E".repeat(65)))
-                .as_bytes()
-                .to_vec(),
+        case(
+            set(&format!(r#","params":{{"{}":1}}"#, "E".repeat(65))),
             "bad_request",
             true,
         ),
-        (
-            set(r#","params":{"":1}"#).as_bytes().to_vec(),
+        case(set(r#","params":{"":1}"#), "bad_request", true),
+        case(
+            r#"{"id":1,"op":"get","port":0,"names":["EXPOS","expos"]}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"names":["EXPOS","expos"]}"#
-                .as_bytes()
-                .to_vec(),
-            "bad_request",
-            true,
-        ),
-        (
-            format!(r#"{{"id":1,"op":"status","token":"{}"}}"#, "t".repeat(600))
-                .as_bytes()
-                .to_vec(),
+        case(
+            format!(r#"{{"id":1,"op":"status","token":"{}"}}"#, "t".repeat(600)),
             "bad_request",
             true,
         ),
         // Subscriptions to what cannot be reported.
-        (
-            r#"{"id":1,"op":"subscribe","names":["TRIG_DELAY"]}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"subscribe","names":["TRIG_DELAY"]}"#,
             "not_kept",
             true,
         ),
-        (
-            r#"{"id":1,"op":"subscribe","ports":[9]}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"subscribe","ports":[9]}"#,
             "no_such_port",
             true,
         ),
-        (
-            r#"{"id":1,"op":"subscribe","events":[]}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"subscribe","events":[]}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"subscribe","events":["frame","frame"]}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"subscribe","events":["frame","frame"]}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"get","port":0,"frame":"asap"}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"get","port":0,"frame":"asap"}"#,
             "bad_request",
             true,
         ),
-        (
-            r#"{"id":1,"op":"unsubscribe","all":true}"#.as_bytes().to_vec(),
+        case(
+            r#"{"id":1,"op":"unsubscribe","all":true}"#,
             "bad_request",
             true,
         ),
         // An op with a NUL appended, and a byte-order mark before the object.
-        (
-            r#"{"id":1,"op":"set\u0000","port":0,"params":{"EXPOS":1000}}"#
-                .as_bytes()
-                .to_vec(),
+        case(
+            r#"{"id":1,"op":"set\u0000","port":0,"params":{"EXPOS":1000}}"#,
             "unknown_op",
             true,
         ),
