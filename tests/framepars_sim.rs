@@ -59,6 +59,14 @@ fn bench(initial: &[(ParamId, u32)]) -> Bench {
 }
 
 impl Bench {
+    /// Applies one transaction for an absolute frame; it must be accepted.
+    fn apply_at(&self, frame: u32, writes: &[ParamWrite]) {
+        self.port
+            .lock()
+            .apply(TargetFrame::Absolute(frame), writes)
+            .expect("transaction accepted");
+    }
+
     /// One frame, as the frame thread does it: the sync, then the frame-sync work.
     fn step(&self) -> u32 {
         self.sim.step();
@@ -398,14 +406,7 @@ fn rejected_transactions_leave_every_page_unchanged() {
 fn past_ring_answers_what_was_in_effect_and_forgets_after_2048_frames() {
     let bench = bench(&INITIAL);
     let this = bench.port.lock().this_frame();
-    bench
-        .port
-        .lock()
-        .apply(
-            TargetFrame::Absolute(this + 5),
-            &[ParamWrite::new(p::EXPOS, 4321)],
-        )
-        .unwrap();
+    bench.apply_at(this + 5, &[ParamWrite::new(p::EXPOS, 4321)]);
     for _ in 0..10 {
         bench.step();
     }
@@ -430,14 +431,7 @@ fn past_ring_answers_what_was_in_effect_and_forgets_after_2048_frames() {
 fn single_frame_compressor_run_returns_to_stop() {
     let bench = bench(&INITIAL);
     let this = bench.port.lock().this_frame();
-    bench
-        .port
-        .lock()
-        .apply(
-            TargetFrame::Absolute(this + 3),
-            &[ParamWrite::new(p::COMPRESSOR_RUN, 1)],
-        )
-        .unwrap();
+    bench.apply_at(this + 3, &[ParamWrite::new(p::COMPRESSOR_RUN, 1)]);
     for _ in 0..6 {
         bench.step();
     }
