@@ -108,6 +108,19 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
         .expect("bind");
     let addr = listener.local_addr().unwrap();
     runtime.spawn(camd::http::serve(listener, state, std::future::pending()));
+    // Wait for the first compressed frame (the scene render comes first: seconds under qemu).
+    let mut first = images.service.hub.subscribe(0).expect("port 0");
+    runtime
+        .block_on(async {
+            tokio::time::timeout(
+                common::patience(Duration::from_secs(30)),
+                first.wait_for(|frame| frame.is_some()),
+            )
+            .await
+            .map(|answer| answer.map(|_| ()))
+        })
+        .expect("a first frame in time")
+        .expect("image hub open");
     Camera {
         sim,
         addr,
@@ -177,7 +190,6 @@ fn curl_gets_frames_that_match_the_source() {
     // A 256 KiB ring: old frames are overwritten within a second.
     let cam = camera(256 << 10, 30.0);
     let base = format!("http://{}", cam.addr);
-    // The first frame waits for the scene render; let the stream settle.
     let (_, first_headers, _) = curl(&format!("{base}/ports/0/img"));
     let first_frame: u32 = header(&first_headers, "x-frame-number")
         .expect("x-frame-number")

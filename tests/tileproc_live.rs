@@ -7,7 +7,7 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::BufReader;
 use std::net::SocketAddr;
 use std::process::{Child, ChildStdout, Command, Stdio};
 
@@ -59,29 +59,11 @@ impl Stream {
 
     /// Next part: (frame number, body).
     fn next(&mut self) -> (u32, Vec<u8>) {
-        let mut len = None;
-        let mut frame = None;
-        loop {
-            let mut line = String::new();
-            assert!(
-                self.out.read_line(&mut line).expect("stream") > 0,
-                "stream ended"
-            );
-            let line = line.trim_end();
-            if line.is_empty() && len.is_some() {
-                break;
-            }
-            if let Some((k, v)) = line.split_once(':') {
-                match k.to_ascii_lowercase().as_str() {
-                    "content-length" => len = v.trim().parse::<usize>().ok(),
-                    "x-frame-number" => frame = v.trim().parse::<u32>().ok(),
-                    _ => {}
-                }
-            }
-        }
-        let mut body = vec![0u8; len.unwrap()];
-        self.out.read_exact(&mut body).expect("part body");
-        (frame.expect("X-Frame-Number"), body)
+        let part = common::mjpeg::read_part(&mut self.out).expect("a complete part");
+        (
+            part.header("x-frame-number").expect("X-Frame-Number"),
+            part.body,
+        )
     }
 }
 
@@ -101,6 +83,11 @@ fn frame_header(reply: &common::HttpReply) -> u32 {
 }
 
 #[test]
+#[cfg_attr(
+    target_arch = "arm",
+    ignore = "a live DSI takes minutes of emulated CPU under qemu-arm; the armv7 kernels and \
+              the device driver are covered by tileproc_kernels and tileproc_fpga"
+)]
 fn live_dsi_matches_ground_truth_and_serves_every_format() {
     // Default settings, except the device timeout: the simulated device computes on the CPU,
     // so on a loaded test machine a run can take longer than a real FPGA's timeout allows.
@@ -251,6 +238,11 @@ for p in v:
 }
 
 #[test]
+#[cfg_attr(
+    target_arch = "arm",
+    ignore = "a live DSI takes minutes of emulated CPU under qemu-arm; the armv7 kernels and \
+              the device driver are covered by tileproc_kernels and tileproc_fpga"
+)]
 fn hanging_tile_processor_falls_back_to_software_and_acquisition_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("camd.toml");
@@ -312,6 +304,11 @@ fn hanging_tile_processor_falls_back_to_software_and_acquisition_goes_on() {
 }
 
 #[test]
+#[cfg_attr(
+    target_arch = "arm",
+    ignore = "a live DSI takes minutes of emulated CPU under qemu-arm; the armv7 kernels and \
+              the device driver are covered by tileproc_kernels and tileproc_fpga"
+)]
 fn software_backend_on_request() {
     let camd = common::start(&["--tileproc", "software"]);
     let mut stream = Stream::open(camd.addr, "png");
