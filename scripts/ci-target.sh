@@ -25,16 +25,9 @@ armv7_binary="${CROSS_TARGET_DIR:-$repo/target}/armv7-unknown-linux-gnueabihf/re
 
 if [ "$only" = all ]; then
   step "armv7 build + whole test suite under qemu-arm (cross/test-armv7.sh)"
-  # The armv7 build gates CI (the NEON check below needs its binary). The qemu test run is
-  # reported but does not gate yet: issue 7 stays open until the whole suite is green under
-  # emulation (the simulator's software compressor and the live tile processor are 10-30x
-  # slower there; docs/shipping.md). Bounded so it cannot eat the CI budget.
-  qemu_status=0
-  timeout 35m bash cross/test-armv7.sh || qemu_status=$?
-  if [ "$qemu_status" -ne 0 ]; then
-    echo "NOTE: armv7 tests under qemu did not all pass (exit $qemu_status; 124 = time limit);" \
-      "not gating until issue 7 is resolved — see the failures above"
-  fi
+  # Gates CI like the x86_64 suite. Bounded so that a hang cannot eat the CI budget: the
+  # build takes ~12 min cold and the suite ~7 min under emulation (docs/shipping.md).
+  timeout 45m bash cross/test-armv7.sh
   step_done
 
   step "NEON in the tile kernels, stripped size (cross/neon-check.sh)"
