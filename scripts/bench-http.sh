@@ -24,7 +24,7 @@ cleanup() {
 }
 trap cleanup EXIT
 
-"$bin/camd" --http "127.0.0.1:$camd_port" --fps 30 --log-format json 2>"$work/camd.log" &
+"$bin/camd" --http "127.0.0.1:$camd_port" --fps 30 --ports 1 --log-format json 2>"$work/camd.log" &
 camd_pid=$!
 for _ in $(seq 100); do
   grep -q 'HTTP server listening' "$work/camd.log" 2>/dev/null && break

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use camd::camera::{frame_sync_work, start_port};
 use camd::circbuf::meta::NoMeta;
-use camd::circbuf::store::PortStore;
+use camd::circbuf::store::{FrameListener, FrameSnapshot, ImageThread, MetaSlot, PortStore};
 use camd::circbuf::{CircbufReader, jpeg};
 use camd::framepars::params::{COLOR_JP4, ParamId, p};
 use camd::framepars::{ParamWrite, PortHandle, TargetFrame};
@@ -345,4 +345,47 @@ fn slow_reader_of_a_fast_ring_gets_only_intact_frames() {
     eprintln!("slow reader: delivered {delivered}, aborted {aborted}, skipped {skipped}");
     assert!(delivered >= 3, "delivered {delivered} (aborted {aborted})");
     assert!(aborted >= 1, "the writer never overtook the slow reader");
+}
+
+/// Hands each frame the image thread publishes to the test.
+struct Published(std::sync::Mutex<std::sync::mpsc::Sender<u32>>);
+
+impl FrameListener for Published {
+    fn frame_ready(&self, _port: usize, snapshot: &Arc<FrameSnapshot>) {
+        let _ = self
+            .0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .send(snapshot.frame());
+    }
+}
+
+#[test]
+fn image_thread_wakes_on_the_compressor_done_interrupt() {
+    let rig = start(1 << 20, ClockMode::Stepped, 30.0, &small_defaults());
+    let (tx, rx) = std::sync::mpsc::channel();
+    let thread = ImageThread::start(
+        &rig.hw,
+        1,
+        Arc::new(MetaSlot::new(Arc::new(NoMeta))),
+        Arc::new(Published(std::sync::Mutex::new(tx))),
+    )
+    .expect("image thread");
+    let mut published = Vec::new();
+    while published.len() < 5 {
+        rig.sync();
+        rig.sim.run_until_compressed(0, 1, 5);
+        published.push(
+            rx.recv_timeout(common::patience(Duration::from_secs(10)))
+                .expect("a published frame"),
+        );
+    }
+    // Each frame came with its interrupt (the thread's poll timeout finds frames too, but
+    // counts no interrupt): the driver enabled the compressor-done interrupt.
+    let interrupts = thread
+        .stats
+        .interrupts
+        .load(std::sync::atomic::Ordering::Relaxed);
+    assert!(interrupts >= 5, "{interrupts} interrupts for {published:?}");
+    thread.stop();
 }

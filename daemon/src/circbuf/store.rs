@@ -390,6 +390,20 @@ impl ImageThread {
             Err(e) => return Err(e),
         };
         let regs = hardware.regs.clone();
+        if irq.is_some() {
+            // The compressor-done interrupt is off after reset: without this the thread
+            // would only ever wake on its poll timeout.
+            for store in stores.iter() {
+                regs.write_word(
+                    cmprs::base(store.port()) + cmprs::INTERRUPTS,
+                    cmprs::IRQ_ENABLE,
+                )
+                .map_err(|e| IrqError::Io {
+                    path: "compressor interrupt enable".into(),
+                    source: std::io::Error::other(e.to_string()),
+                })?;
+            }
+        }
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(ImageThreadStats::default());
         let handle = {

@@ -177,6 +177,11 @@ pub async fn serve(
                 }
             },
         };
+        // Responses go out in several writes (headers, JPEG pieces, MJPEG parts): without
+        // TCP_NODELAY, Nagle holds the last small segment until the client's delayed ACK.
+        if let Err(e) = stream.set_nodelay(true) {
+            tracing::debug!(%peer, error = %e, "TCP_NODELAY not set");
+        }
         let state = state.clone();
         tokio::spawn(async move {
             let _permit = permit;

@@ -128,6 +128,9 @@ impl Simulator {
     pub fn new(config: SimConfig) -> std::io::Result<Self> {
         let ports = config.ports.clamp(1, PORTS);
         let irq = Arc::new(irq::SimIrqLines::default());
+        // The model's time zero: the camera clock (epoch) and the wall clock the free-running
+        // model follows are read together, so timestamps match this machine's clock.
+        let started = Instant::now();
         let epoch_us = match config.clock {
             ClockMode::Stepped => STEPPED_EPOCH_US,
             ClockMode::FreeRunning => SystemTime::now()
@@ -173,7 +176,7 @@ impl Simulator {
         let shared = Arc::new(Shared {
             fpga: Mutex::new(fpga),
             clock: config.clock,
-            started: Instant::now(),
+            started,
             replan: Condvar::new(),
             stop: AtomicBool::new(false),
         });
