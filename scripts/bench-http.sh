@@ -2,7 +2,9 @@
 # HTTP image benchmark (docs/images.md, "Figures"): requests/s of camd's /ports/0/img with 1, 16
 # and 64 concurrent clients (wrk), beside nginx serving the same JPEG as a static file in the
 # same run, with the ratio; then MJPEG latency from the compressor-done interrupt to the last
-# byte at 16 local clients at 30 fps (p50/p99). Loopback only; every load is bounded in time.
+# byte at 16 local clients at 30 fps (p50/p99). camd runs one simulated port: its simulated FPGA
+# encodes JPEGs on the CPU, which a real camera's FPGA does not. Loopback only; every load is
+# bounded in time.
 #
 # usage: scripts/bench-http.sh [SECONDS_PER_RUN]   (default 5)
 set -euo pipefail
