@@ -27,7 +27,8 @@ if [ "$only" = all ]; then
   step "armv7 build + whole test suite under qemu-arm (cross/test-armv7.sh)"
   # The armv7 build gates CI (the NEON check below needs its binary). The qemu test run is
   # reported but does not gate yet: one test (control_bad_input) failed once in two full runs
-  # under emulation (issue 7 stays open; docs/shipping.md). Bounded so that a hang cannot eat
+  # under emulation, a test timing fixed since; gating returns after another full green run
+  # (issue 7; docs/shipping.md). Bounded so that a hang cannot eat
   # the CI budget: the build takes ~10 min cold and the suite ~11 min under emulation.
   qemu_status=0
   timeout 45m bash cross/test-armv7.sh || qemu_status=$?

@@ -101,8 +101,10 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
         Some("[control]\nmax_clients = 24\n"),
     );
     let mut checker = rig.client();
-    // A few frames into the past ring, so that "-1" is a kept frame.
-    call(&mut checker, "wait", json!({"port": 0, "frame": 3}));
+    // Past the start-up sequence (the compressor starts 3 frames after the daemon programmed
+    // the sensor, at a frame that depends on how fast it started: later under qemu), and a few
+    // frames into the past ring, so that "-1" is a kept frame.
+    call(&mut checker, "wait", json!({"port": 0, "frame": "+4"}));
     let before = snapshot(&mut checker);
 
     // A well-behaved client works throughout; any error or stall of it fails the test.
