@@ -1,15 +1,18 @@
 #!/usr/bin/env bash
 # HTTP image benchmark (docs/images.md, "Figures"): requests/s of camd's /ports/0/img with 1, 16
 # and 64 concurrent clients (wrk), beside nginx serving the same JPEG as a static file in the
-# same run, with the ratio; then MJPEG latency from the compressor-done interrupt to the last
-# byte at 16 local clients at 30 fps (p50/p99). camd runs one simulated port: its simulated FPGA
-# encodes JPEGs on the CPU, which a real camera's FPGA does not. Loopback only; every load is
-# bounded in time.
+# same run: ROUNDS alternating runs of each per client count, medians and the median of the
+# per-round ratios. Then MJPEG latency from the compressor-done interrupt to the last byte at 16
+# local clients at 30 fps (p50/p99). camd runs one simulated port, and for the requests/s runs
+# at 2 fps: its simulated FPGA encodes JPEGs on the CPU (≈ 0.35 core per port at 30 fps), which
+# a real camera's FPGA does not, and which would take the CPU from both servers alike. Loopback
+# only; every load is bounded in time.
 #
-# usage: scripts/bench-http.sh [SECONDS_PER_RUN]   (default 5)
+# usage: scripts/bench-http.sh [SECONDS_PER_RUN [ROUNDS]]   (default 3 s, 5 rounds)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-secs="${1:-5}"
+secs="${1:-3}"
+rounds="${2:-5}"
 for tool in wrk nginx curl; do
   command -v "$tool" >/dev/null || { echo "bench-http: $tool is missing (scripts/install-test-deps.sh)"; exit 1; }
 done
@@ -26,12 +29,17 @@ cleanup() {
 }
 trap cleanup EXIT
 
-"$bin/camd" --http "127.0.0.1:$camd_port" --fps 30 --ports 1 --log-format json 2>"$work/camd.log" &
-camd_pid=$!
-for _ in $(seq 100); do
-  grep -q 'HTTP server listening' "$work/camd.log" 2>/dev/null && break
-  sleep 0.1
-done
+start_camd() {
+  [ -n "${camd_pid:-}" ] && { kill "$camd_pid"; wait "$camd_pid" 2>/dev/null || true; }
+  : >"$work/camd.log"
+  "$bin/camd" --http "127.0.0.1:$camd_port" --fps "$1" --ports 1 --log-format json 2>"$work/camd.log" &
+  camd_pid=$!
+  for _ in $(seq 100); do
+    grep -q 'HTTP server listening' "$work/camd.log" 2>/dev/null && break
+    sleep 0.1
+  done
+}
+start_camd 2
 curl -sf -o "$work/frame.jpg" "http://127.0.0.1:$camd_port/ports/0/img?exif=1"
 size=$(stat -c %s "$work/frame.jpg")
 
@@ -57,16 +65,38 @@ http {
 }
 CONF
 mkdir -p "$work/tmp"
+# nginx's workers run unprivileged: the document root must be readable by them (mktemp -d is
+# 0700), or nginx answers 403 with a tiny page and the comparison is void.
+chmod 755 "$work" "$work/www"
+chmod 644 "$work/www/frame.jpg"
 nginx -c "$work/nginx.conf"
 sleep 0.5
+# Both servers must answer 200 with a JPEG of this size (camd's newest frame varies by a few
+# per cent with the sensor noise), or the figures mean nothing.
+for url in "http://127.0.0.1:$nginx_port/frame.jpg" "http://127.0.0.1:$camd_port/ports/0/img"; do
+  read -r code bytes < <(curl -s -o /dev/null -w '%{http_code} %{size_download}\n' "$url")
+  if [ "$code" != 200 ] || [ $(( bytes * 20 )) -lt $(( size * 19 )) ] || [ $(( bytes * 20 )) -gt $(( size * 21 )) ]; then
+    echo "bench-http: $url answered $code with $bytes bytes, expected 200 with about $size"
+    exit 1
+  fi
+done
 
 rps() { wrk -t "$1" -c "$2" -d "${secs}s" "$3" 2>/dev/null | awk '/Requests\/sec/ {print $2}'; }
-echo "JPEG of $size bytes (camd: newest frame of port 0, 640x480 q90, with Exif)"
-printf '%-8s %14s %14s %8s\n' clients camd_req/s nginx_req/s ratio
+median() { sort -g | awk '{v[NR] = $1} END {printf "%.2f", NR % 2 ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2}'; }
+echo "JPEG of $size bytes (camd: newest frame of port 0, 640x480 q90, with Exif); $rounds rounds of ${secs} s"
+printf '%-8s %14s %14s %8s %s\n' clients camd_req/s nginx_req/s ratio "(per-round ratios)"
 for c in 1 16 64; do
   t=$(( c < 2 ? 1 : 2 ))
-  a=$(rps "$t" "$c" "http://127.0.0.1:$camd_port/ports/0/img")
-  b=$(rps "$t" "$c" "http://127.0.0.1:$nginx_port/frame.jpg")
-  printf '%-8s %14s %14s %8s\n' "$c" "$a" "$b" "$(awk -v a="$a" -v b="$b" 'BEGIN {printf "%.2f", a/b}')"
+  : >"$work/a"; : >"$work/b"; : >"$work/r"
+  for _ in $(seq "$rounds"); do
+    a=$(rps "$t" "$c" "http://127.0.0.1:$camd_port/ports/0/img")
+    b=$(rps "$t" "$c" "http://127.0.0.1:$nginx_port/frame.jpg")
+    echo "$a" >>"$work/a"; echo "$b" >>"$work/b"
+    awk -v a="$a" -v b="$b" 'BEGIN {printf "%.2f\n", a/b}' >>"$work/r"
+  done
+  printf '%-8s %14s %14s %8s (%s)\n' "$c" "$(median <"$work/a")" "$(median <"$work/b")" \
+    "$(median <"$work/r")" "$(paste -sd' ' "$work/r")"
 done
+start_camd 30
+sleep 1
 "$bin/examples/mjpeg_latency" "127.0.0.1:$camd_port" /ports/0/mjpeg 16 150

@@ -117,6 +117,27 @@ fn bad_configs_fail_with_one_line() {
     );
 }
 
+/// `[params]` sets every port's start-up window: the first JPEGs already have it; a bad name
+/// refuses to start.
+#[test]
+fn start_up_parameters_from_the_config_file() {
+    let config = config_file(
+        "[params]\nWOI_LEFT = 656\nWOI_TOP = 488\nWOI_WIDTH = 1280\nWOI_HEIGHT = 960\n",
+    );
+    let camd = common::start(&["--ports", "2", "--config", config.path().to_str().unwrap()]);
+    for port in 0..2 {
+        let meta = common::get(camd.addr, &format!("/ports/{port}/meta")).json();
+        assert_eq!(
+            (meta["width"].as_u64(), meta["height"].as_u64()),
+            (Some(320), Some(240)),
+            "{meta}"
+        );
+    }
+    camd.terminate();
+    let bad = config_file("[params]\nWOI_WIDE = 1280\n");
+    assert_one_line_failure(&["--config", bad.path().to_str().unwrap()], "WOI_WIDE");
+}
+
 #[test]
 fn busy_http_port_fails_with_one_line() {
     let taken = TcpListener::bind("127.0.0.1:0").unwrap();

@@ -74,6 +74,23 @@ impl Drop for Stream {
     }
 }
 
+/// Under qemu-arm (emulated CPU, ~20× slower) the camera runs a centred 160×120 crop at the
+/// default 1/4 decimation (the same pixel scale, 1/16 of the tiles) at 5 fps; natively
+/// the defaults. `extra` is appended to the config file.
+fn start_live(extra: &str, args: &[&str]) -> common::Camd {
+    let emulated = if cfg!(target_arch = "arm") {
+        "[daemon]\nfps = 5.0\n[params]\nWOI_LEFT = 976\nWOI_TOP = 728\nWOI_WIDTH = 640\nWOI_HEIGHT = 480\n"
+    } else {
+        ""
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camd.toml");
+    std::fs::write(&config, format!("{extra}{emulated}")).unwrap();
+    let mut all = vec!["--config", config.to_str().unwrap()];
+    all.extend_from_slice(args);
+    common::start(&all)
+}
+
 fn frame_header(reply: &common::HttpReply) -> u32 {
     reply
         .header("x-frame-number")
@@ -83,18 +100,10 @@ fn frame_header(reply: &common::HttpReply) -> u32 {
 }
 
 #[test]
-#[cfg_attr(
-    target_arch = "arm",
-    ignore = "a live DSI takes minutes of emulated CPU under qemu-arm; the armv7 kernels and \
-              the device driver are covered by tileproc_kernels and tileproc_fpga"
-)]
 fn live_dsi_matches_ground_truth_and_serves_every_format() {
     // Default settings, except the device timeout: the simulated device computes on the CPU,
     // so on a loaded test machine a run can take longer than a real FPGA's timeout allows.
-    let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("camd.toml");
-    std::fs::write(&config, "[tileproc]\ntimeout_ms = 120000\n").unwrap();
-    let camd = common::start(&["--config", config.to_str().unwrap()]);
+    let camd = start_live("[tileproc]\ntimeout_ms = 120000\n", &[]);
     let addr = camd.addr;
     let mut stream = Stream::open(addr, "bin");
     // The first DSI is a full sweep; later ones follow it. Frame numbers increase.
@@ -238,21 +247,12 @@ for p in v:
 }
 
 #[test]
-#[cfg_attr(
-    target_arch = "arm",
-    ignore = "a live DSI takes minutes of emulated CPU under qemu-arm; the armv7 kernels and \
-              the device driver are covered by tileproc_kernels and tileproc_fpga"
-)]
 fn hanging_tile_processor_falls_back_to_software_and_acquisition_goes_on() {
-    let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("camd.toml");
-    std::fs::write(
-        &config,
+    let camd = start_live(
         "[sim]\ntileproc_fault = \"hang\"\ntileproc_fault_after = 6\n\
          [tileproc]\ntimeout_ms = 30000\nrefine_passes = 2\n",
-    )
-    .unwrap();
-    let camd = common::start(&["--config", config.to_str().unwrap()]);
+        &[],
+    );
     let addr = camd.addr;
     let mut stream = Stream::open(addr, "bin");
     // Six device runs succeed (the first DSI's passes), then the device hangs.
@@ -304,13 +304,8 @@ fn hanging_tile_processor_falls_back_to_software_and_acquisition_goes_on() {
 }
 
 #[test]
-#[cfg_attr(
-    target_arch = "arm",
-    ignore = "a live DSI takes minutes of emulated CPU under qemu-arm; the armv7 kernels and \
-              the device driver are covered by tileproc_kernels and tileproc_fpga"
-)]
 fn software_backend_on_request() {
-    let camd = common::start(&["--tileproc", "software"]);
+    let camd = start_live("", &["--tileproc", "software"]);
     let mut stream = Stream::open(camd.addr, "png");
     let (a, png_a) = stream.next();
     assert!(png_a.starts_with(b"\x89PNG"));

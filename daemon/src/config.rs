@@ -64,6 +64,9 @@ pub struct ConfigFile {
     pub realtime: RealtimeSection,
     #[serde(default)]
     pub tileproc: TileprocSection,
+    /// `[params]`: start-up values of frame parameters for every port (`NAME = value`).
+    #[serde(default)]
+    pub params: std::collections::BTreeMap<String, u32>,
 }
 
 /// `[tileproc]`: live processing (see `tileproc::live`).
@@ -499,6 +502,36 @@ pub struct Settings {
     pub tileproc: crate::tileproc::live::LiveConfig,
     /// The simulated tile-processor device.
     pub sim_tileproc: crate::sim::tileproc::TileProcessorConfig,
+    /// `[params]`: start-up parameter values for every port, on top of the backend's defaults.
+    pub initial_params: Vec<(crate::framepars::params::ParamId, u32)>,
+}
+
+/// `[params]`: each name must be a settable parameter of the table and each value in its range.
+fn resolve_params(
+    params: &std::collections::BTreeMap<String, u32>,
+) -> Result<Vec<(crate::framepars::params::ParamId, u32)>, ConfigError> {
+    let table = crate::framepars::params::ParamTable::get();
+    params
+        .iter()
+        .map(|(name, &value)| {
+            let def = table.lookup(name).ok_or_else(|| {
+                ConfigError::Invalid(format!("[params] '{name}' is not a frame parameter"))
+            })?;
+            if def.read_only {
+                return Err(ConfigError::Invalid(format!(
+                    "[params] {} is computed by the camera, not settable",
+                    def.name
+                )));
+            }
+            if !def.valid.accepts(value) {
+                return Err(ConfigError::Invalid(format!(
+                    "[params] {} = {value} is outside {}",
+                    def.name, def.valid
+                )));
+            }
+            Ok((def.id, value))
+        })
+        .collect()
 }
 
 /// Where the control socket is unless configured: `/run/camd` (the service's runtime directory)
@@ -608,7 +641,9 @@ impl Settings {
             fault: file.sim.tileproc_fault.unwrap_or_default(),
             fault_after_runs: file.sim.tileproc_fault_after.unwrap_or(0),
         };
+        let initial_params = resolve_params(&file.params)?;
         Ok(Settings {
+            initial_params,
             tileproc,
             sim_tileproc,
             realtime,
@@ -682,5 +717,35 @@ mod tests {
         let file = ConfigFile::parse("[hw]\nregs = { phys = 1073741824 }\n").unwrap();
         let err = Settings::resolve(file, Overrides::default()).unwrap_err();
         assert!(err.to_string().contains("size"));
+    }
+
+    #[test]
+    fn start_up_parameters_are_checked_by_the_table() {
+        let file = ConfigFile::parse("[params]\nwoi_width = 1280\nEXPOS = 2000\n").unwrap();
+        let settings = Settings::resolve(file, Overrides::default()).unwrap();
+        let ids: Vec<_> = settings
+            .initial_params
+            .iter()
+            .map(|&(id, v)| (id, v))
+            .collect();
+        assert!(
+            ids.contains(&(crate::framepars::params::p::WOI_WIDTH, 1280)),
+            "{ids:?}"
+        );
+        assert!(
+            ids.contains(&(crate::framepars::params::p::EXPOS, 2000)),
+            "{ids:?}"
+        );
+        for (text, expect) in [
+            ("[params]\nTURBO = 1\n", "'TURBO' is not a frame parameter"),
+            ("[params]\nACTUAL_WIDTH = 640\n", "ACTUAL_WIDTH is computed"),
+            ("[params]\nDCM_HOR = 9\n", "DCM_HOR = 9 is outside"),
+        ] {
+            let file = ConfigFile::parse(text).unwrap();
+            let err = Settings::resolve(file, Overrides::default()).unwrap_err();
+            assert!(err.to_string().contains(expect), "{text}: {err}");
+        }
+        assert!(ConfigFile::parse("[params]\nEXPOS = -1\n").is_err());
+        assert!(ConfigFile::parse("[params]\nEXPOS = \"fast\"\n").is_err());
     }
 }

@@ -180,8 +180,9 @@ fn run(settings: Settings) -> Result<(), String> {
         };
         let image_hardware = hardware.clone();
         let tile_hardware = hardware.clone();
-        let camera =
+        let mut camera =
             camd::camera::CameraSetup::for_backend(settings.backend, settings.ports, settings.fps);
+        camera.initial.extend_from_slice(&settings.initial_params);
         let (frame_thread, status) =
             FrameThread::start_with(hardware, &camera, setup).map_err(|e| e.to_string())?;
         // Frame metadata (exposure, gains, window) comes from the frame parameters' past ring.

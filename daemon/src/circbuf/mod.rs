@@ -22,6 +22,7 @@
 pub mod histogram;
 pub mod jpeg;
 pub mod meta;
+pub mod sendable;
 pub mod store;
 
 use std::sync::atomic::{Ordering, fence};
@@ -305,10 +306,16 @@ impl CircbufReader {
 
     /// Copies the frame's entropy-coded data into `out`, validated before and after.
     pub fn copy_data(&self, info: &FrameInfo, out: &mut Vec<u8>) -> Result<(), FrameError> {
-        self.validate(info)?;
         out.clear();
         out.resize(info.length(), 0);
-        self.copy_data_range(info, 0, out)?;
+        self.copy_data_into(info, out)
+    }
+
+    /// Copies the frame's entropy-coded data into `dst` (exactly its length), validated before
+    /// and after.
+    pub fn copy_data_into(&self, info: &FrameInfo, dst: &mut [u8]) -> Result<(), FrameError> {
+        self.validate(info)?;
+        self.copy_data_range(info, 0, dst)?;
         self.validate(info)
     }
 

@@ -33,6 +33,9 @@ pub const INDEX_FRAMES: usize = 4096;
 /// Bytes of snapshots kept per port (at least [`MIN_SNAPSHOTS`] frames whatever their size).
 pub const SNAPSHOT_BYTES: usize = 16 << 20;
 pub const MIN_SNAPSHOTS: usize = 4;
+/// At most this many snapshots per port (each holds a file descriptor, see `sendable`); older
+/// frames are served from the ring.
+pub const MAX_SNAPSHOTS: usize = 64;
 /// Frames looked at per walk back from the write pointer.
 const WALK_FRAMES: usize = 64;
 
@@ -208,10 +211,19 @@ impl PortStore {
         info: &FrameInfo,
         meta: &dyn FrameMetaProvider,
     ) -> Result<FrameSnapshot, FrameError> {
-        let mut data = Vec::with_capacity(info.length() + EOI.len());
-        self.reader.copy_data(info, &mut data)?;
-        data.extend_from_slice(&EOI);
-        Ok(self.make_snapshot(info, Bytes::from(data), None, meta))
+        let data = self.copy_frame(info)?;
+        Ok(self.make_snapshot(info, data, None, meta))
+    }
+
+    /// The frame's data + EOI in a buffer the servers can send without a copy
+    /// ([`sendable`](super::sendable)), checked before and after copying.
+    fn copy_frame(&self, info: &FrameInfo) -> Result<Bytes, FrameError> {
+        let length = info.length();
+        super::sendable::filled(length + EOI.len(), |dst| {
+            let (data, eoi) = dst.split_at_mut(length);
+            eoi.copy_from_slice(&EOI);
+            self.reader.copy_data_into(info, data)
+        })
     }
 
     fn make_snapshot(
@@ -271,22 +283,15 @@ impl PortStore {
             }
             previous = Some(info.frame());
             let histogram = self.reader.histograms(info.frame()).map(Arc::new);
-            let mut data = Vec::with_capacity(info.length() + EOI.len());
-            match self.reader.copy_data(info, &mut data) {
-                Ok(()) => {
-                    data.extend_from_slice(&EOI);
+            match self.copy_frame(info) {
+                Ok(data) => {
                     // Histograms are kept for 16 frames: re-check they are this frame's.
                     let still = self
                         .reader
                         .pointers()
                         .map(|p| p.frames.wrapping_sub(pointers.frames) < 8);
                     let histogram = histogram.filter(|_| still.unwrap_or(false));
-                    fresh.push(Arc::new(self.make_snapshot(
-                        info,
-                        Bytes::from(data),
-                        histogram,
-                        meta,
-                    )));
+                    fresh.push(Arc::new(self.make_snapshot(info, data, histogram, meta)));
                 }
                 Err(e) if e.is_overrun() => overrun += 1,
                 Err(e) => return Err(e),
@@ -309,7 +314,9 @@ impl PortStore {
         }
         // Snapshots outlive their ring records only briefly: at most half a ring's worth.
         let budget = SNAPSHOT_BYTES.min(self.reader.ring_bytes() / 2);
-        while inner.snapshots.len() > MIN_SNAPSHOTS && inner.snapshot_bytes > budget {
+        while inner.snapshots.len() > MAX_SNAPSHOTS
+            || (inner.snapshots.len() > MIN_SNAPSHOTS && inner.snapshot_bytes > budget)
+        {
             if let Some(old) = inner.snapshots.pop_front() {
                 inner.snapshot_bytes -= old.data.len();
             }

@@ -127,14 +127,14 @@ fn reply(content_type: &'static str, frame: u32, body: Vec<u8>) -> HttpResponse 
     h.insert(CONTENT_TYPE, HeaderValue::from_static(content_type));
     h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
     h.insert(ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
-    h.insert("x-frame-number", HeaderValue::from(frame));
+    h.insert(super::X_FRAME_NUMBER, HeaderValue::from(frame));
     r
 }
 
 fn with_frame(mut r: HttpResponse, frame: Option<u32>) -> HttpResponse {
     if let Some(f) = frame {
         r.headers_mut()
-            .insert("x-frame-number", HeaderValue::from(f));
+            .insert(super::X_FRAME_NUMBER, HeaderValue::from(f));
     }
     r
 }

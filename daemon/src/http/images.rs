@@ -292,13 +292,16 @@ fn image_headers(response: &mut HttpResponse, info: &FrameInfo, len: usize) {
     h.insert(CONTENT_LENGTH, HeaderValue::from(len));
     h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
     h.insert(ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
-    h.insert("x-frame-number", HeaderValue::from(info.frame()));
+    h.insert(super::X_FRAME_NUMBER, HeaderValue::from(info.frame()));
     h.insert(
-        "x-timestamp",
+        super::X_TIMESTAMP,
         HeaderValue::from_str(&timestamp_text(info.timestamp_us))
             .unwrap_or(HeaderValue::from_static("0")),
     );
-    h.insert("x-compressed-us", HeaderValue::from(info.header.done_us()));
+    h.insert(
+        super::X_COMPRESSED_US,
+        HeaderValue::from(info.header.done_us()),
+    );
 }
 
 /// `seconds.microseconds`, as Elphel prints timestamps.

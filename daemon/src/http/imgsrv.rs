@@ -463,7 +463,10 @@ pub async fn serve(listener: TcpListener, port: usize, service: Arc<ImageService
                 .timer(TokioTimer::new())
                 .header_read_timeout(HEADER_READ_TIMEOUT)
                 .max_buf_size(MAX_HEADER_BYTES.max(8192))
-                .serve_connection(TokioIo::new(stream), svc);
+                .serve_connection(
+                    TokioIo::new(super::zerocopy::ZeroCopyStream::new(stream)),
+                    svc,
+                );
             if let Err(e) = connection.await {
                 tracing::debug!(%peer, error = %e, "imgsrv connection ended with an error");
             }

@@ -10,6 +10,7 @@ pub mod dsi;
 pub mod images;
 pub mod imgsrv;
 pub mod params;
+pub mod zerocopy;
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -35,6 +36,14 @@ use crate::camera::CameraStatus;
 pub const MAX_CONNECTIONS: usize = 512;
 pub const HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
 pub const MAX_HEADER_BYTES: usize = 16 * 1024;
+
+/// Frame headers of image and DSI responses (constants: no parsing per response).
+pub const X_FRAME_NUMBER: hyper::header::HeaderName =
+    hyper::header::HeaderName::from_static("x-frame-number");
+pub const X_TIMESTAMP: hyper::header::HeaderName =
+    hyper::header::HeaderName::from_static("x-timestamp");
+pub const X_COMPRESSED_US: hyper::header::HeaderName =
+    hyper::header::HeaderName::from_static("x-compressed-us");
 
 /// What the handlers can see.
 pub struct HttpState {
@@ -193,7 +202,7 @@ pub async fn serve(
                 .timer(TokioTimer::new())
                 .header_read_timeout(HEADER_READ_TIMEOUT)
                 .max_buf_size(MAX_HEADER_BYTES.max(8192))
-                .serve_connection(TokioIo::new(stream), service);
+                .serve_connection(TokioIo::new(zerocopy::ZeroCopyStream::new(stream)), service);
             if let Err(e) = connection.await {
                 tracing::debug!(%peer, error = %e, "HTTP connection ended with an error");
             }
