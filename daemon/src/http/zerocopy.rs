@@ -222,7 +222,10 @@ mod tests {
             let got = reader.await.unwrap();
             assert_eq!(got.len(), expected.len());
             assert!(got == expected, "bytes differ");
-            assert!(writes > 1, "the socket buffer should have forced partial writes");
+            assert!(
+                writes > 1,
+                "the socket buffer should have forced partial writes"
+            );
         });
     }
 }

@@ -573,11 +573,13 @@ fn mclt_bayer_body<V: Simd8>(
 ) -> [Clt; 3] {
     // Gain ½ makes the plain sums of `components_of` the exact inverse of the quadrant form.
     let (q, _) = bayer_spectra::<V>(lat, pattern, x0, y0, frac, [0.5; 3], false);
-    let mut out = [Clt::default(); 3];
-    for (o, s) in out.iter_mut().zip(&q) {
-        *o = components_of::<V>(s, 1.0);
-    }
-    out
+    // Built in place: a zeroed array overwritten element by element cost a 3 KB memset and
+    // memcpy per tile (a fifth of the time).
+    [
+        components_of::<V>(&q[0], 1.0),
+        components_of::<V>(&q[1], 1.0),
+        components_of::<V>(&q[2], 1.0),
+    ]
 }
 
 /// MCLT of the three colours of a Bayer tile: window origin `(x0, y0)` (absolute sensor
