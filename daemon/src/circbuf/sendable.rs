@@ -38,7 +38,7 @@ static REGISTRY: RwLock<BTreeMap<usize, (usize, RawFd)>> = RwLock::new(BTreeMap:
 struct MappedFile {
     map: MmapMut,
     // Declared after `map`: the mapping goes first, then the descriptor is closed.
-    _fd: OwnedFd,
+    fd: OwnedFd,
 }
 
 impl AsRef<[u8]> for MappedFile {
@@ -67,7 +67,7 @@ pub fn filled<E>(len: usize, fill: impl FnOnce(&mut [u8]) -> Result<(), E>) -> R
             REGISTRY
                 .write()
                 .unwrap_or_else(|e| e.into_inner())
-                .insert(file.map.as_ptr() as usize, (len, file._fd.as_raw_fd()));
+                .insert(file.map.as_ptr() as usize, (len, file.fd.as_raw_fd()));
             Ok(Bytes::from_owner(file))
         }
         None => {
@@ -105,7 +105,7 @@ fn create_file(len: usize) -> Option<MappedFile> {
         Some((map, OwnedFd::from(file)))
     })();
     match made {
-        Some((map, fd)) => Some(MappedFile { map, _fd: fd }),
+        Some((map, fd)) => Some(MappedFile { map, fd }),
         None => {
             LIVE_FILES.fetch_sub(1, Ordering::Relaxed);
             None
