@@ -80,37 +80,45 @@ pub fn filled<E>(len: usize, fill: impl FnOnce(&mut [u8]) -> Result<(), E>) -> R
 
 /// A fresh memfd of `len` bytes, sealed against resizing and mapped (not yet registered).
 fn create_file(len: usize) -> Option<MappedFile> {
-    if len == 0 || LIVE_FILES.fetch_add(1, Ordering::Relaxed) >= MAX_FILES {
-        if len != 0 {
-            LIVE_FILES.fetch_sub(1, Ordering::Relaxed);
-        }
+    if len == 0 || !take_file_slot() {
         return None;
     }
-    let made = (|| {
-        let fd = memfd_create(
-            c"camd-frame",
-            MFdFlags::MFD_CLOEXEC | MFdFlags::MFD_ALLOW_SEALING,
-        )
-        .ok()?;
-        let file = std::fs::File::from(fd);
-        file.set_len(len as u64).ok()?;
-        // Nobody can shrink the file under the mapping (a later read would fault).
-        fcntl(
-            &file,
-            FcntlArg::F_ADD_SEALS(SealFlag::F_SEAL_SHRINK | SealFlag::F_SEAL_GROW),
-        )
-        .ok()?;
-        // SAFETY: the file is ours alone (a fresh memfd) and sealed against resizing.
-        let map = unsafe { MmapMut::map_mut(&file) }.ok()?;
-        Some((map, OwnedFd::from(file)))
-    })();
-    match made {
-        Some((map, fd)) => Some(MappedFile { map, fd }),
-        None => {
-            LIVE_FILES.fetch_sub(1, Ordering::Relaxed);
-            None
-        }
+    let made = map_new_memfd(len);
+    if made.is_none() {
+        LIVE_FILES.fetch_sub(1, Ordering::Relaxed);
     }
+    made
+}
+
+/// Counts one more live file unless [`MAX_FILES`] are alive (released by `MappedFile`'s drop).
+fn take_file_slot() -> bool {
+    if LIVE_FILES.fetch_add(1, Ordering::Relaxed) < MAX_FILES {
+        return true;
+    }
+    LIVE_FILES.fetch_sub(1, Ordering::Relaxed);
+    false
+}
+
+fn map_new_memfd(len: usize) -> Option<MappedFile> {
+    let fd = memfd_create(
+        c"camd-frame",
+        MFdFlags::MFD_CLOEXEC | MFdFlags::MFD_ALLOW_SEALING,
+    )
+    .ok()?;
+    let file = std::fs::File::from(fd);
+    file.set_len(len as u64).ok()?;
+    // Nobody can shrink the file under the mapping (a later read would fault).
+    fcntl(
+        &file,
+        FcntlArg::F_ADD_SEALS(SealFlag::F_SEAL_SHRINK | SealFlag::F_SEAL_GROW),
+    )
+    .ok()?;
+    // SAFETY: the file is ours alone (a fresh memfd) and sealed against resizing.
+    let map = unsafe { MmapMut::map_mut(&file) }.ok()?;
+    Some(MappedFile {
+        map,
+        fd: OwnedFd::from(file),
+    })
 }
 
 /// Where `slice` lies, if it is inside a file-backed buffer: the file and the offset.
