@@ -25,20 +25,9 @@ armv7_binary="${CROSS_TARGET_DIR:-$repo/target}/armv7-unknown-linux-gnueabihf/re
 
 if [ "$only" = all ]; then
   step "armv7 build + whole test suite under qemu-arm (cross/test-armv7.sh)"
-  # The armv7 build gates CI (the NEON check below needs its binary). The qemu test run is
-  # reported but does not gate: on a long-running machine, qemu-arm 7.2 started failing
-  # 32-bit address-space requests (sequencer_model: ENOMEM creating its 219 MB simulators; the
-  # slow-reader test of image_sim) for binaries that had passed there hours before — under
-  # investigation (issue 7; docs/shipping.md). Bounded so that a hang cannot eat the CI
-  # budget: the build takes ~10 min cold and the suite ~8 min under emulation.
-  qemu_status=0
-  timeout 45m bash cross/test-armv7.sh || qemu_status=$?
-  if [ "$qemu_status" -ne 0 ]; then
-    echo "NOTE: armv7 tests under qemu did not all pass (exit $qemu_status; 124 = time limit);" \
-      "not gating until issue 7 is resolved — see the failures above"
-    # The release binary is built before the tests run; without it the NEON check cannot run.
-    [ -x "$armv7_binary" ] || exit "$qemu_status"
-  fi
+  # Gates CI: the build, and every test under emulation. Bounded so that a hang cannot eat
+  # the CI budget: the build takes ~10 min cold and the suite ~8 min under emulation.
+  timeout 45m bash cross/test-armv7.sh
   step_done
 
   step "NEON in the tile kernels, stripped size (cross/neon-check.sh)"

@@ -303,17 +303,22 @@ fn slow_reader_of_a_fast_ring_gets_only_intact_frames() {
             aborted += 1;
             continue;
         }
-        // Slow copy: 1 KiB pieces with pauses (longer than a frame period in all; under
-        // emulation the writer is slower too, so the reader is slowed down as much).
+        // Slow copy, paced by the writer rather than the wall clock (so it is as slow under
+        // emulation as natively): one piece per frame the compressor completes, in pieces
+        // that spread the copy over about half the frames the ring holds. The reader moves
+        // 2 × frame / lap bytes per frame while the writer moves a whole frame, so the oldest
+        // frames are overtaken mid-copy and the newest usually are not.
+        let ring_frames = recent.len().max(2);
+        let piece = info.length().div_ceil(ring_frames / 2).max(1);
         let mut data = vec![0u8; info.length()];
         let mut at = 0;
         while at < data.len() {
-            let n = (data.len() - at).min(1024);
+            let n = (data.len() - at).min(piece);
             reader
                 .copy_data_range(&info, at, &mut data[at..at + n])
                 .unwrap();
             at += n;
-            std::thread::sleep(Duration::from_millis(2 * u64::from(common::SLOWDOWN)));
+            wait_for_next_frame(&reader, deadline);
         }
         if reader.validate(&info).is_err() {
             aborted += 1;
@@ -345,6 +350,15 @@ fn slow_reader_of_a_fast_ring_gets_only_intact_frames() {
     eprintln!("slow reader: delivered {delivered}, aborted {aborted}, skipped {skipped}");
     assert!(delivered >= 3, "delivered {delivered} (aborted {aborted})");
     assert!(aborted >= 1, "the writer never overtook the slow reader");
+}
+
+/// Returns once the compressor has completed another frame (or at `deadline`).
+fn wait_for_next_frame(reader: &CircbufReader, deadline: Instant) {
+    let frames = |r: &CircbufReader| r.pointers().map(|p| p.frames).ok();
+    let start = frames(reader);
+    while frames(reader) == start && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_micros(500));
+    }
 }
 
 /// Hands each frame the image thread publishes to the test.

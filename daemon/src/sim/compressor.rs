@@ -20,7 +20,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::{Ordering, fence};
 use std::sync::{Arc, Mutex, OnceLock};
 
-use crossbeam::channel::{Receiver, Sender, TryRecvError, bounded, unbounded};
+use crossbeam::channel::{Receiver, Sender, TryRecvError};
 
 use super::histogram::{self, Histograms};
 use super::imaging::{
@@ -29,6 +29,7 @@ use super::imaging::{
 };
 use super::irq::SimIrqLines;
 use super::sensor::CapturedSettings;
+use super::worker::DeviceWorker;
 use crate::hw::SharedBuffer;
 use crate::hw::cmprs::{
     ALIGN, ColorMode, FrameHeader, FrameTrailer, HEADER_BYTES, JP4_MACROBLOCK, MAX_DATA_BYTES,
@@ -157,8 +158,7 @@ pub struct Channel {
     port: usize,
     ring: SharedBuffer,
     hist: Option<SharedBuffer>,
-    jobs: Sender<Job>,
-    results: Receiver<Result<JobResult, String>>,
+    worker: DeviceWorker<Job, Result<JobResult, String>>,
     sources: Arc<Mutex<VecDeque<SourceFrame>>>,
     single_armed: bool,
     irq_enabled: bool,
@@ -178,22 +178,15 @@ impl Channel {
         hist: Option<SharedBuffer>,
         setup: Arc<ImagingSetup>,
     ) -> Self {
-        let (jobs, job_rx) = unbounded::<Job>();
-        let (result_tx, results) = bounded(2);
         let sources = Arc::new(Mutex::new(VecDeque::new()));
-        // The worker ends when the channel (its job sender) is dropped.
-        let spawned = std::thread::Builder::new()
-            .name(format!("sim-cmprs{port}"))
-            .spawn(move || run_worker(port, setup, job_rx, result_tx));
-        if let Err(e) = spawned {
-            tracing::error!(port, error = %e, "cannot start the compressor worker");
-        }
+        let worker = DeviceWorker::spawn(format!("sim-cmprs{port}"), 2, move |jobs, results| {
+            run_worker(port, setup, jobs, results)
+        });
         Channel {
             port,
             ring,
             hist,
-            jobs,
-            results,
+            worker,
             sources,
             single_armed: false,
             irq_enabled: false,
@@ -369,7 +362,7 @@ impl ImagePath {
             settings: settings.clone(),
             format,
         };
-        if ch.jobs.send(job).is_err() {
+        if ch.worker.send(job).is_err() {
             ch.skipped = ch.skipped.saturating_add(1);
             return;
         }
@@ -414,13 +407,13 @@ impl ImagePath {
             }
             if active.result.is_none() {
                 let received = if blocking {
-                    ch.results
+                    ch.worker
                         .recv()
                         .map_err(|_| "compressor worker ended".to_string())
                         .and_then(|r| r)
                         .map(Some)
                 } else {
-                    match ch.results.try_recv() {
+                    match ch.worker.try_recv() {
                         Ok(r) => r.map(Some),
                         Err(TryRecvError::Empty) => Ok(None),
                         Err(TryRecvError::Disconnected) => Err("compressor worker ended".into()),

@@ -21,6 +21,7 @@ pub mod irq;
 pub mod scene;
 pub mod sensor;
 pub mod tileproc;
+pub mod worker;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};

@@ -22,9 +22,10 @@
 
 use std::sync::Arc;
 
-use crossbeam::channel::{Receiver, Sender, TryRecvError, bounded, unbounded};
+use crossbeam::channel::{Receiver, Sender, TryRecvError};
 
 use super::irq::SimIrqLines;
+use super::worker::DeviceWorker;
 use crate::hw::SharedBuffer;
 use crate::hw::framemem::read_raw_frame;
 use crate::hw::irq::IrqKind;
@@ -128,8 +129,7 @@ pub struct TileProcessor {
     run_us: u32,
     generation: u64,
     active: Option<Active>,
-    jobs: Sender<Job>,
-    outputs: Receiver<JobResult>,
+    worker: DeviceWorker<Job, JobResult>,
 }
 
 /// Simulated time a late worker waits before completion is looked at again.
@@ -137,15 +137,10 @@ const RETRY_NS: u64 = 1_000_000;
 
 impl TileProcessor {
     pub fn new(mem: SharedBuffer, irq: Arc<SimIrqLines>, blocking: bool) -> Self {
-        let (jobs, job_rx) = unbounded::<Job>();
-        let (out_tx, outputs) = bounded(2);
         let worker_mem = mem.clone();
-        let spawned = std::thread::Builder::new()
-            .name("sim-tileproc".into())
-            .spawn(move || run_worker(worker_mem, job_rx, out_tx));
-        if let Err(e) = spawned {
-            tracing::error!(error = %e, "cannot start the tile-processor worker");
-        }
+        let worker = DeviceWorker::spawn("sim-tileproc".into(), 2, move |jobs, outputs| {
+            run_worker(worker_mem, jobs, outputs)
+        });
         let defaults = CorrelationConfig::default();
         TileProcessor {
             config: TileProcessorConfig::default(),
@@ -169,8 +164,7 @@ impl TileProcessor {
             run_us: 0,
             generation: 0,
             active: None,
-            jobs,
-            outputs,
+            worker,
         }
     }
 
@@ -305,7 +299,7 @@ impl TileProcessor {
             rig,
             correlation: CorrelationConfig::default(),
         };
-        if self.jobs.send(job).is_err() {
+        if self.worker.send(job).is_err() {
             return self.fail(tp::ERR_INTERNAL);
         }
         self.state = tp::STATE_BUSY;
@@ -368,7 +362,7 @@ impl TileProcessor {
                 rig,
                 correlation,
             };
-            if self.jobs.send(job).is_err() {
+            if self.worker.send(job).is_err() {
                 return self.fail(tp::ERR_INTERNAL);
             }
         }
@@ -404,9 +398,9 @@ impl TileProcessor {
         }
         let output = loop {
             let received = if self.blocking {
-                self.outputs.recv().map_err(|_| ())
+                self.worker.recv().map_err(|_| ())
             } else {
-                match self.outputs.try_recv() {
+                match self.worker.try_recv() {
                     Ok(r) => Ok(r),
                     Err(TryRecvError::Empty) => {
                         // Late worker: look again shortly (the run completes late).
