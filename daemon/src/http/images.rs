@@ -151,21 +151,28 @@ pub fn parse_query(query: Option<&str>) -> Result<ImageQuery, String> {
     Ok(q)
 }
 
-/// A body made of ready buffers.
-struct Parts {
-    parts: std::collections::VecDeque<Bytes>,
+/// A body made of `N` ready buffers (empty ones are skipped). A fixed array: responses are
+/// built per request, and this keeps the body's pieces out of the allocator.
+struct Parts<const N: usize> {
+    parts: [Bytes; N],
+    next: usize,
     remaining: u64,
 }
 
-impl Parts {
-    fn new(parts: impl IntoIterator<Item = Bytes>) -> Self {
-        let parts: std::collections::VecDeque<Bytes> = parts.into_iter().collect();
+impl<const N: usize> Parts<N> {
+    fn new(parts: [Bytes; N]) -> Self {
         let remaining = parts.iter().map(|p| p.len() as u64).sum();
-        Parts { parts, remaining }
+        Parts {
+            parts,
+            next: 0,
+            remaining,
+        }
     }
 
     fn next_part(&mut self) -> Option<Bytes> {
-        while let Some(part) = self.parts.pop_front() {
+        while self.next < N {
+            let part = std::mem::take(&mut self.parts[self.next]);
+            self.next += 1;
             if !part.is_empty() {
                 self.remaining -= part.len() as u64;
                 return Some(part);
@@ -175,7 +182,7 @@ impl Parts {
     }
 }
 
-impl Body for Parts {
+impl<const N: usize> Body for Parts<N> {
     type Data = Bytes;
     type Error = BoxError;
     fn poll_frame(
@@ -192,7 +199,7 @@ impl Body for Parts {
     }
 }
 
-pub fn parts_body(parts: impl IntoIterator<Item = Bytes>) -> HttpBody {
+pub fn parts_body<const N: usize>(parts: [Bytes; N]) -> HttpBody {
     HttpBody::new(Parts::new(parts))
 }
 
@@ -202,14 +209,14 @@ pub fn parts_body(parts: impl IntoIterator<Item = Bytes>) -> HttpBody {
 struct RingBody {
     reader: CircbufReader,
     info: FrameInfo,
-    head: Parts,
+    head: Parts<3>,
     sent: usize,
     /// Bytes of the frame data and EOI still to send.
     remaining: u64,
 }
 
 impl RingBody {
-    fn new(reader: CircbufReader, info: FrameInfo, head: Vec<Bytes>) -> Self {
+    fn new(reader: CircbufReader, info: FrameInfo, head: [Bytes; 3]) -> Self {
         RingBody {
             reader,
             info,
@@ -288,15 +295,18 @@ impl Body for ChannelBody {
 
 fn image_headers(response: &mut HttpResponse, info: &FrameInfo, len: usize) {
     let h = response.headers_mut();
+    // All seven at once: the map would otherwise grow (and rehash) twice per response.
+    h.reserve(7);
     h.insert(CONTENT_TYPE, HeaderValue::from_static("image/jpeg"));
     h.insert(CONTENT_LENGTH, HeaderValue::from(len));
     h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
     h.insert(ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
     h.insert(super::X_FRAME_NUMBER, HeaderValue::from(info.frame()));
+    let mut text = [0u8; 32];
+    let n = write_timestamp(info.timestamp_us, &mut text);
     h.insert(
         super::X_TIMESTAMP,
-        HeaderValue::from_str(&timestamp_text(info.timestamp_us))
-            .unwrap_or(HeaderValue::from_static("0")),
+        HeaderValue::from_bytes(&text[..n]).unwrap_or(HeaderValue::from_static("0")),
     );
     h.insert(
         super::X_COMPRESSED_US,
@@ -304,9 +314,26 @@ fn image_headers(response: &mut HttpResponse, info: &FrameInfo, len: usize) {
     );
 }
 
-/// `seconds.microseconds`, as Elphel prints timestamps.
+/// A camera timestamp (µs) shown as `seconds.microseconds`, as Elphel prints timestamps.
+pub struct Timestamp(pub u64);
+
+impl std::fmt::Display for Timestamp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}.{:06}", self.0 / 1_000_000, self.0 % 1_000_000)
+    }
+}
+
 pub fn timestamp_text(us: u64) -> String {
-    format!("{}.{:06}", us / 1_000_000, us % 1_000_000)
+    Timestamp(us).to_string()
+}
+
+/// [`Timestamp`] into `out` without allocating; returns the length (at most 27 bytes).
+fn write_timestamp(us: u64, out: &mut [u8; 32]) -> usize {
+    use std::io::Write;
+    let mut cursor = std::io::Cursor::new(&mut out[..]);
+    // u64::MAX µs is 20 + 1 + 6 characters: always fits.
+    let _ = write!(cursor, "{}", Timestamp(us));
+    cursor.position() as usize
 }
 
 /// A snapshot as a complete response.
@@ -468,10 +495,9 @@ pub fn frame_response(
                 width: info.header.width,
                 height: info.header.height,
             };
-            let mut head = vec![Bytes::from_static(&SOI)];
-            if exif {
+            let exif_segment = if exif {
                 let settings = meta.frame_settings(port, info.frame());
-                head.push(Bytes::from(crate::circbuf::jpeg::exif_segment(
+                Bytes::from(crate::circbuf::jpeg::exif_segment(
                     &crate::circbuf::jpeg::ExifFields {
                         port,
                         frame: info.frame(),
@@ -479,9 +505,11 @@ pub fn frame_response(
                         exposure_us: settings.map(|s| s.exposure_us),
                         gains: settings.map(|s| s.gains),
                     },
-                )));
-            }
-            head.push(store.tables(key));
+                ))
+            } else {
+                Bytes::new()
+            };
+            let head = [Bytes::from_static(&SOI), exif_segment, store.tables(key)];
             let body = RingBody::new(store.reader().clone(), info, head);
             let len = body.len() as usize;
             let mut response = Response::new(HttpBody::new(body));
@@ -503,7 +531,7 @@ pub fn part_header(snap: &FrameSnapshot, len: usize) -> Bytes {
     Bytes::from(format!(
         "--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len}\r\nX-Frame-Number: {}\r\nX-Timestamp: {}\r\nX-Compressed-Us: {}\r\n\r\n",
         snap.frame(),
-        timestamp_text(snap.info.timestamp_us),
+        Timestamp(snap.info.timestamp_us),
         snap.info.header.done_us()
     ))
 }

@@ -19,6 +19,11 @@ use tokio::net::TcpStream;
 
 use crate::circbuf::sendable::file_range;
 
+/// Slices shorter than this are copied even if file-backed: their copy costs less than a
+/// `sendfile` call, and skipping the registry look-up (a lock shared by all connections) for
+/// the header, Exif and table pieces of every response saves more than the copy.
+pub const SENDFILE_MIN_BYTES: usize = 4096;
+
 /// A TCP connection whose writes send frame buffers without a copy.
 pub struct ZeroCopyStream {
     inner: TcpStream,
@@ -30,13 +35,16 @@ impl ZeroCopyStream {
     }
 
     /// One attempt at writing `bufs`: the bytes written, or `WouldBlock` if none could be.
-    /// Each slice is looked up once; runs of plain slices between file-backed ones go out
+    /// Each large slice is looked up once; runs of plain slices between file-backed ones go out
     /// together.
     fn write_once(&self, bufs: &[IoSlice<'_>]) -> io::Result<usize> {
         let socket = self.inner.as_fd();
         let mut written = Written::default();
         let mut run_start = 0;
         for (j, buf) in bufs.iter().enumerate() {
+            if buf.len() < SENDFILE_MIN_BYTES {
+                continue;
+            }
             let Some((file, offset)) = file_range(buf) else {
                 continue;
             };
