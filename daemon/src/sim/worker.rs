@@ -72,3 +72,43 @@ impl<J, R> Drop for DeviceWorker<J, R> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+
+    /// What a worker holds is released when its device drops it, not whenever the thread next
+    /// runs — also while the worker is busy and while its result queue is full.
+    #[test]
+    fn dropping_the_worker_joins_its_thread_and_releases_what_it_held() {
+        let memory = Arc::new([0u8; 64]);
+        let held = memory.clone();
+        let worker = DeviceWorker::<u32, u32>::spawn("test-worker".into(), 1, move |jobs, out| {
+            let _memory = held;
+            while let Ok(job) = jobs.recv() {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+                if out.send(job * 2).is_err() {
+                    return;
+                }
+            }
+        });
+        for job in 0..4 {
+            worker.send(job).unwrap();
+        }
+        assert_eq!(worker.recv().unwrap(), 0);
+        // Jobs 1..3 queued or in progress, the result queue about to fill up.
+        drop(worker);
+        assert_eq!(Arc::strong_count(&memory), 1);
+    }
+
+    #[test]
+    fn a_worker_that_ended_makes_send_fail() {
+        let worker = DeviceWorker::<u32, u32>::spawn("test-worker".into(), 1, |_jobs, _out| {});
+        // Wait until the thread has dropped its receiver.
+        while worker.send(1).is_ok() {
+            std::thread::yield_now();
+        }
+        assert!(worker.recv().is_err());
+    }
+}
