@@ -392,8 +392,8 @@ impl SoftwareBackend {
                 FrameKind::Bayer(pattern) => {
                     let lat = frame.lattices(x0, y0);
                     let gains = self.prepared.gains(3);
-                    (*out, *means) =
-                        mclt::bayer_spectra::<V>(&lat, pattern, x0, y0, frac, gains, true);
+                    *means =
+                        mclt::bayer_spectra::<V>(&lat, pattern, [x0, y0], frac, gains, true, out);
                     3
                 }
                 FrameKind::Mono => {

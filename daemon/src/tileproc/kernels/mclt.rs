@@ -386,30 +386,32 @@ fn sign(p: usize) -> f32 {
 
 /// Phase factors of the rotator in quadrant form, per row k_y: `e^{−j(φx+φy)}` for Q₁ and
 /// `e^{−j(φx−φy)}` for Q₂ as (cos, sin) rows over k_x.
-struct Rotor {
-    c1: [[f32; 8]; 8],
-    s1: [[f32; 8]; 8],
-    c2: [[f32; 8]; 8],
-    s2: [[f32; 8]; 8],
+/// (Vectors: the table stays in registers and the stack, with no zeroed `f32` copy first.)
+struct Rotor<V> {
+    c1: [V; 8],
+    s1: [V; 8],
+    c2: [V; 8],
+    s2: [V; 8],
 }
 
-impl Rotor {
+impl<V: Simd8> Rotor<V> {
     #[inline(always)]
-    fn new<V: Simd8>(h: &Axis, v: &Axis) -> Rotor {
+    fn new(h: &Axis, v: &Axis) -> Rotor<V> {
+        let zero = [V::splat(0.0); 8];
         let mut r = Rotor {
-            c1: [[0.0; 8]; 8],
-            s1: [[0.0; 8]; 8],
-            c2: [[0.0; 8]; 8],
-            s2: [[0.0; 8]; 8],
+            c1: zero,
+            s1: zero,
+            c2: zero,
+            s2: zero,
         };
         let (cx, sx) = (V::load(&h.cos), V::load(&h.sin));
         for ky in 0..8 {
             let (cy, sy) = (V::splat(v.cos[ky]), V::splat(v.sin[ky]));
             let (cxcy, sxcy) = (V::prod(cx, cy), V::prod(sx, cy));
-            V::fnma(sx, sy, cxcy).store(&mut r.c1[ky]);
-            V::fma(sx, sy, cxcy).store(&mut r.c2[ky]);
-            V::fma(cx, sy, sxcy).store(&mut r.s1[ky]);
-            V::fnma(cx, sy, sxcy).store(&mut r.s2[ky]);
+            r.c1[ky] = V::fnma(sx, sy, cxcy);
+            r.c2[ky] = V::fma(sx, sy, cxcy);
+            r.s1[ky] = V::fma(cx, sy, sxcy);
+            r.s2[ky] = V::fnma(cx, sy, sxcy);
         }
         r
     }
@@ -426,11 +428,13 @@ fn rotated_quadrants<V: Simd8>(
     xs: &[V; 8],
     py: usize,
     px: usize,
-    rot: &Rotor,
-    out: &mut Spectrum,
-) {
+    rot: &Rotor<V>,
+) -> Spectrum {
     let (sx, sy) = (V::splat(sign(px)), V::splat(sign(py)));
     let sxy = V::splat(sign(px + py));
+    // Returned by value and filled by an unrolled loop, so the zeroing is optimised away (a
+    // zeroed output written under the caller's per-colour branches cost a 3 KB memset).
+    let mut out = Spectrum::default();
     for ky in 0..8 {
         let a = xc[ky];
         let hv = xc[7 - ky].rev();
@@ -440,20 +444,41 @@ fn rotated_quadrants<V: Simd8>(
         let q2r = V::fma(sxy, hv, a);
         let q1i = -V::fma(sy, v, t);
         let q2i = V::fms(sy, v, t);
-        let (c1, s1) = (V::load(&rot.c1[ky]), V::load(&rot.s1[ky]));
-        let (c2, s2) = (V::load(&rot.c2[ky]), V::load(&rot.s2[ky]));
+        let (c1, s1) = (rot.c1[ky], rot.s1[ky]);
+        let (c2, s2) = (rot.c2[ky], rot.s2[ky]);
         // (r + j i)(cos θ − j sin θ) = (r cos θ + i sin θ) + j(i cos θ − r sin θ)
         V::fma(q1r, c1, V::prod(q1i, s1)).store(&mut out.q1re.0[ky]);
         V::fms(q1i, c1, V::prod(q1r, s1)).store(&mut out.q1im.0[ky]);
         V::fma(q2r, c2, V::prod(q2i, s2)).store(&mut out.q2re.0[ky]);
         V::fms(q2i, c2, V::prod(q2r, s2)).store(&mut out.q2im.0[ky]);
     }
+    out
+}
+
+/// A colour with one lattice `l` (R or B).
+#[inline(always)]
+fn single_colour<V: Simd8>(folded: &[[V; 8]; 4], l: usize, rot: &Rotor<V>) -> Spectrum {
+    let x = V::dct_2d(folded[l]);
+    rotated_quadrants(&x, &x, l / 2, l % 2, rot)
+}
+
+/// Green from its two lattices `l1 < l2`: `X± = DCT(F₁ ± F₂)`.
+#[inline(always)]
+fn green<V: Simd8>(folded: &[[V; 8]; 4], l1: usize, l2: usize, rot: &Rotor<V>) -> Spectrum {
+    let (f1, f2) = (&folded[l1], &folded[l2]);
+    let (mut plus, mut minus) = (*f1, *f1);
+    for j in 0..8 {
+        plus[j] = f1[j] + f2[j];
+        minus[j] = f1[j] - f2[j];
+    }
+    let (plus, minus) = (V::dct_2d(plus), V::dct_2d(minus));
+    rotated_quadrants(&plus, &minus, l1 / 2, l1 % 2, rot)
 }
 
 /// The Bayer MCLT of one tile in quadrant form ([`Spectrum`]: `Q₁ = (CC−SS) − j(SC+CS)`,
-/// `Q₂ = (CC+SS) − j(SC−CS)`), phase-rotated, each colour scaled by `gain[colour]`. With
-/// `remove_mean` each lattice's window-weighted mean is subtracted before the transform; the
-/// second result is the per-colour mean of those means (0 without).
+/// `Q₂ = (CC+SS) − j(SC−CS)`), phase-rotated, each colour scaled by `gain[colour]`, into
+/// `out` (R, G, B); `[x0, y0]` is the window origin. With `remove_mean` each lattice's window-weighted mean is subtracted
+/// before the transform; returns the per-colour mean of those means (0 without).
 ///
 /// Per lattice: the 64 samples are permuted into cosine-fold order (rows by index, columns by a
 /// lane permutation) and weighted by the shifted window; R and B take one 2-D DCT-IV each,
@@ -463,71 +488,98 @@ fn rotated_quadrants<V: Simd8>(
 pub fn bayer_spectra<V: Simd8>(
     lat: &Lattices,
     pattern: BayerPattern,
-    x0: i64,
-    y0: i64,
+    [x0, y0]: [i64; 2],
     frac: [f32; 2],
     gain: [f32; 3],
     remove_mean: bool,
-) -> ([Spectrum; 3], [f32; 3]) {
-    let (h, v) = (Axis::new(frac[0]), Axis::new(frac[1]));
-    let mut folded = [[V::splat(0.0); 8]; 4];
-    let mut colour_of = [0usize; 4];
-    let (mut sum, mut count) = ([0.0f32; 3], [0.0f32; 3]);
-    for (l, f) in folded.iter_mut().enumerate() {
-        let (py, px) = (l / 2, l % 2);
-        let c = pattern.colour_of_parity(
-            (y0 as usize).wrapping_add(py) & 1,
-            (x0 as usize).wrapping_add(px) & 1,
-        );
-        colour_of[l] = c;
-        let rows = &LATTICE_INDEX[py];
-        let mut g = [V::splat(0.0); 8];
-        for (gj, &r) in g.iter_mut().zip(rows) {
-            *gj = V::load(&lat[l].0[r as usize]).permute(&LATTICE_INDEX[px]);
-        }
-        let wh = V::load(&h.fold[px]);
-        let mean = if remove_mean {
-            let mut acc = V::splat(0.0);
-            for j in 0..8 {
-                acc = V::fma(g[j], V::splat(v.fold[py][j].abs()), acc);
-            }
-            V::prod(acc, wh.abs()).hsum() / (h.mass[px] * v.mass[py])
-        } else {
-            0.0
-        };
-        sum[c] += mean;
-        count[c] += 1.0;
-        let m = V::splat(mean);
-        for j in 0..8 {
-            let w = V::prod(wh, V::splat(v.fold[py][j] * gain[c]));
-            f[j] = V::prod(g[j] - m, w);
-        }
+    out: &mut [Spectrum; 3],
+) -> [f32; 3] {
+    let fold = BayerFold::<V>::new(lat, pattern, x0, y0, frac, gain, remove_mean);
+    // Written straight into the caller's buffers (returned by value, the 3 KB went through a
+    // temporary and a copy per camera and tile).
+    for (c, spectrum) in out.iter_mut().enumerate() {
+        *spectrum = fold.colour(c);
     }
-    let rot = Rotor::new::<V>(&h, &v);
-    let mut out = [Spectrum::default(); 3];
-    let mut green: Option<usize> = None;
-    for l in 0..4 {
-        let (py, px) = (l / 2, l % 2);
-        match (colour_of[l], green) {
-            (1, None) => green = Some(l),
-            (1, Some(g1)) => {
-                let (f1, f2) = (&folded[g1], &folded[l]);
-                let (mut plus, mut minus) = (*f1, *f1);
+    fold.means
+}
+
+/// A Bayer tile's four lattices folded and windowed, ready for the per-colour transforms.
+struct BayerFold<V> {
+    folded: [[V; 8]; 4],
+    colour_of: [usize; 4],
+    rot: Rotor<V>,
+    means: [f32; 3],
+}
+
+impl<V: Simd8> BayerFold<V> {
+    #[inline(always)]
+    fn new(
+        lat: &Lattices,
+        pattern: BayerPattern,
+        x0: i64,
+        y0: i64,
+        frac: [f32; 2],
+        gain: [f32; 3],
+        remove_mean: bool,
+    ) -> Self {
+        let (h, v) = (Axis::new(frac[0]), Axis::new(frac[1]));
+        let mut folded = [[V::splat(0.0); 8]; 4];
+        let mut colour_of = [0usize; 4];
+        let (mut sum, mut count) = ([0.0f32; 3], [0.0f32; 3]);
+        for (l, f) in folded.iter_mut().enumerate() {
+            let (py, px) = (l / 2, l % 2);
+            let c = pattern.colour_of_parity(
+                (y0 as usize).wrapping_add(py) & 1,
+                (x0 as usize).wrapping_add(px) & 1,
+            );
+            colour_of[l] = c;
+            let rows = &LATTICE_INDEX[py];
+            let mut g = [V::splat(0.0); 8];
+            for (gj, &r) in g.iter_mut().zip(rows) {
+                *gj = V::load(&lat[l].0[r as usize]).permute(&LATTICE_INDEX[px]);
+            }
+            let wh = V::load(&h.fold[px]);
+            let mean = if remove_mean {
+                let mut acc = V::splat(0.0);
                 for j in 0..8 {
-                    plus[j] = f1[j] + f2[j];
-                    minus[j] = f1[j] - f2[j];
+                    acc = V::fma(g[j], V::splat(v.fold[py][j].abs()), acc);
                 }
-                let (plus, minus) = (V::dct_2d(plus), V::dct_2d(minus));
-                rotated_quadrants(&plus, &minus, g1 / 2, g1 % 2, &rot, &mut out[1]);
-            }
-            (c, _) => {
-                let x = V::dct_2d(folded[l]);
-                rotated_quadrants(&x, &x, py, px, &rot, &mut out[c]);
+                V::prod(acc, wh.abs()).hsum() / (h.mass[px] * v.mass[py])
+            } else {
+                0.0
+            };
+            sum[c] += mean;
+            count[c] += 1.0;
+            let m = V::splat(mean);
+            for j in 0..8 {
+                let w = V::prod(wh, V::splat(v.fold[py][j] * gain[c]));
+                f[j] = V::prod(g[j] - m, w);
             }
         }
+        BayerFold {
+            folded,
+            colour_of,
+            rot: Rotor::new(&h, &v),
+            means: std::array::from_fn(|c| sum[c] / count[c].max(1.0)),
+        }
     }
-    let means = std::array::from_fn(|c| sum[c] / count[c].max(1.0));
-    (out, means)
+
+    /// The quadrant-form spectrum of colour `c`. Every Bayer pattern has one R, one B and two
+    /// G lattices: R and B take one transform each, green `X±` of its pair.
+    #[inline(always)]
+    fn colour(&self, c: usize) -> Spectrum {
+        let lattice = |nth: usize| {
+            (0..4)
+                .filter(|&l| self.colour_of[l] == c)
+                .nth(nth)
+                .unwrap_or(0)
+        };
+        if c == 1 {
+            green(&self.folded, lattice(0), lattice(1), &self.rot)
+        } else {
+            single_colour(&self.folded, lattice(0), &self.rot)
+        }
+    }
 }
 
 /// Components of a quadrant-form spectrum: `CC = s(Q₁ᵣ+Q₂ᵣ)`, `SS = s(Q₂ᵣ−Q₁ᵣ)`,
@@ -572,13 +624,13 @@ fn mclt_bayer_body<V: Simd8>(
     frac: [f32; 2],
 ) -> [Clt; 3] {
     // Gain ½ makes the plain sums of `components_of` the exact inverse of the quadrant form.
-    let (q, _) = bayer_spectra::<V>(lat, pattern, x0, y0, frac, [0.5; 3], false);
+    let fold = BayerFold::<V>::new(lat, pattern, x0, y0, frac, [0.5; 3], false);
     // Built in place: a zeroed array overwritten element by element cost a 3 KB memset and
     // memcpy per tile (a fifth of the time).
     [
-        components_of::<V>(&q[0], 1.0),
-        components_of::<V>(&q[1], 1.0),
-        components_of::<V>(&q[2], 1.0),
+        components_of::<V>(&fold.colour(0), 1.0),
+        components_of::<V>(&fold.colour(1), 1.0),
+        components_of::<V>(&fold.colour(2), 1.0),
     ]
 }
 
