@@ -126,7 +126,7 @@ fn start_up_parameters_from_the_config_file() {
     );
     let camd = common::start(&["--ports", "2", "--config", config.path().to_str().unwrap()]);
     for port in 0..2 {
-        let meta = common::get(camd.addr, &format!("/ports/{port}/meta")).json();
+        let meta = common::first_frame_meta(camd.addr, port);
         assert_eq!(
             (meta["width"].as_u64(), meta["height"].as_u64()),
             (Some(320), Some(240)),

@@ -150,6 +150,19 @@ pub fn get(addr: SocketAddr, path: &str) -> HttpReply {
     http(addr, "GET", path, None)
 }
 
+/// The metadata of `port`'s newest frame once the port has compressed one: until then the
+/// daemon answers `no_frame` (under emulation the first frame can take seconds after start-up).
+pub fn first_frame_meta(addr: SocketAddr, port: usize) -> serde_json::Value {
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        let meta = get(addr, &format!("/ports/{port}/meta")).json();
+        if meta["error"] != "no_frame" || Instant::now() > deadline {
+            return meta;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 pub fn parse_reply(raw: &[u8]) -> HttpReply {
     let split = raw
         .windows(4)
