@@ -4,7 +4,7 @@
 //! scalar elsewhere) on the same 2 threads, in the same run. Runs alternate (ours, peer, …);
 //! prints the medians of wall time and of process CPU time per pass, and the median of the
 //! per-round ratios. `cargo bench --bench tileproc_frame`; `TILEPROC_RUNS` (default 5) rounds,
-//! `TILEPROC_THREADS` (default 2).
+//! `TILEPROC_THREADS` (default 2); `TILEPROC_PEER=0` skips the peer (for profiling camd alone).
 
 mod tileproc_peer;
 
@@ -117,10 +117,15 @@ fn main() {
     let (mut wall, mut cpu) = (Vec::new(), Vec::new());
     let (mut peer_wall, mut peer_cpu, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
     let mut last = None;
+    let with_peer = std::env::var("TILEPROC_PEER").map_or(true, |v| v != "0");
     for _ in 0..runs {
         let (t, c) = (Instant::now(), cpu_seconds());
         let ours = backend.run(&tasks, &frames).expect("run");
         let (w, cu) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
+        if !with_peer {
+            println!("camd pass {w:.4} s wall, {cu:.3} CPU-s");
+            continue;
+        }
         let (t, c) = (Instant::now(), cpu_seconds());
         let theirs = peer_pass(&rig, &prepared, &frames, &tasks, threads);
         let (pw, pc) = (t.elapsed().as_secs_f64(), cpu_seconds() - c);
@@ -132,7 +137,7 @@ fn main() {
         last = Some((ours, theirs));
     }
     // The peer computes the same DSI (up to f32 rounding in a different order).
-    let (ours, theirs) = last.expect("at least one run");
+    let Some((ours, theirs)) = last else { return };
     let (mut compared, mut agree) = (0usize, 0usize);
     for (o, t) in ours.tiles.iter().zip(&theirs) {
         if let Some([residual, strength, ..]) = t

@@ -245,9 +245,15 @@ fn tile_of<V: Simd8>(s: &Spectrum, transposed: bool, half_rows: usize) -> Corr15
 /// Residual (peak x over the mean disparity scale) and strength (peak over `unit`) of a
 /// direction's tile, after the window-overlap debias.
 #[inline(always)]
-fn direction_peak(p: &Prepared, tile: &Corr15, scale: f32, unit: f32) -> (f32, f32) {
+fn direction_peak<V: Simd8>(p: &Prepared, tile: &Corr15, scale: f32, unit: f32) -> (f32, f32) {
     let cfg = &p.config;
-    let peak = corr::find_peak_weighted(tile, &p.debias, cfg.search_x, cfg.search_y, cfg.peak_fit);
+    let peak = corr::find_peak_weighted_lanes::<V>(
+        tile,
+        &p.debias,
+        cfg.search_x,
+        cfg.search_y,
+        cfg.peak_fit,
+    );
     (peak.x / scale, peak.strength / unit)
 }
 
@@ -284,7 +290,7 @@ pub fn correlate_spectra<V: Simd8>(
         let unit = coherent.max(1e-20) / contrast.max(1e-6);
         if per_pair {
             let tile = tile_of::<V>(&s, pair.direction == PairDirection::Vertical, half_rows);
-            let mut peak = corr::find_peak_weighted(
+            let mut peak = corr::find_peak_weighted_lanes::<V>(
                 &tile,
                 &p.debias,
                 cfg.search_x,
@@ -317,20 +323,20 @@ pub fn correlate_spectra<V: Simd8>(
     (out.residual_h, out.strength_h) = if nh > 0 {
         let tile = tile_of::<V>(&horizontal, false, half_rows);
         add_tile(&mut combined, &tile);
-        direction_peak(p, &tile, scale_h / nh as f32, unit_h)
+        direction_peak::<V>(p, &tile, scale_h / nh as f32, unit_h)
     } else {
         (f32::NAN, 0.0)
     };
     (out.residual_v, out.strength_v) = if nv > 0 {
         let tile = tile_of::<V>(&vertical, true, half_rows);
         add_tile(&mut combined, &tile);
-        direction_peak(p, &tile, scale_v / nv as f32, unit_v)
+        direction_peak::<V>(p, &tile, scale_v / nv as f32, unit_v)
     } else {
         (f32::NAN, 0.0)
     };
     let n = nh + nv;
     if n > 0 {
-        let peak = corr::find_peak_weighted(
+        let peak = corr::find_peak_weighted_lanes::<V>(
             &combined,
             &p.debias,
             cfg.search_x,

@@ -36,6 +36,12 @@ impl RadialDistortion {
         1.0 + r2 * (self.k[0] + r2 * (self.k[1] + r2 * self.k[2]))
     }
 
+    /// `d factor / d r²`.
+    #[inline]
+    pub fn factor_slope(&self, r2: f64) -> f64 {
+        self.k[0] + r2 * (2.0 * self.k[1] + r2 * 3.0 * self.k[2])
+    }
+
     /// Undistorted normalised point → distorted normalised point.
     #[inline]
     pub fn distort(&self, x: f64, y: f64) -> (f64, f64) {
@@ -85,13 +91,23 @@ pub struct ResidualTable {
 impl ResidualTable {
     /// Residual offset at a (distorted) pixel position.
     pub fn at(&self, x: f64, y: f64) -> (f64, f64) {
+        self.at_with_gradient(x, y).0
+    }
+
+    /// [`Self::at`] and its Jacobian `[[∂dx/∂x, ∂dx/∂y], [∂dy/∂x, ∂dy/∂y]]` (zero along an
+    /// axis where the position is clamped to the table).
+    #[inline]
+    pub fn at_with_gradient(&self, x: f64, y: f64) -> ((f64, f64), [[f64; 2]; 2]) {
         if self.cols == 0 || self.rows == 0 || self.offsets.len() < self.cols * self.rows {
-            return (0.0, 0.0);
+            return ((0.0, 0.0), [[0.0; 2]; 2]);
         }
-        let gx = (x / self.step_px).clamp(0.0, (self.cols - 1) as f64);
-        let gy = (y / self.step_px).clamp(0.0, (self.rows - 1) as f64);
-        let ix = (gx.floor() as usize).min(self.cols.saturating_sub(2));
-        let iy = (gy.floor() as usize).min(self.rows.saturating_sub(2));
+        let (ux, uy) = (x / self.step_px, y / self.step_px);
+        let gx = ux.clamp(0.0, (self.cols - 1) as f64);
+        let gy = uy.clamp(0.0, (self.rows - 1) as f64);
+        // Truncation is the floor here (clamped to ≥ 0) and, unlike `floor`, needs no libm call
+        // on targets without SSE4.1.
+        let ix = (gx as usize).min(self.cols.saturating_sub(2));
+        let iy = (gy as usize).min(self.rows.saturating_sub(2));
         let fx = gx - ix as f64;
         let fy = gy - iy as f64;
         let node = |i: usize, j: usize| {
@@ -105,9 +121,23 @@ impl ResidualTable {
             node(ix + 1, iy + 1),
         );
         let lerp = |p: f64, q: f64, t: f64| p + (q - p) * t;
+        let per_x = if gx == ux { 1.0 / self.step_px } else { 0.0 };
+        let per_y = if gy == uy { 1.0 / self.step_px } else { 0.0 };
         (
-            lerp(lerp(a.0, b.0, fx), lerp(c.0, d.0, fx), fy),
-            lerp(lerp(a.1, b.1, fx), lerp(c.1, d.1, fx), fy),
+            (
+                lerp(lerp(a.0, b.0, fx), lerp(c.0, d.0, fx), fy),
+                lerp(lerp(a.1, b.1, fx), lerp(c.1, d.1, fx), fy),
+            ),
+            [
+                [
+                    lerp(b.0 - a.0, d.0 - c.0, fy) * per_x,
+                    lerp(c.0 - a.0, d.0 - b.0, fx) * per_y,
+                ],
+                [
+                    lerp(b.1 - a.1, d.1 - c.1, fy) * per_x,
+                    lerp(c.1 - a.1, d.1 - b.1, fx) * per_y,
+                ],
+            ],
         )
     }
 
@@ -157,6 +187,10 @@ pub struct CameraModel {
 pub type Mat3 = [[f64; 3]; 3];
 
 fn rotation_matrix(r: [f64; 3]) -> Mat3 {
+    if r == [0.0; 3] {
+        // The reference view of a rig (and an aligned camera): no trigonometry per ray.
+        return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    }
     let (sx, cx) = r[0].sin_cos();
     let (sy, cy) = r[1].sin_cos();
     let (sz, cz) = r[2].sin_cos();
@@ -222,21 +256,46 @@ impl CameraModel {
 
     /// Camera-frame direction (any length, z > 0 in front) → pixel, or `None` behind the camera.
     pub fn project_camera_dir(&self, v: [f64; 3]) -> Option<[f64; 2]> {
+        self.project_camera_dir_with_rate(v, [0.0; 3])
+            .map(|(px, _)| px)
+    }
+
+    /// [`Self::project_camera_dir`] of `v` and the pixel's rate of change as `v` moves along
+    /// `dv` (chain rule through the perspective division, the radial distortion and the residual
+    /// table).
+    #[inline]
+    pub fn project_camera_dir_with_rate(
+        &self,
+        v: [f64; 3],
+        dv: [f64; 3],
+    ) -> Option<([f64; 2], [f64; 2])> {
         if v[2] <= 1e-12 {
             return None;
         }
-        let (xd, yd) = self.distortion.distort(v[0] / v[2], v[1] / v[2]);
+        let inv_z = 1.0 / v[2];
+        let (xn, yn) = (v[0] * inv_z, v[1] * inv_z);
+        let (dxn, dyn_) = ((dv[0] - xn * dv[2]) * inv_z, (dv[1] - yn * dv[2]) * inv_z);
+        let r2 = xn * xn + yn * yn;
+        let (k, dk) = (
+            self.distortion.factor(r2),
+            self.distortion.factor_slope(r2) * 2.0 * (xn * dxn + yn * dyn_),
+        );
         let f = self.focal_px();
         let mut px = [
-            self.principal_point[0] + f * xd,
-            self.principal_point[1] + f * yd,
+            self.principal_point[0] + f * xn * k,
+            self.principal_point[1] + f * yn * k,
         ];
+        let mut rate = [f * (dxn * k + xn * dk), f * (dyn_ * k + yn * dk)];
         if let Some(table) = &self.residual {
-            let (dx, dy) = table.at(px[0], px[1]);
+            let ((dx, dy), j) = table.at_with_gradient(px[0], px[1]);
             px[0] += dx;
             px[1] += dy;
+            rate = [
+                rate[0] + j[0][0] * rate[0] + j[0][1] * rate[1],
+                rate[1] + j[1][0] * rate[0] + j[1][1] * rate[1],
+            ];
         }
-        Some(px)
+        Some((px, rate))
     }
 
     /// Pixel → camera-frame ray direction with z = 1 (inverse of [`Self::project_camera_dir`]).
@@ -506,8 +565,8 @@ impl Rig {
     }
 
     /// Per-camera tile centres for a reference-grid centre and a disparity, plus the derivative
-    /// of each centre with respect to disparity (px per px, forward difference over ¼ px) — the
-    /// direction in which a disparity error moves the tile.
+    /// of each centre with respect to disparity (px per px, by the chain rule) — the direction
+    /// in which a disparity error moves the tile.
     pub fn tile_centres(&self, x: f64, y: f64, disparity: f64) -> Option<Vec<TileCentre>> {
         self.tile_centres_with(&self.rotations(), x, y, disparity)
     }
@@ -541,18 +600,31 @@ impl Rig {
         disparity: f64,
         out: &mut [TileCentre],
     ) -> bool {
-        const H: f64 = 0.25;
         let (origin, dir) = self.reference.pixel_ray(x, y);
+        // The scene point is the homogeneous `dir + (origin − camera)·s`, s = disparity / (B·f):
+        // linear in the disparity, so its rate is the offset over B·f.
+        let per_disparity = 1.0 / (self.baseline_m * self.focal_px());
+        let s = disparity * per_disparity;
         for ((cam, rot), o) in self.cameras.iter().zip(rotations).zip(out.iter_mut()) {
-            let (Some(c), Some(p)) = (
-                self.project_on_ray(cam, rot, origin, dir, disparity),
-                self.project_on_ray(cam, rot, origin, dir, disparity + H),
-            ) else {
+            let offset = [
+                origin[0] - cam.position_m[0],
+                origin[1] - cam.position_m[1],
+                origin[2] - cam.position_m[2],
+            ];
+            let v = [
+                dir[0] + offset[0] * s,
+                dir[1] + offset[1] * s,
+                dir[2] + offset[2] * s,
+            ];
+            let rate = offset.map(|a| a * per_disparity);
+            let Some((centre, d_centre_d_disparity)) =
+                cam.project_camera_dir_with_rate(mat_t_vec(rot, v), mat_t_vec(rot, rate))
+            else {
                 return false;
             };
             *o = TileCentre {
-                centre: c,
-                d_centre_d_disparity: [(p[0] - c[0]) / H, (p[1] - c[1]) / H],
+                centre,
+                d_centre_d_disparity,
             };
         }
         true
@@ -619,6 +691,36 @@ mod tests {
                     (px[0] - x).abs() < 1e-6 && (px[1] - y).abs() < 1e-6,
                     "{px:?}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn centre_rate_is_the_derivative_of_the_centre() {
+        // Distortion, per-camera rotations and residual tables: the chain rule against a
+        // central difference.
+        let rig = Rig::default_quad();
+        assert!(rig.cameras.iter().all(|c| c.residual.is_some()));
+        let h = 1e-3;
+        for &(x, y, d) in &[
+            (100.0, 50.0, 0.0),
+            (1296.0, 968.0, 7.3),
+            (2500.0, 1900.0, 29.0),
+        ] {
+            let c = rig.tile_centres(x, y, d).expect("centres");
+            let (lo, hi) = (
+                rig.tile_centres(x, y, d - h).expect("centres"),
+                rig.tile_centres(x, y, d + h).expect("centres"),
+            );
+            for cam in 0..4 {
+                for axis in 0..2 {
+                    let numeric = (hi[cam].centre[axis] - lo[cam].centre[axis]) / (2.0 * h);
+                    let analytic = c[cam].d_centre_d_disparity[axis];
+                    assert!(
+                        (numeric - analytic).abs() < 1e-6,
+                        "camera {cam} axis {axis} at ({x}, {y}, {d}): {analytic} vs {numeric}"
+                    );
+                }
             }
         }
     }

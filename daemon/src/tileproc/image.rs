@@ -38,6 +38,21 @@ pub enum FrameKind {
     Rgb,
 }
 
+/// How far ahead along a row [`Plane::block8`] prefetches (samples): two tiles on a lattice.
+const PREFETCH_AHEAD: usize = 16;
+
+/// A read-prefetch hint; never faults, so `at` may be past the end of the plane.
+#[inline(always)]
+fn prefetch(at: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is only a hint: it reads nothing architecturally and cannot fault.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(at.cast())
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = at;
+}
+
 /// One plane of samples, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plane {
@@ -63,6 +78,9 @@ impl Plane {
             for (r, row) in b.0.iter_mut().enumerate() {
                 let start = (y as usize + r) * self.width + x as usize;
                 row.copy_from_slice(&self.data[start..start + 8]);
+                // The next tiles of the row read 16 and 32 samples on: each of a tile's 128 rows
+                // is its own stream, more than the hardware prefetcher follows.
+                prefetch(self.data.as_ptr().wrapping_add(start + PREFETCH_AHEAD));
             }
         } else {
             for (r, row) in b.0.iter_mut().enumerate() {

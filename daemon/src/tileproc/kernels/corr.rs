@@ -432,7 +432,54 @@ pub fn find_peak_weighted(
     max_y: usize,
     fit: PeakFit,
 ) -> Peak {
-    find_peak_by(|y, x| c[y][x] * weights[y][x], max_x, max_y, fit)
+    find_peak_weighted_lanes::<F8>(c, weights, max_x, max_y, fit)
+}
+
+/// [`find_peak_weighted`] on lanes `V`. With `max_x ≥ 4` a window row is two overlapping
+/// 8-lane loads, so the maximum is found without a data-dependent branch per sample (those
+/// mispredict about every other sample on a noisy tile); then one scan finds its first position.
+#[inline(always)]
+pub fn find_peak_weighted_lanes<V: Simd8>(
+    c: &Corr15,
+    weights: &Corr15,
+    max_x: usize,
+    max_y: usize,
+    fit: PeakFit,
+) -> Peak {
+    let (max_x, max_y) = (max_x.min(6), max_y.min(6));
+    let v = |y: usize, x: usize| c[y][x] * weights[y][x];
+    if max_x < 4 {
+        return find_peak_by(v, max_x, max_y, fit);
+    }
+    let lanes = |row: &[f32; 15], from: usize| -> [f32; 8] {
+        let mut l = [0.0; 8];
+        l.copy_from_slice(&row[from..from + 8]);
+        l
+    };
+    let mut m = V::splat(f32::NEG_INFINITY);
+    for y in 7 - max_y..=7 + max_y {
+        // Columns 7 − max_x .. 14 − max_x and max_x .. max_x + 7: together |x| ≤ max_x.
+        for from in [7 - max_x, max_x] {
+            let p = V::prod(
+                V::load(&lanes(&c[y], from)),
+                V::load(&lanes(&weights[y], from)),
+            );
+            m = p.max(m);
+        }
+    }
+    let best = m.hmax();
+    let (mut bx, mut by) = (7, 7);
+    if best > f32::NEG_INFINITY {
+        'scan: for y in 7 - max_y..=7 + max_y {
+            for x in 7 - max_x..=7 + max_x {
+                if v(y, x) == best {
+                    (bx, by) = (x, y);
+                    break 'scan;
+                }
+            }
+        }
+    }
+    refine_peak(v, bx, by, best, fit)
 }
 
 /// [`find_peak`] over a tile given by its values `v(y + 7, x + 7)`; reads only
@@ -456,6 +503,18 @@ pub fn find_peak_by(
             }
         }
     }
+    refine_peak(v, bx, by, best, fit)
+}
+
+/// The sub-pixel peak around the integer maximum `best` at `(bx, by)` (tile indices, 1..=13).
+#[inline(always)]
+fn refine_peak(
+    v: impl Fn(usize, usize) -> f32,
+    bx: usize,
+    by: usize,
+    best: f32,
+    fit: PeakFit,
+) -> Peak {
     match fit {
         PeakFit::Quadratic => {
             let fit1 = |m: f32, z: f32, p: f32| {

@@ -95,9 +95,12 @@ const COS_TABLE: [f32; 16] = {
 /// (sin θ, cos θ) for |θ| ≤ π/32 by Taylor series (error < 1e-10).
 #[inline(always)]
 fn small_sin_cos(theta: f32) -> (f32, f32) {
+    // Products by reciprocals: a division by a constant is not rewritten (it is not exact), and
+    // these chains of dependent divisions showed in the per-tile profile.
     let t2 = theta * theta;
-    let s = theta * (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0)));
-    let c = 1.0 - t2 / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0));
+    let s =
+        theta * (1.0 - t2 * (1.0 / 6.0) * (1.0 - t2 * (1.0 / 20.0) * (1.0 - t2 * (1.0 / 42.0))));
+    let c = 1.0 - t2 * 0.5 * (1.0 - t2 * (1.0 / 12.0) * (1.0 - t2 * (1.0 / 30.0)));
     (s, c)
 }
 
@@ -112,22 +115,65 @@ pub fn sine_window(frac: f32) -> [f32; 16] {
     w
 }
 
-/// `(cos φₖ, sin φₖ)` with φₖ = ωₖ·δ, k = 0..7, by angle recurrence (φₖ = (2k+1)·πδ/16).
+/// `(cos φₖ, sin φₖ)` with φₖ = ωₖ·δ, k = 0..7 (φₖ = (2k+1)·πδ/16, |δ| ≤ 1).
 #[inline(always)]
 pub fn rotator(delta: f32) -> (F8, F8) {
-    let (s1, c1) = small_sin_cos(std::f32::consts::PI * delta.clamp(-1.0, 1.0) / 16.0);
-    let (s2, c2) = (2.0 * s1 * c1, c1 * c1 - s1 * s1);
-    let (mut c, mut s) = (c1, s1);
-    let mut cos = [0.0; 8];
-    let mut sin = [0.0; 8];
-    for k in 0..8 {
-        cos[k] = c;
-        sin[k] = s;
-        let nc = c * c2 - s * s2;
-        s = s * c2 + c * s2;
-        c = nc;
+    rotator_lanes::<F8>(delta)
+}
+
+/// [`rotator`] on lanes `V`: all eight angles at once (an angle recurrence is a serial chain of
+/// 16 dependent multiplies per axis). Taylor series of the half angle (|φ/2| ≤ 15π/32: terms to
+/// the 13th power leave < 3·10⁻⁸), then the double-angle formulas.
+#[inline(always)]
+pub fn rotator_lanes<V: Simd8>(delta: f32) -> (V, V) {
+    const ODD: [f32; 8] = [1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 15.0];
+    let half = V::prod(
+        V::load(&ODD),
+        V::splat(std::f32::consts::PI * delta.clamp(-1.0, 1.0) / 32.0),
+    );
+    let h2 = V::prod(half, half);
+    // sin x = x·(1 − x²/3! + x⁴/5! − …), cos x = 1 − x²/2! + x⁴/4! − …
+    let s = V::prod(
+        half,
+        horner(
+            &[
+                1.0 / 6_227_020_800.0,
+                -1.0 / 39_916_800.0,
+                1.0 / 362_880.0,
+                -1.0 / 5_040.0,
+                1.0 / 120.0,
+                -1.0 / 6.0,
+                1.0,
+            ],
+            h2,
+        ),
+    );
+    let c = horner(
+        &[
+            1.0 / 479_001_600.0,
+            -1.0 / 3_628_800.0,
+            1.0 / 40_320.0,
+            -1.0 / 720.0,
+            1.0 / 24.0,
+            -0.5,
+            1.0,
+        ],
+        h2,
+    );
+    // cos 2x = c² − s², sin 2x = 2sc.
+    let cos = V::fnma(s, s, V::prod(c, c));
+    let sin = V::prod(V::prod(s, c), V::splat(2.0));
+    (cos, sin)
+}
+
+/// The polynomial with `coefficients` (highest power first) at `x`, by Horner's rule.
+#[inline(always)]
+fn horner<V: Simd8>(coefficients: &[f32; 7], x: V) -> V {
+    let mut acc = V::splat(coefficients[0]);
+    for &c in &coefficients[1..] {
+        acc = V::fma(acc, x, V::splat(c));
     }
-    (F8(cos), F8(sin))
+    acc
 }
 
 /// Fold of 16 windowed samples to the 8 DCT-IV (`sine == false`) or DST-IV inputs.
@@ -363,19 +409,27 @@ struct Axis {
 
 impl Axis {
     #[inline(always)]
-    fn new(frac: f32) -> Axis {
+    fn new<V: Simd8>(frac: f32) -> Axis {
         let (s, c) = small_sin_cos(std::f32::consts::PI * frac.clamp(-0.5, 0.5) / 16.0);
-        let fold: [[f32; 8]; 2] = std::array::from_fn(|p| {
-            std::array::from_fn(|m| FOLD_WINDOW[0][p][m] * c - FOLD_WINDOW[1][p][m] * s)
-        });
-        let mass = [0, 1].map(|p| fold[p].iter().map(|w| w.abs()).sum());
-        let (cos, sin) = rotator(-frac);
-        Axis {
-            fold,
-            mass,
-            cos: cos.0,
-            sin: sin.0,
+        let mut axis = Axis {
+            fold: [[0.0; 8]; 2],
+            mass: [0.0; 2],
+            cos: [0.0; 8],
+            sin: [0.0; 8],
+        };
+        for p in 0..2 {
+            let w = V::fnma(
+                V::load(&FOLD_WINDOW[1][p]),
+                V::splat(s),
+                V::prod(V::load(&FOLD_WINDOW[0][p]), V::splat(c)),
+            );
+            w.store(&mut axis.fold[p]);
+            axis.mass[p] = w.abs().hsum();
         }
+        let (cos, sin) = rotator_lanes::<V>(-frac);
+        cos.store(&mut axis.cos);
+        sin.store(&mut axis.sin);
+        axis
     }
 }
 
@@ -522,7 +576,7 @@ impl<V: Simd8> BayerFold<V> {
         gain: [f32; 3],
         remove_mean: bool,
     ) -> Self {
-        let (h, v) = (Axis::new(frac[0]), Axis::new(frac[1]));
+        let (h, v) = (Axis::new::<V>(frac[0]), Axis::new::<V>(frac[1]));
         let mut folded = [[V::splat(0.0); 8]; 4];
         let mut colour_of = [0usize; 4];
         let (mut sum, mut count) = ([0.0f32; 3], [0.0f32; 3]);

@@ -38,6 +38,10 @@ pub trait Simd8: Lane {
     fn permute(self, idx: &[i32; 8]) -> Self;
     /// Sum of the lanes.
     fn hsum(self) -> f32;
+    /// Lane-wise maximum; a NaN in `self` yields `other`'s lane.
+    fn max(self, other: Self) -> Self;
+    /// Largest lane.
+    fn hmax(self) -> f32;
     /// 8×8 transpose (rows ↔ lanes).
     fn transpose8(r: [Self; 8]) -> [Self; 8];
 
@@ -124,6 +128,23 @@ impl Simd8 for F8 {
     fn hsum(self) -> f32 {
         let a = self.0;
         ((a[0] + a[4]) + (a[2] + a[6])) + ((a[1] + a[5]) + (a[3] + a[7]))
+    }
+    #[inline(always)]
+    fn max(self, other: F8) -> F8 {
+        let mut m = other;
+        for (m, &a) in m.0.iter_mut().zip(&self.0) {
+            if a > *m {
+                *m = a;
+            }
+        }
+        m
+    }
+    #[inline(always)]
+    fn hmax(self) -> f32 {
+        let a = self.0;
+        a[0].max(a[4])
+            .max(a[2].max(a[6]))
+            .max(a[1].max(a[5]).max(a[3].max(a[7])))
     }
     #[inline(always)]
     fn transpose8(r: [F8; 8]) -> [F8; 8] {
@@ -216,6 +237,22 @@ mod avx {
             }
         }
         #[inline(always)]
+        fn max(self, other: M256) -> M256 {
+            // maxps returns its second operand when either is NaN.
+            M256(unsafe { _mm256_max_ps(self.0, other.0) })
+        }
+        #[inline(always)]
+        fn hmax(self) -> f32 {
+            unsafe {
+                let m = _mm_max_ps(
+                    _mm256_castps256_ps128(self.0),
+                    _mm256_extractf128_ps::<1>(self.0),
+                );
+                let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+                _mm_cvtss_f32(_mm_max_ss(m, _mm_movehdup_ps(m)))
+            }
+        }
+        #[inline(always)]
         fn transpose8(r: [M256; 8]) -> [M256; 8] {
             M256::transpose(r)
         }
@@ -236,6 +273,9 @@ mod tests {
             [-2.0, -2.0, 1.0, 1.0, -8.0, 7.0, -6.0, 5.0]
         );
         assert_eq!(F8::fnma(a, a, F8::splat(1.0)).0[1], -3.0);
+        assert_eq!(a.hmax(), 7.0);
+        let with_nan = F8([f32::NAN, 9.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(with_nan.max(a).0[..3], [1.0, 9.0, 3.0]);
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -252,6 +292,7 @@ mod tests {
                 let v = M256::fma(d[i].rev(), M256::splat(2.0), d[i].permute(&[3; 8]).abs());
                 v.store(&mut out[i]);
                 out[i][0] = M256::quot(d[i], M256::splat(4.0)).sqrt().hsum();
+                out[i][1] = d[i].max(d[i].rev().abs()).hmax();
             }
             out
         }
@@ -268,6 +309,7 @@ mod tests {
             let mut v = [0.0; 8];
             F8::fma(d[i].rev(), F8::splat(2.0), d[i].permute(&[3; 8]).abs()).store(&mut v);
             v[0] = F8::quot(d[i], F8::splat(4.0)).sqrt().hsum();
+            v[1] = d[i].max(d[i].rev().abs()).hmax();
             for j in 0..8 {
                 let (a, b) = (fast[i][j], v[j]);
                 assert!(
