@@ -6,6 +6,7 @@
 //! Connections are bounded in number, header size and header read time, so a slow or hostile
 //! client costs a socket, not the daemon.
 
+pub mod connections;
 pub mod dsi;
 pub mod images;
 pub mod imgsrv;
@@ -158,13 +159,44 @@ pub async fn bind(addr: SocketAddr) -> std::io::Result<TcpListener> {
     TcpListener::bind(addr).await
 }
 
-/// Serves until `shutdown` completes.
+/// One HTTP/1.1 connection until it ends (its permit counts it against [`MAX_CONNECTIONS`]).
+async fn serve_connection(
+    stream: tokio::net::TcpStream,
+    peer: SocketAddr,
+    state: Arc<HttpState>,
+    permit: tokio::sync::OwnedSemaphorePermit,
+) {
+    let _permit = permit;
+    let service = service_fn(move |request: Request<Incoming>| {
+        let state = state.clone();
+        async move { Ok::<_, Infallible>(route(request, state).await) }
+    });
+    let connection = http1::Builder::new()
+        .timer(TokioTimer::new())
+        .header_read_timeout(HEADER_READ_TIMEOUT)
+        .max_buf_size(MAX_HEADER_BYTES.max(8192))
+        .serve_connection(TokioIo::new(zerocopy::ZeroCopyStream::new(stream)), service);
+    if let Err(e) = connection.await {
+        tracing::debug!(%peer, error = %e, "HTTP connection ended with an error");
+    }
+}
+
+/// Serves until `shutdown` completes: accepts here, runs each connection on one of the
+/// [`connections`] threads (one per core, at most four).
 pub async fn serve(
     listener: TcpListener,
     state: Arc<HttpState>,
     shutdown: impl Future<Output = ()>,
 ) {
     let permits = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(4));
+    let mut threads = match connections::ConnectionThreads::start("camd-http", threads) {
+        Ok(threads) => Some(threads),
+        Err(e) => {
+            tracing::warn!(error = %e, "no connection threads: connections run on the main runtime");
+            None
+        }
+    };
     tokio::pin!(shutdown);
     loop {
         let permit = tokio::select! {
@@ -192,20 +224,20 @@ pub async fn serve(
             tracing::debug!(%peer, error = %e, "TCP_NODELAY not set");
         }
         let state = state.clone();
-        tokio::spawn(async move {
-            let _permit = permit;
-            let service = service_fn(move |request: Request<Incoming>| {
-                let state = state.clone();
-                async move { Ok::<_, Infallible>(route(request, state).await) }
-            });
-            let connection = http1::Builder::new()
-                .timer(TokioTimer::new())
-                .header_read_timeout(HEADER_READ_TIMEOUT)
-                .max_buf_size(MAX_HEADER_BYTES.max(8192))
-                .serve_connection(TokioIo::new(zerocopy::ZeroCopyStream::new(stream)), service);
-            if let Err(e) = connection.await {
-                tracing::debug!(%peer, error = %e, "HTTP connection ended with an error");
-            }
-        });
+        let Some(threads) = &mut threads else {
+            tokio::spawn(serve_connection(stream, peer, state, permit));
+            continue;
+        };
+        match stream.into_std() {
+            Ok(socket) => threads.run(Box::new(move || {
+                Box::pin(async move {
+                    match tokio::net::TcpStream::from_std(socket) {
+                        Ok(stream) => serve_connection(stream, peer, state, permit).await,
+                        Err(e) => tracing::warn!(%peer, error = %e, "connection not registered"),
+                    }
+                })
+            })),
+            Err(e) => tracing::warn!(%peer, error = %e, "connection not handed over"),
+        }
     }
 }
