@@ -543,8 +543,11 @@ impl Rig {
         let cam = self.cameras.get(camera)?;
         let (origin, dir) = self.reference.pixel_ray(x, y);
         self.project_on_ray(cam, &cam.rotation(), origin, dir, disparity)
+            .map(|(px, _)| px)
     }
 
+    /// The pixel of `cam` on the reference ray `(origin, dir)` at `disparity`, and its rate per
+    /// pixel of disparity.
     #[inline]
     fn project_on_ray(
         &self,
@@ -553,15 +556,24 @@ impl Rig {
         origin: [f64; 3],
         dir: [f64; 3],
         disparity: f64,
-    ) -> Option<[f64; 2]> {
-        // Homogeneous point: dir + origin·s with s = 1/z; at d = 0 only the direction is left.
-        let s = disparity / (self.baseline_m * self.focal_px());
-        let v = [
-            dir[0] + (origin[0] - cam.position_m[0]) * s,
-            dir[1] + (origin[1] - cam.position_m[1]) * s,
-            dir[2] + (origin[2] - cam.position_m[2]) * s,
+    ) -> Option<([f64; 2], [f64; 2])> {
+        // The scene point is the homogeneous `dir + (origin − camera)·s`, s = disparity / (B·f)
+        // (at d = 0 only the direction is left): linear in the disparity, so its rate is the
+        // offset over B·f.
+        let per_disparity = 1.0 / (self.baseline_m * self.focal_px());
+        let s = disparity * per_disparity;
+        let offset = [
+            origin[0] - cam.position_m[0],
+            origin[1] - cam.position_m[1],
+            origin[2] - cam.position_m[2],
         ];
-        cam.project_camera_dir(mat_t_vec(rot, v))
+        let v = [
+            dir[0] + offset[0] * s,
+            dir[1] + offset[1] * s,
+            dir[2] + offset[2] * s,
+        ];
+        let rate = offset.map(|a| a * per_disparity);
+        cam.project_camera_dir_with_rate(mat_t_vec(rot, v), mat_t_vec(rot, rate))
     }
 
     /// Per-camera tile centres for a reference-grid centre and a disparity, plus the derivative
@@ -601,24 +613,9 @@ impl Rig {
         out: &mut [TileCentre],
     ) -> bool {
         let (origin, dir) = self.reference.pixel_ray(x, y);
-        // The scene point is the homogeneous `dir + (origin − camera)·s`, s = disparity / (B·f):
-        // linear in the disparity, so its rate is the offset over B·f.
-        let per_disparity = 1.0 / (self.baseline_m * self.focal_px());
-        let s = disparity * per_disparity;
         for ((cam, rot), o) in self.cameras.iter().zip(rotations).zip(out.iter_mut()) {
-            let offset = [
-                origin[0] - cam.position_m[0],
-                origin[1] - cam.position_m[1],
-                origin[2] - cam.position_m[2],
-            ];
-            let v = [
-                dir[0] + offset[0] * s,
-                dir[1] + offset[1] * s,
-                dir[2] + offset[2] * s,
-            ];
-            let rate = offset.map(|a| a * per_disparity);
             let Some((centre, d_centre_d_disparity)) =
-                cam.project_camera_dir_with_rate(mat_t_vec(rot, v), mat_t_vec(rot, rate))
+                self.project_on_ray(cam, rot, origin, dir, disparity)
             else {
                 return false;
             };

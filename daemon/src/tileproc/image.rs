@@ -38,7 +38,8 @@ pub enum FrameKind {
     Rgb,
 }
 
-/// How far ahead along a row [`Plane::block8`] prefetches (samples): two tiles on a lattice.
+/// How far ahead along a row [`Plane::block8`] prefetches (samples). A tile moves 4 samples
+/// along a lattice row, so this is the cache line the tiles 2–4 further on start to read.
 const PREFETCH_AHEAD: usize = 16;
 
 /// A read-prefetch hint; never faults, so `at` may be past the end of the plane.
@@ -78,8 +79,8 @@ impl Plane {
             for (r, row) in b.0.iter_mut().enumerate() {
                 let start = (y as usize + r) * self.width + x as usize;
                 row.copy_from_slice(&self.data[start..start + 8]);
-                // The next tiles of the row read 16 and 32 samples on: each of a tile's 128 rows
-                // is its own stream, more than the hardware prefetcher follows.
+                // Each of a tile's 128 rows is its own stream, more than the hardware prefetcher
+                // follows: fetch what the next tiles of this row will read.
                 prefetch(self.data.as_ptr().wrapping_add(start + PREFETCH_AHEAD));
             }
         } else {
