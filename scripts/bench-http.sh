@@ -2,8 +2,9 @@
 # HTTP image benchmark (docs/images.md, "Figures"): requests/s of camd's /ports/0/img with 1, 16
 # and 64 concurrent clients (wrk), beside nginx serving the same JPEG as a static file in the
 # same run: ROUNDS alternating runs of each per client count, medians and the median of the
-# per-round ratios. Then MJPEG latency from the compressor-done interrupt to the last byte at 16
-# local clients at 30 fps (p50/p99). camd runs one simulated port, and for the requests/s runs
+# per-round ratios; one client both with server and client pinned (same core, other core) and
+# unpinned (see below). Then MJPEG latency from the compressor-done interrupt to the last byte at 16
+# local clients at 30 fps (p50/p99, three runs). camd runs one simulated port, and for the requests/s runs
 # at 2 fps: its simulated FPGA encodes JPEGs on the CPU (≈ 0.35 core per port at 30 fps), which
 # a real camera's FPGA does not, and which would take the CPU from both servers alike. Loopback
 # only; every load is bounded in time.
@@ -81,22 +82,48 @@ for url in "http://127.0.0.1:$nginx_port/frame.jpg" "http://127.0.0.1:$camd_port
   fi
 done
 
-rps() { wrk -t "$1" -c "$2" -d "${secs}s" "$3" 2>/dev/null | awk '/Requests\/sec/ {print $2}'; }
+# rps THREADS CONNECTIONS URL [CPU]: wrk's req/s, wrk pinned to CPU if given.
+rps() {
+  local pin=()
+  [ -n "${4:-}" ] && pin=(taskset -c "$4")
+  "${pin[@]}" wrk -t "$1" -c "$2" -d "${secs}s" "$3" 2>/dev/null | awk '/Requests\/sec/ {print $2}'
+}
 median() { sort -g | awk '{v[NR] = $1} END {printf "%.2f", NR % 2 ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2}'; }
-echo "JPEG of $size bytes (camd: newest frame of port 0, 640x480 q90, with Exif); $rounds rounds of ${secs} s"
-printf '%-8s %14s %14s %8s %s\n' clients camd_req/s nginx_req/s ratio "(per-round ratios)"
-for c in 1 16 64; do
-  t=$(( c < 2 ? 1 : 2 ))
+# Puts both servers (every camd thread, every nginx worker) on CPUs $1.
+pin_servers() {
+  taskset -a -p -c "$1" "$camd_pid" >/dev/null
+  for w in $(pgrep -P "$(cat "$work/nginx.pid")"); do taskset -p -c "$1" "$w" >/dev/null; done
+}
+# measure LABEL THREADS CONNECTIONS [CLIENT_CPU]: alternating rounds, medians, ratio.
+measure() {
   : >"$work/a"; : >"$work/b"; : >"$work/r"
   for _ in $(seq "$rounds"); do
-    a=$(rps "$t" "$c" "http://127.0.0.1:$camd_port/ports/0/img")
-    b=$(rps "$t" "$c" "http://127.0.0.1:$nginx_port/frame.jpg")
+    a=$(rps "$2" "$3" "http://127.0.0.1:$camd_port/ports/0/img" "${4:-}")
+    b=$(rps "$2" "$3" "http://127.0.0.1:$nginx_port/frame.jpg" "${4:-}")
     echo "$a" >>"$work/a"; echo "$b" >>"$work/b"
     awk -v a="$a" -v b="$b" 'BEGIN {printf "%.2f\n", a/b}' >>"$work/r"
   done
-  printf '%-8s %14s %14s %8s (%s)\n' "$c" "$(median <"$work/a")" "$(median <"$work/b")" \
+  printf '%-22s %14s %14s %8s (%s)\n' "$1" "$(median <"$work/a")" "$(median <"$work/b")" \
     "$(median <"$work/r")" "$(paste -sd' ' "$work/r")"
-done
+}
+echo "JPEG of $size bytes (camd: newest frame of port 0, 640x480 q90, with Exif); $rounds rounds of ${secs} s"
+printf '%-22s %14s %14s %8s %s\n' clients camd_req/s nginx_req/s ratio "(per-round ratios)"
+# One client is a ping-pong of wake-ups, and its rate depends mostly on whether the scheduler
+# puts server and client on the same core (no cross-CPU wake-up; ≈ 5× faster on the VM) —
+# a placement that, once taken, persists for the connection. Unpinned, that is a coin toss
+# per run; pinned, both servers are measured in both placements.
+all_cpus="0-$(( $(nproc) - 1 ))"
+if [ "$(nproc)" -ge 2 ]; then
+  pin_servers 0
+  measure "1 (same core)" 1 1 0
+  measure "1 (other core)" 1 1 1
+  pin_servers "$all_cpus"
+fi
+measure "1 (unpinned)" 1 1
+measure 16 2 16
+measure 64 2 64
 start_camd 30
 sleep 1
-"$bin/examples/mjpeg_latency" "127.0.0.1:$camd_port" /ports/0/mjpeg 16 150
+for _ in 1 2 3; do
+  "$bin/examples/mjpeg_latency" "127.0.0.1:$camd_port" /ports/0/mjpeg 16 150
+done

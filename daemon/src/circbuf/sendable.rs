@@ -14,14 +14,19 @@
 //!
 //! When a memfd cannot be had (file-descriptor limit, [`MAX_FILES`], an old kernel), the
 //! buffer is an ordinary heap allocation and is sent by copy; nothing else changes.
+//!
+//! Making a file (memfd_create, ftruncate, seal, mmap) costs ≈ 150–200 µs on the 2-core VM,
+//! ten times the copy itself. A [`SpareFile`] makes the next one ahead of need, after a frame
+//! has been delivered, so the copy after a compressor-done interrupt only copies. A spare is
+//! a fresh file like any other: it is used once, never reused.
 
 use std::collections::BTreeMap;
 use std::os::fd::{AsRawFd, BorrowedFd, OwnedFd, RawFd};
-use std::sync::RwLock;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, RwLock};
 
 use bytes::Bytes;
-use memmap2::MmapMut;
+use memmap2::{MmapMut, MmapOptions};
 use nix::fcntl::{FcntlArg, SealFlag, fcntl};
 use nix::sys::memfd::{MFdFlags, memfd_create};
 
@@ -35,15 +40,34 @@ static REGISTRY: RwLock<BTreeMap<usize, (usize, RawFd)>> = RwLock::new(BTreeMap:
 
 /// A sealed memfd and its mapping; registered while alive. The mapping stays writable (the
 /// buffer is only ever reachable as `&[u8]` once published), which saves an `mprotect` per frame.
+/// `len` bytes of it are the buffer (a spare file may be larger than the frame it receives).
 struct MappedFile {
     map: MmapMut,
+    len: usize,
     // Declared after `map`: the mapping goes first, then the descriptor is closed.
     fd: OwnedFd,
 }
 
 impl AsRef<[u8]> for MappedFile {
     fn as_ref(&self) -> &[u8] {
-        &self.map
+        &self.map[..self.len]
+    }
+}
+
+impl MappedFile {
+    /// Fills the first `len` bytes (at most the file's size) and publishes them.
+    fn publish<E>(
+        mut self,
+        len: usize,
+        fill: impl FnOnce(&mut [u8]) -> Result<(), E>,
+    ) -> Result<Bytes, E> {
+        self.len = len;
+        fill(&mut self.map[..len])?;
+        REGISTRY
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(self.map.as_ptr() as usize, (len, self.fd.as_raw_fd()));
+        Ok(Bytes::from_owner(self))
     }
 }
 
@@ -62,14 +86,7 @@ impl Drop for MappedFile {
 /// possible. `fill`'s error is returned as is.
 pub fn filled<E>(len: usize, fill: impl FnOnce(&mut [u8]) -> Result<(), E>) -> Result<Bytes, E> {
     match create_file(len) {
-        Some(mut file) => {
-            fill(&mut file.map)?;
-            REGISTRY
-                .write()
-                .unwrap_or_else(|e| e.into_inner())
-                .insert(file.map.as_ptr() as usize, (len, file.fd.as_raw_fd()));
-            Ok(Bytes::from_owner(file))
-        }
+        Some(file) => file.publish(len, fill),
         None => {
             let mut heap = vec![0u8; len];
             fill(&mut heap)?;
@@ -77,6 +94,49 @@ pub fn filled<E>(len: usize, fill: impl FnOnce(&mut [u8]) -> Result<(), E>) -> R
         }
     }
 }
+
+/// One fresh file made ahead of need (see the module docs). Not yet registered, so nothing
+/// can send from it before it is filled and published.
+#[derive(Default)]
+pub struct SpareFile(Mutex<Option<MappedFile>>);
+
+impl SpareFile {
+    /// Makes a spare of at least `len` bytes unless one that large is ready. Its size is
+    /// rounded up to 64 KiB so frames of about the same size fit it.
+    pub fn prepare(&self, len: usize) {
+        let mut spare = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        if spare.as_ref().is_some_and(|f| f.map.len() >= len) {
+            return;
+        }
+        // The smaller spare goes first: it holds one of the MAX_FILES slots.
+        *spare = None;
+        *spare = create_file(len.div_ceil(SPARE_GRANULE) * SPARE_GRANULE);
+    }
+
+    /// Like [`filled`], from the spare if it is large enough (which is then used up).
+    pub fn filled<E>(
+        &self,
+        len: usize,
+        fill: impl FnOnce(&mut [u8]) -> Result<(), E>,
+    ) -> Result<Bytes, E> {
+        let spare = {
+            let mut spare = self.0.lock().unwrap_or_else(|e| e.into_inner());
+            match spare.take() {
+                Some(f) if f.map.len() >= len && len > 0 => Some(f),
+                other => {
+                    *spare = other;
+                    None
+                }
+            }
+        };
+        match spare {
+            Some(file) => file.publish(len, fill),
+            None => filled(len, fill),
+        }
+    }
+}
+
+const SPARE_GRANULE: usize = 64 << 10;
 
 /// A fresh memfd of `len` bytes, sealed against resizing and mapped (not yet registered).
 fn create_file(len: usize) -> Option<MappedFile> {
@@ -113,10 +173,13 @@ fn map_new_memfd(len: usize) -> Option<MappedFile> {
         FcntlArg::F_ADD_SEALS(SealFlag::F_SEAL_SHRINK | SealFlag::F_SEAL_GROW),
     )
     .ok()?;
+    // Populated at once: a buffer is filled right after it is made (or is a spare made ahead),
+    // and one call that allocates every page beats a page fault per 4 KiB.
     // SAFETY: the file is ours alone (a fresh memfd) and sealed against resizing.
-    let map = unsafe { MmapMut::map_mut(&file) }.ok()?;
+    let map = unsafe { MmapOptions::new().populate().map_mut(&file) }.ok()?;
     Some(MappedFile {
         map,
+        len,
         fd: OwnedFd::from(file),
     })
 }
@@ -164,6 +227,45 @@ mod tests {
         let clone = bytes.slice(5000..);
         drop(bytes);
         assert_eq!(file_range(&clone).map(|(_, o)| o), Some(5000));
+    }
+
+    /// A spare is used once for a buffer that fits it, is not sendable before it is filled,
+    /// and a larger buffer is made on the spot without using up the spare.
+    #[test]
+    fn spare_files_are_used_once_and_only_when_large_enough() {
+        let spare = SpareFile::default();
+        spare.prepare(10_000);
+        let spare_addr = spare
+            .0
+            .lock()
+            .unwrap()
+            .as_ref()
+            .map(|f| f.map.as_ptr() as usize);
+        assert!(REGISTRY.read().unwrap().get(&spare_addr.unwrap()).is_none());
+        let big = spare
+            .filled(200_000, |b| {
+                b.fill(3);
+                Ok::<_, ()>(())
+            })
+            .unwrap();
+        assert!(spare.0.lock().unwrap().is_some(), "too small: kept");
+        assert!(big.iter().all(|&x| x == 3) && big.len() == 200_000);
+        let small = spare
+            .filled(9_000, |b| {
+                b.iter_mut().enumerate().for_each(|(i, x)| *x = i as u8);
+                Ok::<_, ()>(())
+            })
+            .unwrap();
+        assert!(spare.0.lock().unwrap().is_none(), "used up");
+        assert_eq!(small.as_ptr() as usize, spare_addr.unwrap());
+        assert_eq!(small.len(), 9_000);
+        assert!((0..9_000).all(|i| small[i] == i as u8));
+        let (_, offset) = file_range(&small[8_000..9_000]).expect("registered when filled");
+        assert_eq!(offset, 8_000);
+        assert!(file_range(&small).is_some());
+        // A failed fill leaves nothing registered and returns the error.
+        spare.prepare(100);
+        assert_eq!(spare.filled(100, |_| Err("no")), Err::<Bytes, _>("no"));
     }
 
     #[test]

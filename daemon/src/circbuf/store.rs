@@ -11,6 +11,10 @@
 //!
 //! Older frames, whose snapshots were evicted (bounded by bytes), stay in the index and are
 //! read from the ring on demand, checked again (see `http::images`).
+//!
+//! Between the interrupt and the clients only the frame's own work is done: its copy goes
+//! into a file made ahead ([`SpareFile`]), and the evicted snapshots (whose unmapping costs
+//! TLB shoot-downs) are released after delivery, in [`PortStore::after_delivery`].
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -24,6 +28,7 @@ use serde::Serialize;
 use super::histogram::Histogram;
 use super::jpeg::{self, EOI, ExifFields, HeaderKey};
 use super::meta::{FrameMetaProvider, FrameSettings};
+use super::sendable::SpareFile;
 use super::{CircbufReader, FrameError, FrameInfo, Pointers};
 use crate::hw::regmap::cmprs;
 use crate::hw::{Hardware, IrqError, IrqEvent, IrqKind};
@@ -104,6 +109,10 @@ struct Inner {
     first_frame: Option<u32>,
     snapshots: VecDeque<Arc<FrameSnapshot>>,
     snapshot_bytes: usize,
+    /// Evicted by the last update, released by `after_delivery` (or the next update).
+    retired: Vec<Arc<FrameSnapshot>>,
+    /// Data bytes of the newest snapshot: the size the next spare file is made for.
+    last_data_bytes: usize,
     stats: StoreStats,
 }
 
@@ -112,6 +121,7 @@ pub struct PortStore {
     reader: CircbufReader,
     inner: Mutex<Inner>,
     headers: Mutex<HashMap<HeaderKey, Bytes>>,
+    spare: SpareFile,
 }
 
 impl PortStore {
@@ -123,9 +133,12 @@ impl PortStore {
                 first_frame: None,
                 snapshots: VecDeque::new(),
                 snapshot_bytes: 0,
+                retired: Vec::new(),
+                last_data_bytes: 0,
                 stats: StoreStats::default(),
             }),
             headers: Mutex::new(HashMap::new()),
+            spare: SpareFile::default(),
         }
     }
 
@@ -211,19 +224,37 @@ impl PortStore {
         info: &FrameInfo,
         meta: &dyn FrameMetaProvider,
     ) -> Result<FrameSnapshot, FrameError> {
-        let data = self.copy_frame(info)?;
+        let length = info.length();
+        let data = super::sendable::filled(length + EOI.len(), |dst| self.fill_frame(info, dst))?;
         Ok(self.make_snapshot(info, data, None, meta))
     }
 
-    /// The frame's data + EOI in a buffer the servers can send without a copy
-    /// ([`sendable`](super::sendable)), checked before and after copying.
-    fn copy_frame(&self, info: &FrameInfo) -> Result<Bytes, FrameError> {
-        let length = info.length();
-        super::sendable::filled(length + EOI.len(), |dst| {
-            let (data, eoi) = dst.split_at_mut(length);
-            eoi.copy_from_slice(&EOI);
-            self.reader.copy_data_into(info, data)
-        })
+    /// Copies the frame's data + EOI into `dst`, checked before and after copying.
+    fn fill_frame(&self, info: &FrameInfo, dst: &mut [u8]) -> Result<(), FrameError> {
+        let (data, eoi) = dst.split_at_mut(info.length());
+        eoi.copy_from_slice(&EOI);
+        self.reader.copy_data_into(info, data)
+    }
+
+    /// A new frame's data + EOI in a buffer the servers can send without a copy
+    /// ([`sendable`](super::sendable)), from the spare file when it is large enough.
+    fn copy_new_frame(&self, info: &FrameInfo) -> Result<Bytes, FrameError> {
+        self.spare
+            .filled(info.length() + EOI.len(), |dst| self.fill_frame(info, dst))
+    }
+
+    /// Work kept off the path from the interrupt to the clients: releases the snapshots the
+    /// last update evicted and makes the spare file for the next frame.
+    pub fn after_delivery(&self) {
+        let (retired, next_len) = {
+            let mut inner = self.inner();
+            (std::mem::take(&mut inner.retired), inner.last_data_bytes)
+        };
+        drop(retired);
+        if next_len > 0 {
+            // A quarter more than the last frame: the next is about as large.
+            self.spare.prepare(next_len + next_len / 4);
+        }
     }
 
     fn make_snapshot(
@@ -283,7 +314,7 @@ impl PortStore {
             }
             previous = Some(info.frame());
             let histogram = self.reader.histograms(info.frame()).map(Arc::new);
-            match self.copy_frame(info) {
+            match self.copy_new_frame(info) {
                 Ok(data) => {
                     // Histograms are kept for 16 frames: re-check they are this frame's.
                     let still = self
@@ -298,6 +329,8 @@ impl PortStore {
             }
         }
         let mut inner = self.inner();
+        // Not released by `after_delivery` (a caller that does not deliver): released now.
+        let retired_before = std::mem::take(&mut inner.retired);
         inner.stats.overrun += overrun;
         inner.stats.missed += missed;
         for info in found.iter().rev() {
@@ -310,6 +343,7 @@ impl PortStore {
         for snap in &fresh {
             inner.stats.frames += 1;
             inner.snapshot_bytes += snap.data.len();
+            inner.last_data_bytes = snap.data.len();
             inner.snapshots.push_back(snap.clone());
         }
         // Snapshots outlive their ring records only briefly: at most half a ring's worth.
@@ -319,8 +353,11 @@ impl PortStore {
         {
             if let Some(old) = inner.snapshots.pop_front() {
                 inner.snapshot_bytes -= old.data.len();
+                inner.retired.push(old);
             }
         }
+        drop(inner);
+        drop(retired_before);
         Ok(fresh)
     }
 }
@@ -465,6 +502,7 @@ impl ImageThread {
                                     for snap in &fresh {
                                         listener.frame_ready(store.port(), snap);
                                     }
+                                    store.after_delivery();
                                 }
                                 Err(e) => {
                                     stats.errors.fetch_add(1, Ordering::Relaxed);

@@ -5,16 +5,18 @@
 //! copy and without touching the ring. A frame that is no longer snapshotted but still indexed
 //! is streamed from the ring in pieces and validated again before its last byte: if the writer
 //! overtook it meanwhile, the connection is aborted (the client sees a short body, never a
-//! complete corrupt image). MJPEG clients each have a small bounded queue fed from a `watch`
-//! channel that holds only the newest frame, so a slow client skips frames and never holds up
-//! others or the image thread.
+//! complete corrupt image). An MJPEG body reads a `watch` channel that holds only the newest
+//! frame, itself, on its connection's thread, and holds at most the one part it is sending: a
+//! slow client skips frames and never holds up others or the image thread.
 
+use std::collections::VecDeque;
+use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::task::{Context, Poll};
 use std::time::Duration;
 
-use bytes::Bytes;
+use bytes::{Bytes, BytesMut};
 use hyper::body::{Body, Frame, SizeHint};
 use hyper::header::{
     ACCESS_CONTROL_ALLOW_ORIGIN, CACHE_CONTROL, CONTENT_LENGTH, CONTENT_TYPE, HeaderValue,
@@ -38,8 +40,6 @@ pub const MAX_FRAMES_AHEAD: u32 = 16;
 pub const MAX_WAIT: Duration = Duration::from_secs(5);
 /// Pieces a ring-streamed body is sent in.
 const RING_PIECE: usize = 64 * 1024;
-/// Parts queued per MJPEG client (a part is a few reference-counted buffers).
-const MJPEG_QUEUE: usize = 8;
 
 /// The fan-out of new frames to the async side: one `watch` per port holding the newest.
 pub struct ImageHub {
@@ -538,47 +538,23 @@ pub fn part_header(snap: &FrameSnapshot, len: usize) -> Bytes {
 
 /// A multipart/x-mixed-replace stream of every `every`-th frame of `port`.
 pub fn mjpeg_stream(service: &ImageService, port: usize, every: u32, exif: bool) -> HttpResponse {
-    let Some(mut rx) = service.hub.subscribe(port) else {
+    let Some(rx) = service.hub.subscribe(port) else {
         return error_response(
             StatusCode::NOT_FOUND,
             "no_such_port",
             format!("port {port} has no image buffer"),
         );
     };
-    let (tx, body_rx) = mpsc::channel::<Bytes>(MJPEG_QUEUE);
-    tokio::spawn(async move {
-        let mut next_due: Option<u32> = None;
-        // The newest frame at once, then each new one.
-        let mut first = true;
-        loop {
-            if !first && rx.changed().await.is_err() {
-                return;
-            }
-            first = false;
-            let Some(snap) = rx.borrow_and_update().clone() else {
-                continue;
-            };
-            if next_due.is_some_and(|due| (snap.frame().wrapping_sub(due) as i32) < 0) {
-                continue;
-            }
-            next_due = Some(snap.frame().wrapping_add(every));
-            let parts = snap.parts(exif);
-            let len = parts.iter().map(Bytes::len).sum();
-            // A slow client blocks only this task; the watch keeps just the newest frame.
-            if tx.send(part_header(&snap, len)).await.is_err() {
-                return;
-            }
-            for part in parts {
-                if !part.is_empty() && tx.send(part).await.is_err() {
-                    return;
-                }
-            }
-            if tx.send(Bytes::from_static(b"\r\n")).await.is_err() {
-                return;
-            }
-        }
-    });
-    let mut response = Response::new(HttpBody::new(ChannelBody(body_rx)));
+    let body = MjpegBody {
+        waiting: None,
+        rx: Some(rx),
+        first: true,
+        pending: VecDeque::with_capacity(3),
+        next_due: None,
+        every,
+        exif,
+    };
+    let mut response = Response::new(HttpBody::new(body));
     let h = response.headers_mut();
     h.insert(
         CONTENT_TYPE,
@@ -587,6 +563,96 @@ pub fn mjpeg_stream(service: &ImageService, port: usize, every: u32, exif: bool)
     h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
     h.insert(ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
     response
+}
+
+type NewestFrame = watch::Receiver<Option<Arc<FrameSnapshot>>>;
+type Changed = Pin<Box<dyn Future<Output = (NewestFrame, bool)> + Send>>;
+
+/// An MJPEG stream's body. Hyper polls it on the connection's thread when the socket can take
+/// more, so a new frame goes from the image thread's `watch` to the socket with one wake-up and
+/// its pieces in one write; a client that is still sending an older part simply sees the
+/// newest frame when it next looks.
+struct MjpegBody {
+    /// Waiting for the next frame: owns the receiver meanwhile (`rx` is `None`).
+    waiting: Option<Changed>,
+    rx: Option<NewestFrame>,
+    /// The newest frame at once, then each new one.
+    first: bool,
+    /// The part being sent: boundary, headers and the file's head; its data; CRLF.
+    pending: VecDeque<Bytes>,
+    next_due: Option<u32>,
+    every: u32,
+    exif: bool,
+}
+
+impl MjpegBody {
+    /// The next frame from the watch; `Ready(None)` once the hub is gone.
+    fn poll_frame_snapshot(
+        &mut self,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Option<Arc<FrameSnapshot>>>> {
+        if std::mem::take(&mut self.first) {
+            if let Some(rx) = self.rx.as_mut() {
+                return Poll::Ready(Some(rx.borrow_and_update().clone()));
+            }
+        }
+        if let Some(mut rx) = self.rx.take() {
+            self.waiting = Some(Box::pin(async move {
+                let alive = rx.changed().await.is_ok();
+                (rx, alive)
+            }));
+        }
+        let Some(waiting) = self.waiting.as_mut() else {
+            return Poll::Ready(None);
+        };
+        let (mut rx, alive) = std::task::ready!(waiting.as_mut().poll(cx));
+        self.waiting = None;
+        if !alive {
+            return Poll::Ready(None);
+        }
+        let snap = rx.borrow_and_update().clone();
+        self.rx = Some(rx);
+        Poll::Ready(Some(snap))
+    }
+}
+
+impl Body for MjpegBody {
+    type Data = Bytes;
+    type Error = BoxError;
+    fn poll_frame(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
+        let this = self.get_mut();
+        loop {
+            if let Some(piece) = this.pending.pop_front() {
+                return Poll::Ready(Some(Ok(Frame::data(piece))));
+            }
+            let Some(snap) = std::task::ready!(this.poll_frame_snapshot(cx)) else {
+                return Poll::Ready(None);
+            };
+            let Some(snap) = snap else { continue };
+            if this
+                .next_due
+                .is_some_and(|due| (snap.frame().wrapping_sub(due) as i32) < 0)
+            {
+                continue;
+            }
+            this.next_due = Some(snap.frame().wrapping_add(this.every));
+            // The small pieces (part headers, SOI, Exif, tables: ≈ 1 KB) go as one copy: three
+            // body chunks per frame fit one vectored write with chunked encoding's framing.
+            let [soi, exif, tables, data] = snap.parts(this.exif);
+            let len = soi.len() + exif.len() + tables.len() + data.len();
+            let header = part_header(&snap, len);
+            let mut head = BytesMut::with_capacity(header.len() + len - data.len());
+            for piece in [header, soi, exif, tables] {
+                head.extend_from_slice(&piece);
+            }
+            this.pending.push_back(head.freeze());
+            this.pending.push_back(data);
+            this.pending.push_back(Bytes::from_static(b"\r\n"));
+        }
+    }
 }
 
 #[derive(Serialize)]

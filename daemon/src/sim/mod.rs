@@ -379,6 +379,9 @@ impl Drop for Simulator {
 /// The free-running clock: sleeps until the next event is due in wall time, then advances the
 /// model to the present (delivering, late, whatever the machine's load delayed).
 fn run_clock(shared: &Shared) {
+    // The device model raises its interrupts when they are due, as the FPGA does: without
+    // this the kernel may defer each wake-up by the default 50 µs timer slack. Best effort.
+    let _ = nix::sys::prctl::set_timerslack(1);
     let mut fpga = shared.lock();
     while !shared.stop.load(Ordering::SeqCst) {
         let now = shared.wall_ns();
