@@ -393,9 +393,9 @@ impl ImagePath {
             .min()
     }
 
-    /// Processes the compressor events due at `t`. `done_us` converts a model time to the
-    /// camera clock (µs).
-    pub fn process(&mut self, t: u64, to_us: impl Fn(u64) -> u64) {
+    /// Processes the compressor events due at `t`; `present` is the time the model is being
+    /// brought to (≥ `t`). `to_us` converts a model time to the camera clock (µs).
+    pub fn process(&mut self, t: u64, present: u64, to_us: impl Fn(u64) -> u64) {
         let blocking = self.blocking;
         let irq = self.irq.clone();
         for ch in self.channels.iter_mut().flatten() {
@@ -502,7 +502,11 @@ impl ImagePath {
             let Some(Ok(result)) = active.result.take() else {
                 continue;
             };
-            let done_us = to_us(t);
+            // The header says when the frame really became complete in the ring and the
+            // interrupt was raised, as the FPGA's does. On a free-running clock that is the
+            // present, which can be after the event was due (the clock thread wakes late); on a
+            // stepped clock, the event's own time.
+            let done_us = to_us(if blocking { t } else { present.max(t) });
             let mut flags = result.bayer_shift & 3;
             if active.mirror_h {
                 flags |= crate::hw::cmprs::FLAG_FLIP_H;

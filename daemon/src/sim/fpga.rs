@@ -163,7 +163,7 @@ impl Fpga {
             }
             if self.image.next_event_ns() == Some(next) {
                 let epoch_us = self.epoch_us;
-                self.image.process(next, |t| epoch_us + t / 1000);
+                self.image.process(next, t, |t| epoch_us + t / 1000);
             }
             if let Some(tp) = self.tileproc.as_mut() {
                 if tp.next_event_ns() == Some(next) {
