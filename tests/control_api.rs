@@ -287,6 +287,7 @@ fn subscriptions_stream_frame_and_image_events() {
         json!({"port": 0, "frame": "+4", "params": {"EXPOS": 3210}}),
     )["frame"]);
     let mut last_frame: Option<u64> = None;
+    let mut last_timestamp = 0;
     let (mut saw_change, mut saw_image) = (false, false);
     while !(saw_change && saw_image) {
         let event = subscriber.next_message().expect("event");
@@ -305,7 +306,13 @@ fn subscriptions_stream_frame_and_image_events() {
                 } else {
                     assert_ne!(u(&event["settings"]["EXPOS"]), 3210, "{event}");
                 }
-                assert!(u(&event["timestamp_us"]) > 0);
+                // 0 only for a sync the frame thread missed (slow machines, qemu); the
+                // frames it did see have their start times, increasing.
+                let timestamp = u(&event["timestamp_us"]);
+                if timestamp > 0 {
+                    assert!(timestamp > last_timestamp, "{event}");
+                    last_timestamp = timestamp;
+                }
             }
             Some("image") => {
                 assert!(u(&event["bytes"]) > 0);
@@ -314,6 +321,7 @@ fn subscriptions_stream_frame_and_image_events() {
             other => panic!("unexpected event {other:?}: {event}"),
         }
     }
+    assert!(last_timestamp > 0, "no frame event had a timestamp");
     // After the unsubscribe answer, nothing more is sent.
     let id = subscriber.send("unsubscribe", Value::Null).unwrap();
     let answer = loop {
