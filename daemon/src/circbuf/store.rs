@@ -111,8 +111,6 @@ struct Inner {
     snapshot_bytes: usize,
     /// Evicted by the last update, released by `after_delivery` (or the next update).
     retired: Vec<Arc<FrameSnapshot>>,
-    /// Data bytes of the newest snapshot: the size the next spare file is made for.
-    last_data_bytes: usize,
     stats: StoreStats,
 }
 
@@ -134,7 +132,6 @@ impl PortStore {
                 snapshots: VecDeque::new(),
                 snapshot_bytes: 0,
                 retired: Vec::new(),
-                last_data_bytes: 0,
                 stats: StoreStats::default(),
             }),
             headers: Mutex::new(HashMap::new()),
@@ -248,7 +245,8 @@ impl PortStore {
     pub fn after_delivery(&self) {
         let (retired, next_len) = {
             let mut inner = self.inner();
-            (std::mem::take(&mut inner.retired), inner.last_data_bytes)
+            let newest = inner.snapshots.back().map_or(0, |s| s.data.len());
+            (std::mem::take(&mut inner.retired), newest)
         };
         drop(retired);
         if next_len > 0 {
@@ -343,7 +341,6 @@ impl PortStore {
         for snap in &fresh {
             inner.stats.frames += 1;
             inner.snapshot_bytes += snap.data.len();
-            inner.last_data_bytes = snap.data.len();
             inner.snapshots.push_back(snap.clone());
         }
         // Snapshots outlive their ring records only briefly: at most half a ring's worth.
@@ -489,7 +486,7 @@ impl ImageThread {
                                 })
                                 .collect()
                         };
-                        for i in due {
+                        for &i in &due {
                             let store = &stores[i];
                             if !events.is_empty() {
                                 let _ = regs.write_word(
@@ -502,13 +499,17 @@ impl ImageThread {
                                     for snap in &fresh {
                                         listener.frame_ready(store.port(), snap);
                                     }
-                                    store.after_delivery();
                                 }
                                 Err(e) => {
                                     stats.errors.fetch_add(1, Ordering::Relaxed);
                                     tracing::debug!(port = store.port(), error = %e, "ring update failed");
                                 }
                             }
+                        }
+                        // Once every due port has delivered: one port's spare file must not
+                        // delay another port's frame that came with the same wake-up.
+                        for &i in &due {
+                            stores[i].after_delivery();
                         }
                     }
                 })

@@ -538,17 +538,18 @@ pub fn part_header(snap: &FrameSnapshot, len: usize) -> Bytes {
 
 /// A multipart/x-mixed-replace stream of every `every`-th frame of `port`.
 pub fn mjpeg_stream(service: &ImageService, port: usize, every: u32, exif: bool) -> HttpResponse {
-    let Some(rx) = service.hub.subscribe(port) else {
+    let Some(mut rx) = service.hub.subscribe(port) else {
         return error_response(
             StatusCode::NOT_FOUND,
             "no_such_port",
             format!("port {port} has no image buffer"),
         );
     };
+    // The newest frame at once, then each new one.
+    rx.mark_changed();
     let body = MjpegBody {
         waiting: None,
         rx: Some(rx),
-        first: true,
         pending: VecDeque::with_capacity(3),
         next_due: None,
         every,
@@ -576,8 +577,6 @@ struct MjpegBody {
     /// Waiting for the next frame: owns the receiver meanwhile (`rx` is `None`).
     waiting: Option<Changed>,
     rx: Option<NewestFrame>,
-    /// The newest frame at once, then each new one.
-    first: bool,
     /// The part being sent: boundary, headers and the file's head; its data; CRLF.
     pending: VecDeque<Bytes>,
     next_due: Option<u32>,
@@ -591,11 +590,6 @@ impl MjpegBody {
         &mut self,
         cx: &mut Context<'_>,
     ) -> Poll<Option<Option<Arc<FrameSnapshot>>>> {
-        if std::mem::take(&mut self.first) {
-            if let Some(rx) = self.rx.as_mut() {
-                return Poll::Ready(Some(rx.borrow_and_update().clone()));
-            }
-        }
         if let Some(mut rx) = self.rx.take() {
             self.waiting = Some(Box::pin(async move {
                 let alive = rx.changed().await.is_ok();
