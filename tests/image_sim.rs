@@ -395,11 +395,20 @@ fn image_thread_wakes_on_the_compressor_done_interrupt() {
         );
     }
     // Each frame came with its interrupt (the thread's poll timeout finds frames too, but
-    // counts no interrupt): the driver enabled the compressor-done interrupt.
-    let interrupts = thread
-        .stats
-        .interrupts
-        .load(std::sync::atomic::Ordering::Relaxed);
+    // counts no interrupt): the driver enabled the compressor-done interrupt. A poll timeout
+    // that ends just as an interrupt is raised publishes that frame first and counts its
+    // interrupt on the next wait (seen under qemu), so the count may trail by one for a moment.
+    let count = || {
+        thread
+            .stats
+            .interrupts
+            .load(std::sync::atomic::Ordering::Relaxed)
+    };
+    let deadline = std::time::Instant::now() + common::patience(Duration::from_secs(10));
+    while count() < 5 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let interrupts = count();
     assert!(interrupts >= 5, "{interrupts} interrupts for {published:?}");
     thread.stop();
 }
