@@ -333,6 +333,8 @@ fn mjpeg_connect(addr: SocketAddr, query: &str) -> BufReader<TcpStream> {
     reader
 }
 
+const SLOW_PARTS: u32 = 20;
+
 #[test]
 fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
     // A 128 KiB ring at 60 fps is overwritten several times a second.
@@ -360,7 +362,9 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
     let mut last: Option<u32> = None;
     let deadline = Instant::now() + common::patience(Duration::from_secs(30));
     let mut checked = Vec::new();
-    while received < 10 && Instant::now() < deadline {
+    // 20 parts: the first ≈ 100 KB (the receive window and the send buffer, ≈ 10 parts) are
+    // in the kernel before any skipping can start.
+    while received < SLOW_PARTS && Instant::now() < deadline {
         let Some((frame, body)) = read_part(&mut SlowRead(&mut slow)) else {
             break;
         };
@@ -384,7 +388,7 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
         "slow MJPEG client: {received} frames, {skipped} skipped; fast client: {} frames",
         fast_frames.len()
     );
-    assert_eq!(received, 10);
+    assert_eq!(received, SLOW_PARTS);
     assert!(skipped > 0, "the slow client should have skipped frames");
     assert!(
         fast_frames.len() >= 60,
