@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # HTTP image benchmark (docs/images.md, "Figures"): requests/s of camd's /ports/0/img with 1, 16
-# and 64 concurrent clients (wrk), beside nginx serving the same JPEG as a static file in the
-# same run: ROUNDS alternating runs of each per client count, medians and the median of the
-# per-round ratios; one client both with server and client pinned (same core, other core) and
-# unpinned (see below). Then MJPEG latency from the compressor-done interrupt to the last byte at 16
-# local clients at 30 fps (p50/p99, three runs). camd runs one simulated port, and for the requests/s runs
-# at 2 fps: its simulated FPGA encodes JPEGs on the CPU (≈ 0.35 core per port at 30 fps), which
-# a real camera's FPGA does not, and which would take the CPU from both servers alike. Loopback
-# only; every load is bounded in time.
+# and 64 concurrent keep-alive clients and 16 clients that open a connection per request (wrk),
+# beside nginx serving the same JPEG as a static file in the same run: ROUNDS alternating runs
+# of each per client count, medians and the median of the per-round ratios; one client both with
+# server and client pinned (same core, other core) and unpinned (see below). Then MJPEG latency
+# from the compressor-done interrupt to the last byte at 16 local clients at 30 fps (p50/p99,
+# three runs). camd runs one simulated port, and for the requests/s runs at 2 fps: its simulated
+# FPGA encodes JPEGs on the CPU (≈ 0.35 core per port at 30 fps), which a real camera's FPGA
+# does not, and which would take the CPU from both servers alike. Loopback only; every load is
+# bounded in time.
 #
 # usage: scripts/bench-http.sh [SECONDS_PER_RUN [ROUNDS]]   (default 3 s, 5 rounds)
 set -euo pipefail
@@ -82,11 +83,13 @@ for url in "http://127.0.0.1:$nginx_port/frame.jpg" "http://127.0.0.1:$camd_port
   fi
 done
 
-# rps THREADS CONNECTIONS URL [CPU]: wrk's req/s, wrk pinned to CPU if given.
+# rps THREADS CONNECTIONS URL [CPU]: wrk's req/s, wrk pinned to CPU if given; wrk_extra: more
+# wrk arguments.
+wrk_extra=()
 rps() {
   local pin=()
   [ -n "${4:-}" ] && pin=(taskset -c "$4")
-  "${pin[@]}" wrk -t "$1" -c "$2" -d "${secs}s" "$3" 2>/dev/null | awk '/Requests\/sec/ {print $2}'
+  "${pin[@]}" wrk "${wrk_extra[@]}" -t "$1" -c "$2" -d "${secs}s" "$3" 2>/dev/null | awk '/Requests\/sec/ {print $2}'
 }
 median() { sort -g | awk '{v[NR] = $1} END {printf "%.2f", NR % 2 ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2}'; }
 # Puts both servers (every camd thread, every nginx worker) on CPUs $1.
@@ -122,6 +125,11 @@ fi
 measure "1 (unpinned)" 1 1
 measure 16 2 16
 measure 64 2 64
+# Scripts written for Elphel cameras often fetch each image on a new connection (wget, curl):
+# that costs an accept and a connection set-up per request.
+wrk_extra=(-H "Connection: close")
+measure "16 (connection each)" 2 16
+wrk_extra=()
 start_camd 30
 sleep 1
 for _ in 1 2 3; do

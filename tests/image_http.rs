@@ -107,7 +107,10 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
         .block_on(camd::http::bind("127.0.0.1:0".parse().unwrap()))
         .expect("bind");
     let addr = listener.local_addr().unwrap();
-    runtime.spawn(camd::http::serve(listener, state, std::future::pending()));
+    runtime.spawn(camd::http::serve(
+        vec![camd::http::Endpoint::api(listener, state)],
+        std::future::pending(),
+    ));
     // Wait for the first compressed frame (the scene render comes first: seconds under qemu).
     let mut first = images.service.hub.subscribe(0).expect("port 0");
     runtime

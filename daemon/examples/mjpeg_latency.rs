@@ -1,7 +1,10 @@
 //! MJPEG latency probe (used by scripts/bench-http.sh): opens N clients on a camd MJPEG URL
 //! and, for each part, measures the time from the compressor-done interrupt (the part's
 //! `X-Compressed-Us`, camera clock = this machine's clock in the simulation) to the arrival of
-//! the part's last byte. Prints p50/p99/max over all clients. Bounded by frame count and time.
+//! the part's last byte. Prints p50/p99/max over all clients, then the same per frame for its
+//! first and its last client: a late first client means the image path (interrupt to publish to
+//! first send) was late; a late last client with an early first one means the fan-out was.
+//! Bounded by frame count and time.
 //!
 //! usage: mjpeg_latency HOST:PORT PATH CLIENTS FRAMES
 
@@ -19,7 +22,10 @@ fn now_us() -> u64 {
 #[path = "../../tests/common/mjpeg.rs"]
 mod mjpeg;
 
-fn client(addr: String, path: String, frames: usize) -> Result<Vec<u64>, String> {
+/// One delivery: the part's frame number and its latency (µs).
+type Sample = (u64, u64);
+
+fn client(addr: String, path: String, frames: usize) -> Result<Vec<Sample>, String> {
     let mut stream = TcpStream::connect(&addr).map_err(|e| format!("connect {addr}: {e}"))?;
     stream
         .set_read_timeout(Some(Duration::from_secs(5)))
@@ -47,8 +53,11 @@ fn client(addr: String, path: String, frames: usize) -> Result<Vec<u64>, String>
         if std::mem::take(&mut skip_first) {
             continue;
         }
-        if let Some(done) = part.header::<u64>("x-compressed-us") {
-            out.push(arrived.saturating_sub(done));
+        if let (Some(frame), Some(done)) = (
+            part.header::<u64>("x-frame-number"),
+            part.header::<u64>("x-compressed-us"),
+        ) {
+            out.push((frame, arrived.saturating_sub(done)));
         }
     }
     Ok(out)
@@ -85,13 +94,36 @@ fn main() {
         eprintln!("no samples");
         std::process::exit(1);
     }
-    all.sort_unstable();
-    let pct = |p: f64| all[((all.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
+    // Per frame: its first and its last client's latency.
+    let mut per_frame = std::collections::BTreeMap::<u64, (u64, u64)>::new();
+    for &(frame, latency) in &all {
+        let span = per_frame.entry(frame).or_insert((latency, latency));
+        *span = (span.0.min(latency), span.1.max(latency));
+    }
+    let mut latencies: Vec<u64> = all.iter().map(|&(_, latency)| latency).collect();
     println!(
-        "mjpeg latency (compressor-done -> last byte), {clients} clients, {} samples: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
-        all.len(),
+        "mjpeg latency (compressor-done -> last byte), {clients} clients, {} samples: {}",
+        latencies.len(),
+        percentiles(&mut latencies)
+    );
+    let mut firsts: Vec<u64> = per_frame.values().map(|span| span.0).collect();
+    let mut lasts: Vec<u64> = per_frame.values().map(|span| span.1).collect();
+    println!(
+        "  per frame ({}): first client {}; last client {}",
+        per_frame.len(),
+        percentiles(&mut firsts),
+        percentiles(&mut lasts)
+    );
+}
+
+/// "p50 … ms, p99 … ms, max … ms" of `values` (µs; not empty).
+fn percentiles(values: &mut [u64]) -> String {
+    values.sort_unstable();
+    let pct = |p: f64| values[((values.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0;
+    format!(
+        "p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
         pct(0.5),
         pct(0.99),
         pct(1.0)
-    );
+    )
 }

@@ -205,17 +205,17 @@ fn run(settings: Settings) -> Result<(), String> {
         )
         .map_err(|e| e.to_string())?;
         let dsi = camd::http::dsi::DsiService::new(live.clone(), sim_probe.clone());
-        let mut imgsrv_tasks = Vec::new();
+        let mut imgsrv_endpoints = Vec::new();
         if let Some(base) = settings.imgsrv_base {
             let listeners = camd::http::imgsrv::bind(local.ip(), base, settings.ports)
                 .await
                 .map_err(|e| format!("cannot open imgsrv listeners from port {base}: {e}"))?;
             for (port, listener) in listeners {
-                imgsrv_tasks.push(tokio::spawn(camd::http::imgsrv::serve(
+                imgsrv_endpoints.push(camd::http::imgsrv::endpoint(
                     listener,
                     port,
                     images.service.clone(),
-                )));
+                ));
             }
             tracing::info!(base, ports = settings.ports, "imgsrv listeners open");
         }
@@ -274,7 +274,9 @@ fn run(settings: Settings) -> Result<(), String> {
             dsi: Some(dsi),
         });
         let reason = std::sync::Mutex::new("");
-        camd::http::serve(listener, state, async {
+        let mut endpoints = vec![camd::http::Endpoint::api(listener, state)];
+        endpoints.extend(imgsrv_endpoints);
+        let served = camd::http::serve(endpoints, async {
             let why = wait_for_shutdown(signals, frame_thread_ended).await;
             if let Ok(mut r) = reason.lock() {
                 *r = why;
@@ -283,9 +285,6 @@ fn run(settings: Settings) -> Result<(), String> {
         .await;
         control.stop().await;
         watcher.abort();
-        for task in imgsrv_tasks {
-            task.abort();
-        }
         images.stop();
         live.stop();
         service.stopping();
@@ -297,6 +296,8 @@ fn run(settings: Settings) -> Result<(), String> {
         let stopped = frame_thread
             .stop()
             .map_err(|e| format!("frame thread: {e}"));
+        // The frame thread is stopped either way; a server that could not start is the error.
+        served.map_err(|e| format!("HTTP server: {e}"))?;
         if why == "frame thread ended" {
             return Err(match stopped {
                 Err(e) => e,

@@ -1,76 +1,178 @@
-//! Connection threads: each accepted HTTP connection lives on one of a few threads, each with
-//! its own single-threaded tokio runtime, for its whole life.
+//! Connection threads: a few threads, each with its own single-threaded tokio runtime, that
+//! accept HTTP connections and run each one on one thread for its whole life.
 //!
 //! Why: on the multi-threaded runtime every request of a keep-alive connection may wake its task
 //! on the other worker (work stealing, cross-thread wake-ups, a parked worker woken by futex).
 //! Pinned to one thread, a connection's readiness, its handler and its response all stay on
-//! that thread's epoll loop — nginx's worker model. The accept loop stays on the caller's
-//! runtime and hands the socket over round-robin, once per connection.
+//! that thread's epoll loop — nginx's worker model. As in nginx, every thread accepts from the
+//! shared listening socket and keeps what it accepts, so a new connection's first wake-up comes
+//! from the client, not from a hand-over by another thread. Only a thread that already runs two
+//! or more connections more than the least loaded one hands a new connection over to it, which
+//! keeps bursts of connects spread over the threads.
 //!
 //! Dropping the pool closes the hand-over queues; each thread then drops its runtime, which
-//! ends (cancels) its connections.
+//! ends (cancels) its accept loop and its connections.
 
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::thread::JoinHandle;
 
 use tokio::sync::mpsc;
 
-/// What a connection thread runs for one accepted socket.
-pub type ConnectionTask = Box<dyn FnOnce() -> Pin<Box<dyn Future<Output = ()>>> + Send>;
+/// A future that runs on one connection thread.
+pub type LocalTask = Pin<Box<dyn Future<Output = ()>>>;
 
-/// A few threads that each run the connections handed to them.
+/// What a connection thread runs for a socket handed over to it. The closure is called on that
+/// thread, so what it builds (a `tokio::net::TcpStream` from a std socket) registers with that
+/// thread's reactor.
+pub type ConnectionTask = Box<dyn FnOnce() -> LocalTask + Send>;
+
+/// Builds a thread's accept loop, on that thread.
+pub type AcceptLoop = Arc<dyn Fn(Placement) -> LocalTask + Send + Sync>;
+
+/// What the threads share: their connection counts and their hand-over queues.
+struct Shared {
+    loads: Vec<AtomicUsize>,
+    /// Weak, so that only the pool's own senders keep the queues open.
+    queues: Vec<mpsc::WeakUnboundedSender<(ConnectionTask, Load)>>,
+}
+
+/// One connection counted against a thread until it ends (or is dropped unstarted).
+pub struct Load {
+    shared: Arc<Shared>,
+    thread: usize,
+}
+
+impl Load {
+    fn new(shared: &Arc<Shared>, thread: usize) -> Load {
+        shared.loads[thread].fetch_add(1, Ordering::Relaxed);
+        Load {
+            shared: shared.clone(),
+            thread,
+        }
+    }
+}
+
+impl Drop for Load {
+    fn drop(&mut self) {
+        self.shared.loads[self.thread].fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// Where a connection just accepted should run.
+pub enum Place {
+    /// On the accepting thread: keep the [`Load`] alive as long as the connection.
+    Here(Load),
+    /// On a less loaded thread.
+    There(Handoff),
+}
+
+/// A hand-over of one connection to another thread.
+pub struct Handoff {
+    queue: mpsc::UnboundedSender<(ConnectionTask, Load)>,
+    load: Load,
+}
+
+impl Handoff {
+    /// Sends `task` to the thread; `Err` gives it back if that thread has ended.
+    pub fn send(self, task: ConnectionTask) -> Result<(), ConnectionTask> {
+        self.queue
+            .send((task, self.load))
+            .map_err(|mpsc::error::SendError((task, _load))| task)
+    }
+}
+
+/// A thread's view of the pool, given to its accept loops.
+#[derive(Clone)]
+pub struct Placement {
+    thread: usize,
+    shared: Arc<Shared>,
+}
+
+impl Placement {
+    /// This thread's index.
+    pub fn thread(&self) -> usize {
+        self.thread
+    }
+
+    /// Where the connection this thread just accepted runs: here, unless this thread runs two
+    /// or more connections more than the least loaded thread.
+    pub fn place(&self) -> Place {
+        let loads = &self.shared.loads;
+        let mine = loads[self.thread].load(Ordering::Relaxed);
+        let least = (0..loads.len())
+            .min_by_key(|&i| loads[i].load(Ordering::Relaxed))
+            .unwrap_or(self.thread);
+        if least != self.thread && mine > loads[least].load(Ordering::Relaxed) + 1 {
+            if let Some(queue) = self.shared.queues[least].upgrade() {
+                return Place::There(Handoff {
+                    queue,
+                    load: Load::new(&self.shared, least),
+                });
+            }
+        }
+        Place::Here(Load::new(&self.shared, self.thread))
+    }
+}
+
+/// A few threads that each accept connections and run them.
 pub struct ConnectionThreads {
-    queues: Vec<mpsc::UnboundedSender<ConnectionTask>>,
+    queues: Vec<mpsc::UnboundedSender<(ConnectionTask, Load)>>,
     threads: Vec<JoinHandle<()>>,
-    next: usize,
 }
 
 impl ConnectionThreads {
-    /// Starts `count` (at least one) connection threads named `name-N`.
-    pub fn start(name: &str, count: usize) -> std::io::Result<ConnectionThreads> {
+    /// Starts `count` (at least one) threads named `name-N`; each runs the accept loop that
+    /// `accept` builds for it, and the connections handed over to it.
+    pub fn start(
+        name: &str,
+        count: usize,
+        accept: AcceptLoop,
+    ) -> std::io::Result<ConnectionThreads> {
+        let count = count.max(1);
+        let (queues, receivers): (Vec<_>, Vec<_>) =
+            (0..count).map(|_| mpsc::unbounded_channel()).unzip();
+        let shared = Arc::new(Shared {
+            loads: (0..count).map(|_| AtomicUsize::new(0)).collect(),
+            queues: queues
+                .iter()
+                .map(mpsc::UnboundedSender::downgrade)
+                .collect(),
+        });
         let mut pool = ConnectionThreads {
-            queues: Vec::new(),
+            queues,
             threads: Vec::new(),
-            next: 0,
         };
-        for i in 0..count.max(1) {
+        for (thread, mut handed) in receivers.into_iter().enumerate() {
             let runtime = tokio::runtime::Builder::new_current_thread()
                 .enable_all()
                 .build()?;
-            let (tx, mut rx) = mpsc::unbounded_channel::<ConnectionTask>();
-            let thread = std::thread::Builder::new()
-                .name(format!("{name}-{i}"))
+            let placement = Placement {
+                thread,
+                shared: shared.clone(),
+            };
+            let accept = accept.clone();
+            let handle = std::thread::Builder::new()
+                .name(format!("{name}-{thread}"))
                 .spawn(move || {
                     let local = tokio::task::LocalSet::new();
                     local.block_on(&runtime, async {
-                        while let Some(task) = rx.recv().await {
-                            tokio::task::spawn_local(task());
+                        tokio::task::spawn_local(accept(placement));
+                        while let Some((task, load)) = handed.recv().await {
+                            let connection = task();
+                            tokio::task::spawn_local(async move {
+                                let _load = load;
+                                connection.await
+                            });
                         }
                     });
                     // Queue closed: dropping the LocalSet and the runtime cancels what is left.
                 })?;
-            pool.queues.push(tx);
-            pool.threads.push(thread);
+            pool.threads.push(handle);
         }
         Ok(pool)
-    }
-
-    /// Runs `task` on the next thread. The closure is called on that thread, so what it builds
-    /// (a `tokio::net::TcpStream` from a std socket) registers with that thread's reactor.
-    pub fn run(&mut self, task: ConnectionTask) {
-        // A thread's queue only closes when its thread ended (a panic in a connection); the
-        // next live one takes the connection.
-        let mut task = Some(task);
-        for _ in 0..self.queues.len() {
-            let i = self.next % self.queues.len();
-            self.next = self.next.wrapping_add(1);
-            match self.queues[i].send(task.take().expect("task is put back on failure")) {
-                Ok(()) => return,
-                Err(mpsc::error::SendError(back)) => task = Some(back),
-            }
-        }
-        tracing::error!("no connection thread is running: connection dropped");
     }
 }
 
@@ -86,39 +188,50 @@ impl Drop for ConnectionThreads {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Mutex;
 
+    /// Thread 0 "accepts" five connections that never end by themselves, placing each as the
+    /// HTTP accept loop does; the other threads accept none.
     #[test]
-    fn tasks_run_round_robin_and_drop_ends_them() {
-        let mut pool = ConnectionThreads::start("test-conn", 2).expect("threads");
+    fn connections_stay_on_the_accepting_thread_until_it_is_two_ahead_and_drop_ends_them() {
         let (done_tx, done_rx) = std::sync::mpsc::channel();
-        let started = Arc::new(AtomicUsize::new(0));
-        for _ in 0..4 {
-            let done = done_tx.clone();
-            let started = started.clone();
-            pool.run(Box::new(move || {
-                Box::pin(async move {
-                    started.fetch_add(1, Ordering::SeqCst);
-                    let name = std::thread::current().name().map(str::to_owned);
-                    done.send(name).expect("receiver");
-                    // A connection that never ends by itself: the pool's drop must end it.
-                    std::future::pending::<()>().await;
-                })
-            }));
-        }
-        let mut names: Vec<_> = (0..4).map(|_| done_rx.recv().expect("ran")).collect();
+        let done_tx = Mutex::new(done_tx);
+        let accept: AcceptLoop = Arc::new(move |placement: Placement| {
+            let done = done_tx.lock().expect("sender").clone();
+            Box::pin(async move {
+                if placement.thread() != 0 {
+                    return;
+                }
+                for _ in 0..5 {
+                    let done = done.clone();
+                    let connection = move || -> LocalTask {
+                        Box::pin(async move {
+                            let name = std::thread::current().name().map(str::to_owned);
+                            done.send(name).expect("receiver");
+                            std::future::pending::<()>().await;
+                        })
+                    };
+                    match placement.place() {
+                        Place::Here(load) => {
+                            let task = connection();
+                            tokio::task::spawn_local(async move {
+                                let _load = load;
+                                task.await
+                            });
+                        }
+                        Place::There(handoff) => {
+                            assert!(handoff.send(Box::new(connection)).is_ok());
+                        }
+                    }
+                }
+            })
+        });
+        let pool = ConnectionThreads::start("test-conn", 2, accept).expect("threads");
+        let mut names: Vec<_> = (0..5).map(|_| done_rx.recv().expect("ran")).collect();
         names.sort();
-        assert_eq!(
-            names,
-            [
-                Some("test-conn-0".to_owned()),
-                Some("test-conn-0".to_owned()),
-                Some("test-conn-1".to_owned()),
-                Some("test-conn-1".to_owned()),
-            ]
-        );
+        // Here, here, there (2 > 0 + 1), here (2 ≤ 1 + 1), there (3 > 1 + 1).
+        let on = |n: &str| names.iter().filter(|x| x.as_deref() == Some(n)).count();
+        assert_eq!((on("test-conn-0"), on("test-conn-1")), (3, 2));
         drop(pool); // joins: would hang here if the pending tasks kept the threads alive
-        assert_eq!(started.load(Ordering::SeqCst), 4);
     }
 }

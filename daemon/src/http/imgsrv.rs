@@ -10,26 +10,19 @@
 //! is overwritten while sent); `trig` is accepted but does not fire the camsync trigger (the
 //! control API owns triggering).
 
-use std::convert::Infallible;
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use bytes::Bytes;
-use hyper::body::Incoming;
 use hyper::header::{
     ACCESS_CONTROL_ALLOW_ORIGIN, CACHE_CONTROL, CONTENT_DISPOSITION, CONTENT_TYPE, EXPIRES,
     HeaderValue, PRAGMA,
 };
-use hyper::server::conn::http1;
-use hyper::service::service_fn;
-use hyper::{Request, Response, StatusCode};
-use hyper_util::rt::{TokioIo, TokioTimer};
+use hyper::{Response, StatusCode};
 use tokio::net::TcpListener;
-use tokio::sync::Semaphore;
 
 use super::images::{self, ImageService, Located};
-use super::{HEADER_READ_TIMEOUT, HttpResponse, MAX_HEADER_BYTES, full_body};
+use super::{HttpResponse, full_body};
 use crate::circbuf::FrameInfo;
 use crate::circbuf::store::PortStore;
 
@@ -431,45 +424,19 @@ pub async fn bind(
     Ok(out)
 }
 
-/// Serves one port's imgsrv listener until the task is dropped.
-pub async fn serve(listener: TcpListener, port: usize, service: Arc<ImageService>) {
-    let permits = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+/// Port `port`'s imgsrv listener as an endpoint of the HTTP server's connection threads.
+pub fn endpoint(listener: TcpListener, port: usize, service: Arc<ImageService>) -> super::Endpoint {
     let shared = Arc::new(PortShared::default());
-    loop {
-        let Ok(permit) = permits.clone().acquire_owned().await else {
-            return;
-        };
-        let (stream, peer) = match listener.accept().await {
-            Ok(accepted) => accepted,
-            Err(e) => {
-                tracing::warn!(error = %e, "imgsrv accept failed");
-                tokio::time::sleep(Duration::from_millis(50)).await;
-                continue;
-            }
-        };
+    let connect: super::Connect = Arc::new(move |stream, peer| {
         let (service, shared) = (service.clone(), shared.clone());
-        tokio::spawn(async move {
-            let _permit = permit;
-            let svc = service_fn(move |request: Request<Incoming>| {
-                let (service, shared) = (service.clone(), shared.clone());
-                let target = request
-                    .uri()
-                    .path_and_query()
-                    .map(|p| p.as_str().to_string())
-                    .unwrap_or_default();
-                async move { Ok::<_, Infallible>(respond(service, shared, port, target).await) }
-            });
-            let connection = http1::Builder::new()
-                .timer(TokioTimer::new())
-                .header_read_timeout(HEADER_READ_TIMEOUT)
-                .max_buf_size(MAX_HEADER_BYTES.max(8192))
-                .serve_connection(
-                    TokioIo::new(super::zerocopy::ZeroCopyStream::new(stream)),
-                    svc,
-                );
-            if let Err(e) = connection.await {
-                tracing::debug!(%peer, error = %e, "imgsrv connection ended with an error");
-            }
-        });
-    }
+        Box::pin(super::serve_http1(stream, peer, "imgsrv", move |request| {
+            let target = request
+                .uri()
+                .path_and_query()
+                .map(|p| p.as_str().to_string())
+                .unwrap_or_default();
+            respond(service.clone(), shared.clone(), port, target)
+        }))
+    });
+    super::Endpoint::new(listener, MAX_CONNECTIONS, connect)
 }

@@ -159,17 +159,53 @@ pub async fn bind(addr: SocketAddr) -> std::io::Result<TcpListener> {
     TcpListener::bind(addr).await
 }
 
-/// One HTTP/1.1 connection until it ends (its permit counts it against [`MAX_CONNECTIONS`]).
-async fn serve_connection(
+/// What a connection accepted on an [`Endpoint`] runs, on its connection thread.
+pub type Connect =
+    Arc<dyn Fn(tokio::net::TcpStream, SocketAddr) -> connections::LocalTask + Send + Sync>;
+
+/// A listening socket, its connection limit, and what its connections run.
+pub struct Endpoint<L = TcpListener> {
+    listener: L,
+    /// One per open connection; further clients wait in the listen backlog.
+    permits: Arc<Semaphore>,
+    connect: Connect,
+}
+
+impl Endpoint {
+    pub fn new(listener: TcpListener, max_connections: usize, connect: Connect) -> Endpoint {
+        Endpoint {
+            listener,
+            permits: Arc::new(Semaphore::new(max_connections)),
+            connect,
+        }
+    }
+
+    /// The main listener: the JSON API, images and the DSI.
+    pub fn api(listener: TcpListener, state: Arc<HttpState>) -> Endpoint {
+        let connect: Connect = Arc::new(move |stream, peer| {
+            let state = state.clone();
+            Box::pin(serve_http1(stream, peer, "HTTP", move |request| {
+                route(request, state.clone())
+            }))
+        });
+        Endpoint::new(listener, MAX_CONNECTIONS, connect)
+    }
+}
+
+/// One HTTP/1.1 connection until it ends, each request answered by `respond`; bounded header
+/// size and header read time.
+pub async fn serve_http1<F, R>(
     stream: tokio::net::TcpStream,
     peer: SocketAddr,
-    state: Arc<HttpState>,
-    permit: tokio::sync::OwnedSemaphorePermit,
-) {
-    let _permit = permit;
+    what: &'static str,
+    respond: F,
+) where
+    F: Fn(Request<Incoming>) -> R + 'static,
+    R: Future<Output = HttpResponse> + 'static,
+{
     let service = service_fn(move |request: Request<Incoming>| {
-        let state = state.clone();
-        async move { Ok::<_, Infallible>(route(request, state).await) }
+        let response = respond(request);
+        async move { Ok::<_, Infallible>(response.await) }
     });
     let connection = http1::Builder::new()
         .timer(TokioTimer::new())
@@ -177,67 +213,114 @@ async fn serve_connection(
         .max_buf_size(MAX_HEADER_BYTES.max(8192))
         .serve_connection(TokioIo::new(zerocopy::ZeroCopyStream::new(stream)), service);
     if let Err(e) = connection.await {
-        tracing::debug!(%peer, error = %e, "HTTP connection ended with an error");
+        tracing::debug!(%peer, error = %e, "{what} connection ended with an error");
     }
 }
 
-/// Serves until `shutdown` completes: accepts here, runs each connection on one of the
-/// [`connections`] threads (one per core, at most four).
+/// Serves `endpoints` until `shutdown` completes: the [`connections`] threads (one per core, at
+/// most four) each accept from every endpoint and run the connections. `Err` if the threads
+/// cannot be started.
 pub async fn serve(
-    listener: TcpListener,
-    state: Arc<HttpState>,
+    endpoints: Vec<Endpoint>,
     shutdown: impl Future<Output = ()>,
-) {
-    let permits = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+) -> std::io::Result<()> {
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(4));
-    let mut threads = match connections::ConnectionThreads::start("camd-http", threads) {
-        Ok(threads) => Some(threads),
-        Err(e) => {
-            tracing::warn!(error = %e, "no connection threads: connections run on the main runtime");
-            None
-        }
-    };
-    tokio::pin!(shutdown);
-    loop {
-        let permit = tokio::select! {
-            _ = &mut shutdown => return,
-            permit = permits.clone().acquire_owned() => match permit {
-                Ok(permit) => permit,
-                Err(_) => return,
-            },
-        };
-        let (stream, peer) = tokio::select! {
-            _ = &mut shutdown => return,
-            accepted = listener.accept() => match accepted {
-                Ok(accepted) => accepted,
-                Err(e) => {
-                    // Out of file descriptors and the like: log, back off briefly, go on.
-                    tracing::warn!(error = %e, "accept failed");
-                    tokio::time::sleep(Duration::from_millis(50)).await;
-                    continue;
+    // std sockets: shared by the threads, each of which registers its own descriptor.
+    let endpoints = endpoints
+        .into_iter()
+        .map(|endpoint| {
+            Ok(Endpoint {
+                listener: endpoint.listener.into_std()?,
+                permits: endpoint.permits,
+                connect: endpoint.connect,
+            })
+        })
+        .collect::<std::io::Result<Vec<Endpoint<std::net::TcpListener>>>>()?;
+    let endpoints = Arc::new(endpoints);
+    let accept: connections::AcceptLoop = Arc::new(move |placement| {
+        let endpoints = endpoints.clone();
+        Box::pin(async move {
+            for endpoint in endpoints.iter() {
+                match endpoint
+                    .listener
+                    .try_clone()
+                    .and_then(TcpListener::from_std)
+                {
+                    Ok(listener) => {
+                        tokio::task::spawn_local(accept_loop(
+                            listener,
+                            placement.clone(),
+                            endpoint.permits.clone(),
+                            endpoint.connect.clone(),
+                        ));
+                    }
+                    Err(e) => tracing::error!(error = %e, "connection thread cannot accept"),
                 }
-            },
+            }
+        })
+    });
+    let threads = connections::ConnectionThreads::start("camd-http", threads, accept)?;
+    shutdown.await;
+    drop(threads);
+    Ok(())
+}
+
+/// One connection thread's accept loop on one endpoint (ends with its thread's runtime).
+async fn accept_loop(
+    listener: TcpListener,
+    placement: connections::Placement,
+    permits: Arc<Semaphore>,
+    connect: Connect,
+) {
+    loop {
+        let Ok(permit) = permits.clone().acquire_owned().await else {
+            return;
+        };
+        let (stream, peer) = match listener.accept().await {
+            Ok(accepted) => accepted,
+            Err(e) => {
+                // Out of file descriptors and the like: log, back off briefly, go on.
+                tracing::warn!(error = %e, "accept failed");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
         };
         // Responses go out in several writes (headers, JPEG pieces, MJPEG parts): without
         // TCP_NODELAY, Nagle holds the last small segment until the client's delayed ACK.
         if let Err(e) = stream.set_nodelay(true) {
             tracing::debug!(%peer, error = %e, "TCP_NODELAY not set");
         }
-        let state = state.clone();
-        let Some(threads) = &mut threads else {
-            tokio::spawn(serve_connection(stream, peer, state, permit));
-            continue;
-        };
-        match stream.into_std() {
-            Ok(socket) => threads.run(Box::new(move || {
-                Box::pin(async move {
-                    match tokio::net::TcpStream::from_std(socket) {
-                        Ok(stream) => serve_connection(stream, peer, state, permit).await,
-                        Err(e) => tracing::warn!(%peer, error = %e, "connection not registered"),
+        let connect = connect.clone();
+        match placement.place() {
+            connections::Place::Here(load) => {
+                tokio::task::spawn_local(async move {
+                    let _counted = (load, permit);
+                    connect(stream, peer).await
+                });
+            }
+            connections::Place::There(handoff) => {
+                let socket = match stream.into_std() {
+                    Ok(socket) => socket,
+                    Err(e) => {
+                        tracing::warn!(%peer, error = %e, "connection not handed over");
+                        continue;
                     }
-                })
-            })),
-            Err(e) => tracing::warn!(%peer, error = %e, "connection not handed over"),
+                };
+                let handed = handoff.send(Box::new(move || {
+                    Box::pin(async move {
+                        let _permit = permit;
+                        match tokio::net::TcpStream::from_std(socket) {
+                            Ok(stream) => connect(stream, peer).await,
+                            Err(e) => {
+                                tracing::warn!(%peer, error = %e, "connection not registered")
+                            }
+                        }
+                    })
+                }));
+                if handed.is_err() {
+                    tracing::error!(%peer, "connection thread ended: connection dropped");
+                }
+            }
         }
     }
 }
