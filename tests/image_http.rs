@@ -400,6 +400,24 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
     );
 }
 
+/// Browsers show a multipart part only once the delimiter after it has arrived: each part's
+/// closing delimiter goes out with the part, not with the next frame (else a browser would
+/// always show the frame before the newest).
+#[test]
+fn each_mjpeg_part_is_closed_by_its_delimiter_when_it_is_sent() {
+    let cam = camera(256 << 10, common::sim_fps(10.0));
+    // Every 1000th frame: the part after the first is 100 s away.
+    let reader = mjpeg_connect(cam.addr, "?every=1000");
+    let mut parts = BufReader::new(Dechunk::new(reader));
+    let (frame, body) = read_part(&mut parts).expect("the first part");
+    assert!(check(&cam.sim, frame, &body) >= 35.0);
+    let mut after = [0u8; 15];
+    parts
+        .read_exact(&mut after)
+        .expect("the part's closing delimiter, before the next part is due");
+    assert_eq!(&after, b"\r\n--camdframe\r\n");
+}
+
 /// Reads through with a pause per read (a slow network).
 struct SlowRead<'a, R>(&'a mut R);
 

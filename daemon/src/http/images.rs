@@ -33,8 +33,18 @@ use crate::circbuf::{CircbufReader, FrameInfo};
 use crate::hw::Hardware;
 use crate::hw::cmprs::{FLAG_FLIP_H, FLAG_FLIP_V, HIST_COLOR_NAMES, HIST_COLORS};
 
-/// Multipart boundary of MJPEG streams.
-pub const BOUNDARY: &str = "camdframe";
+/// Multipart boundary of MJPEG streams (a macro, so the pieces below are built from it).
+macro_rules! boundary {
+    () => {
+        "camdframe"
+    };
+}
+const MJPEG_CONTENT_TYPE: &str = concat!("multipart/x-mixed-replace; boundary=", boundary!());
+/// The stream's first boundary (each part's own closing delimiter opens the next one).
+const FIRST_BOUNDARY: &[u8] = concat!("--", boundary!(), "\r\n").as_bytes();
+/// What follows each part's data: the delimiter that ends it. Browsers show a part only once
+/// they have seen it, so it goes out with the part, not with the next frame.
+const PART_END: &[u8] = concat!("\r\n--", boundary!(), "\r\n").as_bytes();
 /// How far ahead of the newest frame `?frame=N` waits, and for how long at most.
 pub const MAX_FRAMES_AHEAD: u32 = 16;
 pub const MAX_WAIT: Duration = Duration::from_secs(5);
@@ -526,10 +536,10 @@ pub async fn img(service: &ImageService, port: usize, query: &ImageQuery) -> Htt
     }
 }
 
-/// One MJPEG part's header.
+/// One MJPEG part's header (the boundary before it is sent with the part before).
 pub fn part_header(snap: &FrameSnapshot, len: usize) -> Bytes {
     Bytes::from(format!(
-        "--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len}\r\nX-Frame-Number: {}\r\nX-Timestamp: {}\r\nX-Compressed-Us: {}\r\n\r\n",
+        "Content-Type: image/jpeg\r\nContent-Length: {len}\r\nX-Frame-Number: {}\r\nX-Timestamp: {}\r\nX-Compressed-Us: {}\r\n\r\n",
         snap.frame(),
         Timestamp(snap.info.timestamp_us),
         snap.info.header.done_us()
@@ -547,20 +557,19 @@ pub fn mjpeg_stream(service: &ImageService, port: usize, every: u32, exif: bool)
     };
     // The newest frame at once, then each new one.
     rx.mark_changed();
+    let mut pending = VecDeque::with_capacity(3);
+    pending.push_back(Bytes::from_static(FIRST_BOUNDARY));
     let body = MjpegBody {
         waiting: None,
         rx: Some(rx),
-        pending: VecDeque::with_capacity(3),
+        pending,
         next_due: None,
         every,
         exif,
     };
     let mut response = Response::new(HttpBody::new(body));
     let h = response.headers_mut();
-    h.insert(
-        CONTENT_TYPE,
-        HeaderValue::from_static("multipart/x-mixed-replace; boundary=camdframe"),
-    );
+    h.insert(CONTENT_TYPE, HeaderValue::from_static(MJPEG_CONTENT_TYPE));
     h.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
     h.insert(ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
     response
@@ -577,7 +586,8 @@ struct MjpegBody {
     /// Waiting for the next frame: owns the receiver meanwhile (`rx` is `None`).
     waiting: Option<Changed>,
     rx: Option<NewestFrame>,
-    /// The part being sent: boundary, headers and the file's head; its data; CRLF.
+    /// The part being sent: headers and the file's head; its data; the delimiter that ends
+    /// it.
     pending: VecDeque<Bytes>,
     next_due: Option<u32>,
     every: u32,
@@ -644,7 +654,7 @@ impl Body for MjpegBody {
             }
             this.pending.push_back(head.freeze());
             this.pending.push_back(data);
-            this.pending.push_back(Bytes::from_static(b"\r\n"));
+            this.pending.push_back(Bytes::from_static(PART_END));
         }
     }
 }
