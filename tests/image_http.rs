@@ -400,9 +400,9 @@ fn slow_mjpeg_client_skips_to_the_newest_and_never_gets_a_bad_frame() {
     );
 }
 
-/// Browsers show a multipart part only once the delimiter after it has arrived: each part's
-/// closing delimiter goes out with the part, not with the next frame (else a browser would
-/// always show the frame before the newest).
+/// A client that ends multipart parts at their delimiter (Firefox) shows a part only once the
+/// delimiter after it has arrived: each part's closing delimiter goes out with the part, not
+/// with the next frame (else such a client would always show the frame before the newest).
 #[test]
 fn each_mjpeg_part_is_closed_by_its_delimiter_when_it_is_sent() {
     let cam = camera(256 << 10, common::sim_fps(10.0));

@@ -42,8 +42,9 @@ macro_rules! boundary {
 const MJPEG_CONTENT_TYPE: &str = concat!("multipart/x-mixed-replace; boundary=", boundary!());
 /// The stream's first boundary (each part's own closing delimiter opens the next one).
 const FIRST_BOUNDARY: &[u8] = concat!("--", boundary!(), "\r\n").as_bytes();
-/// What follows each part's data: the delimiter that ends it. Browsers show a part only once
-/// they have seen it, so it goes out with the part, not with the next frame.
+/// What follows each part's data: the delimiter that ends it. A client that ends parts at the
+/// delimiter (Firefox) shows a part only once it has seen it, so it goes out with the part,
+/// not with the next frame.
 const PART_END: &[u8] = concat!("\r\n--", boundary!(), "\r\n").as_bytes();
 /// How far ahead of the newest frame `?frame=N` waits, and for how long at most.
 pub const MAX_FRAMES_AHEAD: u32 = 16;
