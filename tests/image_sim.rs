@@ -396,19 +396,23 @@ fn image_thread_wakes_on_the_compressor_done_interrupt() {
     }
     // Each frame came with its interrupt (the thread's poll timeout finds frames too, but
     // counts no interrupt): the driver enabled the compressor-done interrupt. A poll timeout
-    // that ends just as an interrupt is raised publishes that frame first and counts its
-    // interrupt on the next wait (seen under qemu), so the count may trail by one for a moment.
-    let count = || {
-        thread
-            .stats
-            .interrupts
-            .load(std::sync::atomic::Ordering::Relaxed)
+    // that ends just as an interrupt is raised publishes that frame first, and its interrupt
+    // is seen on the next wait — or, if the next frame's interrupt comes before that wait, both
+    // are seen at once as one interrupt and one missed (the line's counter went up by two; seen
+    // under load). So the count of interrupts raised is interrupts + missed, and it may trail
+    // by one for a moment.
+    let raised = || {
+        let stats = &thread.stats;
+        stats.interrupts.load(std::sync::atomic::Ordering::Relaxed)
+            + stats
+                .missed_interrupts
+                .load(std::sync::atomic::Ordering::Relaxed)
     };
     let deadline = std::time::Instant::now() + common::patience(Duration::from_secs(10));
-    while count() < 5 && std::time::Instant::now() < deadline {
+    while raised() < 5 && std::time::Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(5));
     }
-    let interrupts = count();
-    assert!(interrupts >= 5, "{interrupts} interrupts for {published:?}");
+    let raised = raised();
+    assert!(raised >= 5, "{raised} interrupts for {published:?}");
     thread.stop();
 }
