@@ -5,8 +5,8 @@
 //! on the other worker (work stealing, cross-thread wake-ups, a parked worker woken by futex).
 //! Pinned to one thread, a connection's readiness, its handler and its response all stay on
 //! that thread's epoll loop — nginx's worker model. As in nginx, every thread accepts from the
-//! shared listening socket and keeps what it accepts, so a new connection's first wake-up comes
-//! from the client, not from a hand-over by another thread. Only a thread that already runs two
+//! shared listening sockets and keeps what it accepts, so a new connection's first wake-up
+//! comes from the client, not from a hand-over by another thread. Only a thread that already runs two
 //! or more connections more than the least loaded one hands a new connection over to it, which
 //! keeps bursts of connects spread over the threads.
 //!
