@@ -55,6 +55,16 @@ impl Load {
     }
 }
 
+impl Load {
+    /// Runs `connection` on this thread, counted until it ends.
+    pub fn spawn_local(self, connection: impl Future<Output = ()> + 'static) {
+        tokio::task::spawn_local(async move {
+            let _load = self;
+            connection.await
+        });
+    }
+}
+
 impl Drop for Load {
     fn drop(&mut self) {
         self.shared.loads[self.thread].fetch_sub(1, Ordering::Relaxed);
@@ -92,20 +102,22 @@ pub struct Placement {
 }
 
 impl Placement {
-    /// This thread's index.
-    pub fn thread(&self) -> usize {
-        self.thread
-    }
-
     /// Where the connection this thread just accepted runs: here, unless this thread runs two
     /// or more connections more than the least loaded thread.
     pub fn place(&self) -> Place {
-        let loads = &self.shared.loads;
-        let mine = loads[self.thread].load(Ordering::Relaxed);
-        let least = (0..loads.len())
-            .min_by_key(|&i| loads[i].load(Ordering::Relaxed))
-            .unwrap_or(self.thread);
-        if least != self.thread && mine > loads[least].load(Ordering::Relaxed) + 1 {
+        let loads: Vec<usize> = self
+            .shared
+            .loads
+            .iter()
+            .map(|load| load.load(Ordering::Relaxed))
+            .collect();
+        let (least, fewest) = loads
+            .iter()
+            .copied()
+            .enumerate()
+            .min_by_key(|&(_, load)| load)
+            .unwrap_or((self.thread, 0));
+        if least != self.thread && loads[self.thread] > fewest + 1 {
             if let Some(queue) = self.shared.queues[least].upgrade() {
                 return Place::There(Handoff {
                     queue,
@@ -161,11 +173,7 @@ impl ConnectionThreads {
                     local.block_on(&runtime, async {
                         tokio::task::spawn_local(accept(placement));
                         while let Some((task, load)) = handed.recv().await {
-                            let connection = task();
-                            tokio::task::spawn_local(async move {
-                                let _load = load;
-                                connection.await
-                            });
+                            load.spawn_local(task());
                         }
                     });
                     // Queue closed: dropping the LocalSet and the runtime cancels what is left.
@@ -199,7 +207,7 @@ mod tests {
         let accept: AcceptLoop = Arc::new(move |placement: Placement| {
             let done = done_tx.lock().expect("sender").clone();
             Box::pin(async move {
-                if placement.thread() != 0 {
+                if std::thread::current().name() != Some("test-conn-0") {
                     return;
                 }
                 for _ in 0..5 {
@@ -212,13 +220,7 @@ mod tests {
                         })
                     };
                     match placement.place() {
-                        Place::Here(load) => {
-                            let task = connection();
-                            tokio::task::spawn_local(async move {
-                                let _load = load;
-                                task.await
-                            });
-                        }
+                        Place::Here(load) => load.spawn_local(connection()),
                         Place::There(handoff) => {
                             assert!(handoff.send(Box::new(connection)).is_ok());
                         }

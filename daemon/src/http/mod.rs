@@ -292,12 +292,10 @@ async fn accept_loop(
         }
         let connect = connect.clone();
         match placement.place() {
-            connections::Place::Here(load) => {
-                tokio::task::spawn_local(async move {
-                    let _counted = (load, permit);
-                    connect(stream, peer).await
-                });
-            }
+            connections::Place::Here(load) => load.spawn_local(async move {
+                let _permit = permit;
+                connect(stream, peer).await
+            }),
             connections::Place::There(handoff) => {
                 let socket = match stream.into_std() {
                     Ok(socket) => socket,
