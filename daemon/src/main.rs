@@ -160,6 +160,7 @@ fn run(settings: Settings) -> Result<(), String> {
     let service = camd::service::ServiceManager::from_env();
     let fault = camd::service::fault::for_backend(settings.backend).map_err(|e| e.to_string())?;
     camd::service::lock_memory_if_requested(&settings.realtime);
+    camd::service::raise_descriptor_limit();
     let result = runtime.block_on(async {
         // camd.socket may have passed the HTTP socket in (socket activation).
         let listener = match camd::service::activation::take_http_listener()
