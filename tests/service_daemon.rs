@@ -475,3 +475,109 @@ fn socket_activation_serves_http_on_the_passed_listener() {
     camd.signal(nix::sys::signal::Signal::SIGTERM);
     assert_eq!(camd.wait_exit().code(), Some(0));
 }
+
+/// `camd_command` with the descriptor limit set to `soft`/`hard` before camd starts.
+fn camd_with_descriptor_limit(soft: u64, hard: u64) -> Command {
+    let mut command = camd_command(&["--http", "127.0.0.1:0"]);
+    // SAFETY: setrlimit is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        command.pre_exec(move || {
+            let limit = libc::rlimit {
+                rlim_cur: soft as libc::rlim_t,
+                rlim_max: hard as libc::rlim_t,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &limit) < 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    command
+}
+
+/// The "Max open files" soft and hard limits of process `pid`.
+fn descriptor_limits(pid: i32) -> (u64, u64) {
+    let limits = std::fs::read_to_string(format!("/proc/{pid}/limits")).unwrap();
+    let line = limits
+        .lines()
+        .find(|l| l.starts_with("Max open files"))
+        .expect("Max open files");
+    let numbers: Vec<u64> = line
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    (numbers[0], numbers[1])
+}
+
+/// A GET with `Connection: close`: the status line and the headers, lower-cased.
+fn get_head(addr: SocketAddr, path: &str) -> String {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream.set_read_timeout(Some(PATIENCE)).unwrap();
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: camd\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut reply = Vec::new();
+    stream.read_to_end(&mut reply).unwrap();
+    let end = reply.windows(4).position(|w| w == b"\r\n\r\n").unwrap_or(0);
+    String::from_utf8_lossy(&reply[..end]).to_lowercase()
+}
+
+#[test]
+fn the_descriptor_limit_is_raised_to_what_camd_can_use_or_a_warning_says_why_not() {
+    let needed = camd::service::DESCRIPTORS_NEEDED as u64;
+    let (_, hard) = descriptor_limits(std::process::id() as i32);
+    if hard < needed {
+        eprintln!("skipped: this process's hard descriptor limit {hard} is below {needed}");
+        return;
+    }
+    let mut camd = Daemon::spawn(camd_with_descriptor_limit(1024, hard));
+    camd.http_addr();
+    assert_eq!(descriptor_limits(camd.pid()), (needed, hard));
+    camd.signal(nix::sys::signal::Signal::SIGTERM);
+    assert_eq!(camd.wait_exit().code(), Some(0));
+    let log = camd.rest_of_log();
+    assert!(
+        !log.iter()
+            .any(|l| message(l).contains("descriptor limit below"))
+    );
+
+    // A hard limit below the need: camd runs with it and says so once.
+    let low = needed / 2;
+    let mut camd = Daemon::spawn(camd_with_descriptor_limit(low, low));
+    camd.http_addr();
+    assert_eq!(descriptor_limits(camd.pid()), (low, low));
+    let warning = camd.wait_for_log("descriptor limit below");
+    assert_eq!(warning["limit"], low);
+    camd.signal(nix::sys::signal::Signal::SIGTERM);
+    assert_eq!(camd.wait_exit().code(), Some(0));
+}
+
+/// Out of descriptors, camd stops accepting (the connections wait in the listen backlog), stays
+/// up, and serves again as soon as descriptors are free.
+#[test]
+fn out_of_descriptors_camd_stays_up_and_serves_once_they_are_free() {
+    let limit = 160;
+    let mut camd = Daemon::spawn(camd_with_descriptor_limit(limit, limit));
+    let addr = camd.http_addr();
+    assert!(get_head(addr, "/ports/0/img").starts_with("http/1.1 200"));
+    // More idle connections than camd has descriptors left (fewer than its connection limit,
+    // so accepting stops at the descriptors, not at the limit).
+    let idle: Vec<std::net::TcpStream> = (0..limit as usize * 2)
+        .map(|_| std::net::TcpStream::connect(addr).unwrap())
+        .collect();
+    camd.wait_for_log("accept failed");
+    drop(idle);
+    // Accepted as soon as the idle connections are closed: camd frees their descriptors.
+    let head = get_head(addr, "/ports/0/img");
+    assert!(head.starts_with("http/1.1 200"), "{head}");
+    assert!(head.contains("content-type: image/jpeg"), "{head}");
+    assert!(get_head(addr, "/api/v1/status").starts_with("http/1.1 200"));
+    assert!(camd.child.try_wait().unwrap().is_none(), "camd exited");
+    camd.signal(nix::sys::signal::Signal::SIGTERM);
+    assert_eq!(camd.wait_exit().code(), Some(0));
+    let log = camd.rest_of_log();
+    assert!(!log.iter().any(|l| message(l).contains("panicked")));
+}

@@ -189,28 +189,29 @@ pub fn lock_memory_if_requested(settings: &RealtimeSettings) {
     }
 }
 
-/// Descriptors camd may hold at its connection limits: every connection's socket and pipe
-/// (`http::zerocopy`), every live frame buffer's file and pipe (`circbuf::sendable`), and a
-/// margin for listeners, devices and the runtime.
-pub const DESCRIPTORS_NEEDED: u64 = (crate::http::MAX_CONNECTIONS
+/// Descriptors camd may hold at its limits: every connection's socket (the main listener's and
+/// four imgsrv listeners'), every live frame buffer's file (`circbuf::sendable`), and a margin
+/// for listeners, devices and the runtime.
+pub const DESCRIPTORS_NEEDED: usize = crate::http::MAX_CONNECTIONS
     + crate::http::imgsrv::MAX_CONNECTIONS * 4
-    + crate::http::zerocopy::MAX_CONNECTION_PIPES * 2
-    + crate::circbuf::sendable::MAX_FILES * 2
-    + 256) as u64;
+    + crate::circbuf::sendable::MAX_FILES
+    + 256;
 
 /// Raises the soft limit on open descriptors towards [`DESCRIPTORS_NEEDED`] (up to the hard
-/// limit; the usual soft default, 1024, is below it). Short of it, camd still runs: buffers
-/// and connections fall back to copies and `sendfile`, and accepts back off; one warning line.
+/// limit; the usual soft default, 1024, is below it). Short of it, camd still runs: frame
+/// buffers fall back to heap copies and accepts back off; one warning line.
 pub fn raise_descriptor_limit() {
     use nix::sys::resource::{Resource, getrlimit, setrlimit};
     let Ok((soft, hard)) = getrlimit(Resource::RLIMIT_NOFILE) else {
         return;
     };
-    let wanted = DESCRIPTORS_NEEDED.min(hard);
+    // rlim_t is 32 bits on armv7; the need fits either way.
+    let needed = DESCRIPTORS_NEEDED as nix::libc::rlim_t;
+    let wanted = needed.min(hard);
     if soft < wanted && setrlimit(Resource::RLIMIT_NOFILE, wanted, hard).is_ok() {
         tracing::debug!(from = soft, to = wanted, "descriptor limit raised");
     }
-    if wanted < DESCRIPTORS_NEEDED {
+    if wanted < needed {
         tracing::warn!(
             limit = wanted,
             needed = DESCRIPTORS_NEEDED,
