@@ -2,7 +2,8 @@
 //! `NOTIFY_SOCKET` receives `READY=1`, periodic `WATCHDOG=1` while the frame thread runs, no
 //! pings once the frame thread stalls (simulator fault injection), and `STOPPING=1` on
 //! shutdown; real-time settings apply to the frame thread or are refused with one warning;
-//! socket activation serves HTTP on the passed listener.
+//! socket activation serves HTTP on the passed listener; the descriptor limit is raised to
+//! what camd can use or one warning says why not, and out of descriptors camd stays up.
 
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, TcpListener};
@@ -553,6 +554,12 @@ fn the_descriptor_limit_is_raised_to_what_camd_can_use_or_a_warning_says_why_not
     assert_eq!(warning["limit"], low);
     camd.signal(nix::sys::signal::Signal::SIGTERM);
     assert_eq!(camd.wait_exit().code(), Some(0));
+    let warnings = camd
+        .rest_of_log()
+        .iter()
+        .filter(|l| message(l).contains("descriptor limit below"))
+        .count();
+    assert_eq!(warnings, 1);
 }
 
 /// Out of descriptors, camd stops accepting (the connections wait in the listen backlog), stays
