@@ -6,7 +6,9 @@
 //! - [`activation`]: listening sockets passed by `camd.socket`;
 //! - [`fault`]: simulator-only fault injection that lets tests stall the frame thread.
 //!
-//! [`FrameThreadSetup`] is what the frame thread applies to itself as it starts.
+//! [`FrameThreadSetup`] is what the frame thread applies to itself as it starts;
+//! [`raise_descriptor_limit`] makes room for the descriptors camd's connection and buffer
+//! limits can use.
 
 pub mod activation;
 pub mod fault;
@@ -208,7 +210,11 @@ pub fn raise_descriptor_limit() {
     // rlim_t is 32 bits on armv7; the need fits either way.
     let needed = DESCRIPTORS_NEEDED as nix::libc::rlim_t;
     let wanted = needed.min(hard);
-    if soft < wanted && setrlimit(Resource::RLIMIT_NOFILE, wanted, hard).is_ok() {
+    if soft < wanted {
+        if let Err(e) = setrlimit(Resource::RLIMIT_NOFILE, wanted, hard) {
+            tracing::warn!(limit = soft, error = %e, "descriptor limit not raised");
+            return;
+        }
         tracing::debug!(from = soft, to = wanted, "descriptor limit raised");
     }
     if wanted < needed {
