@@ -6,9 +6,9 @@
 //! Pinned to one thread, a connection's readiness, its handler and its response all stay on
 //! that thread's epoll loop — nginx's worker model. As in nginx, every thread accepts from the
 //! shared listening sockets and keeps what it accepts, so a new connection's first wake-up
-//! comes from the client, not from a hand-over by another thread. Only a thread that already runs two
-//! or more connections more than the least loaded one hands a new connection over to it, which
-//! keeps bursts of connects spread over the threads.
+//! comes from the client, not from a hand-over by another thread. Only a thread that already
+//! runs two or more connections more than the least loaded one hands a new connection over to
+//! it, which keeps bursts of connects spread over the threads.
 //!
 //! Dropping the pool closes the hand-over queues; each thread then drops its runtime, which
 //! ends (cancels) its accept loop and its connections.
@@ -53,9 +53,7 @@ impl Load {
             thread,
         }
     }
-}
 
-impl Load {
     /// Runs `connection` on this thread, counted until it ends.
     pub fn spawn_local(self, connection: impl Future<Output = ()> + 'static) {
         tokio::task::spawn_local(async move {

@@ -290,12 +290,14 @@ async fn accept_loop(
         if let Err(e) = stream.set_nodelay(true) {
             tracing::debug!(%peer, error = %e, "TCP_NODELAY not set");
         }
+        // The connection, holding its permit until it ends, wherever it runs.
         let connect = connect.clone();
+        let run = move |stream| async move {
+            let _permit = permit;
+            connect(stream, peer).await
+        };
         match placement.place() {
-            connections::Place::Here(load) => load.spawn_local(async move {
-                let _permit = permit;
-                connect(stream, peer).await
-            }),
+            connections::Place::Here(load) => load.spawn_local(run(stream)),
             connections::Place::There(handoff) => {
                 let socket = match stream.into_std() {
                     Ok(socket) => socket,
@@ -306,9 +308,8 @@ async fn accept_loop(
                 };
                 let handed = handoff.send(Box::new(move || {
                     Box::pin(async move {
-                        let _permit = permit;
                         match tokio::net::TcpStream::from_std(socket) {
-                            Ok(stream) => connect(stream, peer).await,
+                            Ok(stream) => run(stream).await,
                             Err(e) => {
                                 tracing::warn!(%peer, error = %e, "connection not registered")
                             }
