@@ -1,5 +1,6 @@
 //! The real `camd` binary: status over HTTP, frame rate, clean shutdown on signals, and
-//! one-line errors for bad command lines, bad configs, a busy port and missing hardware.
+//! one-line errors for bad command lines, bad configs, a busy port and missing hardware; scene
+//! files replayed per camera (`--scene`), and one-line errors for files that cannot be.
 
 mod common;
 
@@ -199,4 +200,96 @@ fn parameter_table_in_docs_matches_the_binary() {
         docs.contains(table.trim_end()),
         "docs/framepars.md is out of date: paste `camd params --markdown` under \"The parameter table\""
     );
+}
+
+/// Writes an 8-bit grey PNG whose pixel (x, y) is `grey(x, y)`.
+fn write_grey_png(path: &std::path::Path, width: u32, height: u32, grey: impl Fn(u32, u32) -> u8) {
+    let file = std::fs::File::create(path).unwrap();
+    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().unwrap();
+    let pixels: Vec<u8> = (0..height)
+        .flat_map(|y| (0..width).map(move |x| (x, y)))
+        .map(|(x, y)| grey(x, y))
+        .collect();
+    writer.write_image_data(&pixels).unwrap();
+}
+
+/// Mean brightness of the left and the right third of a decoded JPEG of port `port`.
+fn left_and_right_brightness(camd: &common::Camd, port: usize) -> (f64, f64) {
+    common::first_frame_meta(camd.addr, port);
+    let reply = common::get(camd.addr, &format!("/ports/{port}/img"));
+    assert_eq!(reply.status, 200, "port {port}");
+    let mut decoder = jpeg_decoder::Decoder::new(&reply.body[..]);
+    let rgb = decoder.decode().expect("the JPEG decodes");
+    let info = decoder.info().unwrap();
+    let (w, h) = (info.width as usize, info.height as usize);
+    assert_eq!(rgb.len(), w * h * 3);
+    let mean = |x0: usize, x1: usize| {
+        let sum: u64 = (0..h)
+            .flat_map(|y| (x0..x1).map(move |x| (y * w + x) * 3))
+            .map(|i| rgb[i..i + 3].iter().map(|&v| v as u64).sum::<u64>())
+            .sum();
+        sum as f64 / (3 * h * (x1 - x0)) as f64
+    };
+    (mean(0, w / 3), mean(w - w / 3, w))
+}
+
+/// `--scene` with `{camera}` replays one PNG per camera: port 0 sees its file (dark left, bright
+/// right), port 1 its own (the mirror image), stretched over the sensor.
+#[test]
+fn scene_files_are_replayed_per_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let (w, h) = (648, 486);
+    write_grey_png(&dir.path().join("cam0.png"), w, h, |x, _| {
+        if x < w / 2 { 0 } else { 255 }
+    });
+    write_grey_png(&dir.path().join("cam1.png"), w, h, |x, _| {
+        if x < w / 2 { 255 } else { 0 }
+    });
+    let pattern = dir.path().join("cam{camera}.png");
+    let camd = common::start(&["--ports", "2", "--scene", pattern.to_str().unwrap()]);
+    let (left, right) = left_and_right_brightness(&camd, 0);
+    assert!(
+        right > left + 80.0,
+        "port 0: left {left:.0}, right {right:.0}"
+    );
+    let (left, right) = left_and_right_brightness(&camd, 1);
+    assert!(
+        left > right + 80.0,
+        "port 1: left {left:.0}, right {right:.0}"
+    );
+    assert!(camd.terminate().success());
+}
+
+/// Scene files that cannot be replayed stop the start with one line that names the file.
+#[test]
+fn bad_scene_files_fail_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("missing.png");
+    assert_one_line_failure(&["--scene", missing.to_str().unwrap()], "missing.png");
+    let not_png = dir.path().join("notes.png");
+    std::fs::write(&not_png, "not an image\n").unwrap();
+    assert_one_line_failure(&["--scene", not_png.to_str().unwrap()], "notes.png");
+    // A whole header and the start of the data, then nothing.
+    let good = dir.path().join("good.png");
+    write_grey_png(&good, 300, 200, |x, y| ((x * 7 + y * 13) % 256) as u8);
+    let bytes = std::fs::read(&good).unwrap();
+    let truncated = dir.path().join("truncated.png");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    assert_one_line_failure(&["--scene", truncated.to_str().unwrap()], "truncated.png");
+    // Far more pixels than the sensor has: refused before the image is decoded into memory.
+    let huge = dir.path().join("huge.png");
+    write_grey_png(&huge, 8000, 3000, |_, _| 0);
+    assert_one_line_failure(&["--scene", huge.to_str().unwrap()], "8000×3000 pixels");
+    // One file per camera, and camera 1's is missing.
+    let pattern = dir.path().join("good{camera}.png");
+    std::fs::copy(&good, dir.path().join("good0.png")).unwrap();
+    assert_one_line_failure(
+        &["--ports", "2", "--scene", pattern.to_str().unwrap()],
+        "good1.png",
+    );
+    // An empty path, from the command line.
+    assert_one_line_failure(&["--scene", ""], "--scene");
 }

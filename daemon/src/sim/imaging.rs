@@ -156,7 +156,13 @@ fn srgb_to_linear(v: f32) -> f32 {
     }
 }
 
-fn read_png(path: &Path) -> Result<AreaTable, SceneFileError> {
+/// Largest scene image, in multiples of the sensor's area: it is box-filtered down to the sensor
+/// anyway, and it costs ≈ 40 bytes per pixel while loading (24 kept, in the area table).
+const MAX_SCENE_AREA_PER_SENSOR: u64 = 4;
+
+/// Reads a PNG for a sensor of `sensor` active pixels. The size in the header is checked before
+/// anything is allocated for it, so a small file that claims a huge image is refused.
+fn read_png(path: &Path, sensor: (u32, u32)) -> Result<AreaTable, SceneFileError> {
     let read_err = |message: String| SceneFileError::Read {
         path: path.to_path_buf(),
         message,
@@ -165,6 +171,15 @@ fn read_png(path: &Path) -> Result<AreaTable, SceneFileError> {
     let mut decoder = png::Decoder::new(std::io::BufReader::new(file));
     decoder.set_transformations(png::Transformations::EXPAND);
     let mut reader = decoder.read_info().map_err(|e| read_err(e.to_string()))?;
+    let (w, h) = (reader.info().width, reader.info().height);
+    let max_pixels = MAX_SCENE_AREA_PER_SENSOR * sensor.0 as u64 * sensor.1 as u64;
+    if w as u64 * h as u64 > max_pixels || w > 16384 || h > 16384 {
+        return Err(read_err(format!(
+            "{w}×{h} pixels is more than a replayed scene may have ({:.1} Mpx, sides ≤ 16384); \
+             scale it down",
+            max_pixels as f64 / 1e6
+        )));
+    }
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| read_err("image too large".into()))?;
@@ -173,8 +188,8 @@ fn read_png(path: &Path) -> Result<AreaTable, SceneFileError> {
         .next_frame(&mut buf)
         .map_err(|e| read_err(e.to_string()))?;
     let (w, h) = (info.width as usize, info.height as usize);
-    if w == 0 || h == 0 || w > 16384 || h > 16384 {
-        return Err(read_err(format!("size {w}×{h} is outside 1..=16384")));
+    if w == 0 || h == 0 {
+        return Err(read_err(format!("size {w}×{h} has no pixels")));
     }
     let channels = match info.color_type {
         png::ColorType::Grayscale => 1,
@@ -217,10 +232,10 @@ impl ImageFiles {
         let text = path.to_string_lossy();
         let images = if text.contains("{camera}") {
             (0..cameras)
-                .map(|c| read_png(Path::new(&text.replace("{camera}", &c.to_string()))))
+                .map(|c| read_png(Path::new(&text.replace("{camera}", &c.to_string())), sensor))
                 .collect::<Result<Vec<_>, _>>()?
         } else {
-            vec![read_png(path)?]
+            vec![read_png(path, sensor)?]
         };
         Ok(ImageFiles {
             images,
