@@ -5,6 +5,9 @@ need_apt=()
 for tool in curl ffmpeg nginx wrk; do
   command -v "$tool" >/dev/null 2>&1 || need_apt+=("$tool")
 done
+# The live page is tested in headless Chromium through chromedriver (tests/http_page.rs).
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
+command -v chromedriver >/dev/null 2>&1 || need_apt+=(chromium-driver)
 if [ ${#need_apt[@]} -gt 0 ]; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq

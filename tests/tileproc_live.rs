@@ -74,18 +74,11 @@ impl Drop for Stream {
     }
 }
 
-/// Under qemu-arm (emulated CPU, ~20× slower) the camera runs a centred 160×120 crop at the
-/// default 1/4 decimation (the same pixel scale, 1/16 of the tiles) at 5 fps; natively
-/// the defaults. `extra` is appended to the config file.
+/// camd with [`common::LIVE_TILEPROC_CONFIG`]; `extra` is appended to the config file.
 fn start_live(extra: &str, args: &[&str]) -> common::Camd {
-    let emulated = if cfg!(target_arch = "arm") {
-        "[daemon]\nfps = 5.0\n[params]\nWOI_LEFT = 976\nWOI_TOP = 728\nWOI_WIDTH = 640\nWOI_HEIGHT = 480\n"
-    } else {
-        ""
-    };
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("camd.toml");
-    std::fs::write(&config, format!("{extra}{emulated}")).unwrap();
+    std::fs::write(&config, format!("{extra}{}", common::LIVE_TILEPROC_CONFIG)).unwrap();
     let mut all = vec!["--config", config.to_str().unwrap()];
     all.extend_from_slice(args);
     common::start(&all)

@@ -31,6 +31,15 @@ pub fn sim_fps(native: f64) -> f64 {
     native / SLOWDOWN as f64
 }
 
+/// Config for a camera whose four ports feed the live tile processor: under qemu-arm (an
+/// emulated CPU, ~20× slower) a centred 160×120 crop at the default 1/4 decimation (the same
+/// pixel scale, 1/16 of the tiles) at 5 fps; natively the defaults (empty).
+pub const LIVE_TILEPROC_CONFIG: &str = if cfg!(target_arch = "arm") {
+    "[daemon]\nfps = 5.0\n[params]\nWOI_LEFT = 976\nWOI_TOP = 728\nWOI_WIDTH = 640\nWOI_HEIGHT = 480\n"
+} else {
+    ""
+};
+
 /// A safety deadline that is `native` on the build machine, scaled by [`SLOWDOWN`].
 pub const fn patience(native: Duration) -> Duration {
     Duration::from_millis(native.as_millis() as u64 * SLOWDOWN as u64)

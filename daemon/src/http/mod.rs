@@ -10,6 +10,7 @@ pub mod connections;
 pub mod dsi;
 pub mod images;
 pub mod imgsrv;
+pub mod page;
 pub mod params;
 pub mod zerocopy;
 
@@ -86,6 +87,15 @@ struct ApiError<'a> {
     message: String,
 }
 
+/// 405 for a route that exists but not with this method.
+pub(crate) fn method_not_allowed(method: &Method, path: &str) -> HttpResponse {
+    error_response(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!("{method} is not supported on {path}"),
+    )
+}
+
 pub fn error_response(status: StatusCode, code: &str, message: impl Into<String>) -> HttpResponse {
     json_response(
         status,
@@ -101,11 +111,7 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
     if let Some(service) = &state.dsi {
         if dsi::handles(path) {
             if request.method() != Method::GET && request.method() != Method::HEAD {
-                return error_response(
-                    StatusCode::METHOD_NOT_ALLOWED,
-                    "method_not_allowed",
-                    format!("{} is not supported on {path}", request.method()),
-                );
+                return method_not_allowed(request.method(), path);
             }
             return dsi::route(service, path, request.uri().query()).await;
         }
@@ -116,11 +122,7 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
     if let Some(images) = &state.images {
         if path.starts_with("/ports/") {
             if request.method() != Method::GET && request.method() != Method::HEAD {
-                return error_response(
-                    StatusCode::METHOD_NOT_ALLOWED,
-                    "method_not_allowed",
-                    format!("{} is not supported on {path}", request.method()),
-                );
+                return method_not_allowed(request.method(), path);
             }
             if let Some(response) = images::route(images, path, request.uri().query()).await {
                 return response;
@@ -141,11 +143,9 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
                 _ => json_response(StatusCode::OK, &report),
             }
         }
-        (_, "/api/v1/status") => error_response(
-            StatusCode::METHOD_NOT_ALLOWED,
-            "method_not_allowed",
-            format!("{} is not supported on {path}", request.method()),
-        ),
+        (&Method::GET | &Method::HEAD, path) if page::handles(path) => page::live_page(),
+        (_, "/api/v1/status") => method_not_allowed(request.method(), path),
+        (_, path) if page::handles(path) => method_not_allowed(request.method(), path),
         _ => error_response(
             StatusCode::NOT_FOUND,
             "not_found",

@@ -19,7 +19,7 @@ use hyper::header::{AUTHORIZATION, HeaderValue, WWW_AUTHENTICATE};
 use hyper::{Method, Request, StatusCode};
 use serde_json::{Map, Value};
 
-use super::{HttpResponse, HttpState, json_response};
+use super::{HttpResponse, HttpState, json_response, method_not_allowed};
 use crate::control::ops::{self, OpError};
 use crate::control::protocol::{
     self, FrameSpec, GetRequest, MAX_LINE_BYTES, MAX_NAMES, code, parse_frame_text,
@@ -171,14 +171,6 @@ fn port_in(path: &str) -> Result<usize, OpError> {
             text.escape_debug()
         ))
     })
-}
-
-fn method_not_allowed(method: &Method, path: &str) -> HttpResponse {
-    super::error_response(
-        StatusCode::METHOD_NOT_ALLOWED,
-        "method_not_allowed",
-        format!("{method} is not supported on {path}"),
-    )
 }
 
 /// Serves one of this module's routes (see [`handles`]).

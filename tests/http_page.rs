@@ -1,0 +1,239 @@
+//! The live page at `/` in a real browser (headless Chromium through chromedriver's WebDriver
+//! protocol) against the real binary: every port's view fills with the camera's frames and keeps
+//! advancing, the pixels the browser shows are those of the frame it says it shows (compared with
+//! the same frame decoded here), the status line and the depth map appear.
+
+mod common;
+
+use std::net::{SocketAddr, TcpListener};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::PATIENCE;
+use serde_json::{Value, json};
+
+/// chromedriver on a free loopback port, killed on drop.
+struct Driver {
+    child: Child,
+    addr: SocketAddr,
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn chromedriver() -> Driver {
+    let port = TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port();
+    let child = Command::new("chromedriver")
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromedriver is installed (scripts/install-test-deps.sh installs it)");
+    let driver = Driver {
+        child,
+        addr: ([127, 0, 0, 1], port).into(),
+    };
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        let ready = std::net::TcpStream::connect(driver.addr).is_ok()
+            && webdriver(&driver, "GET", "/status", None).1["value"]["ready"] == true;
+        if ready {
+            return driver;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "chromedriver did not become ready"
+        );
+        // chromedriver has no readiness signal but its port.
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A WebDriver request with curl (chromedriver keeps connections open, so the reply ends at
+/// its length, not at a close); the reply's status and JSON.
+fn webdriver(driver: &Driver, method: &str, path: &str, body: Option<&Value>) -> (u16, Value) {
+    let mut curl = Command::new("curl");
+    curl.args(["-s", "-X", method, "-w", "\n%{http_code}"])
+        .args(["--max-time", &PATIENCE.as_secs().to_string()])
+        .arg(format!("http://{}{path}", driver.addr));
+    if let Some(body) = body {
+        curl.args(["-H", "Content-Type: application/json", "--data-binary"])
+            .arg(body.to_string());
+    }
+    let out = curl.output().expect("curl runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let (json, status) = text.rsplit_once('\n').unwrap_or(("", &text));
+    (
+        status.trim().parse().unwrap_or(0),
+        serde_json::from_str(json).unwrap_or(Value::Null),
+    )
+}
+
+/// A WebDriver command that must succeed; the reply's `value`.
+fn command(driver: &Driver, method: &str, path: &str, body: Value) -> Value {
+    let (status, reply) = webdriver(driver, method, path, Some(&body));
+    assert_eq!(status, 200, "{method} {path}: {reply}");
+    reply["value"].clone()
+}
+
+/// Runs `script` (a function body) in the page and returns what it returns.
+fn run(driver: &Driver, session: &str, script: &str) -> Value {
+    command(
+        driver,
+        "POST",
+        &format!("/session/{session}/execute/sync"),
+        json!({ "script": script, "args": [] }),
+    )
+}
+
+/// Waits until `done` holds for what `script` returns; returns that.
+fn wait_for(driver: &Driver, session: &str, script: &str, done: impl Fn(&Value) -> bool) -> Value {
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        let value = run(driver, session, script);
+        if done(&value) {
+            return value;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the page never showed it: {value}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+const VIEWS: &str = "return [...document.querySelectorAll('section.port')].map(s => {
+    const img = s.querySelector('img.view');
+    return { width: img.naturalWidth, frame: Number(img.dataset.frame || -1),
+             exposure: s.querySelector('.exposure').textContent,
+             error: s.querySelector('.error').textContent };
+});";
+
+/// Mean R, G, B of the image the browser shows for port 0, and the frame it says that is.
+const PIXELS: &str = "const img = document.querySelector('#port-0 img.view');
+const c = document.createElement('canvas');
+c.width = img.naturalWidth; c.height = img.naturalHeight;
+const g = c.getContext('2d');
+g.drawImage(img, 0, 0);
+const d = g.getImageData(0, 0, c.width, c.height).data;
+const sum = [0, 0, 0];
+for (let i = 0; i < d.length; i += 4) { sum[0] += d[i]; sum[1] += d[i + 1]; sum[2] += d[i + 2]; }
+const n = d.length / 4;
+return { frame: Number(img.dataset.frame), mean: sum.map(s => s / n) };";
+
+#[test]
+fn a_browser_shows_every_port_live_with_the_cameras_pixels_and_the_depth_map() {
+    // The defaults (natively), or the small window that lets the emulated camera's tile
+    // processor keep up under qemu.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camd.toml");
+    std::fs::write(&config, common::LIVE_TILEPROC_CONFIG).unwrap();
+    let camd = common::start(&["--config", config.to_str().unwrap()]);
+    let width = common::first_frame_meta(camd.addr, 0)["width"].clone();
+    assert!(width.as_u64() > Some(0), "{width}");
+    let driver = chromedriver();
+    let capabilities = json!({ "capabilities": { "alwaysMatch": {
+        "browserName": "chrome",
+        "goog:chromeOptions": { "args": [
+            "--headless=new", "--no-sandbox", "--disable-gpu",
+            "--disable-background-networking", "--window-size=1400,1200"
+        ] }
+    } } });
+    let session = command(&driver, "POST", "/session", capabilities)["sessionId"]
+        .as_str()
+        .expect("a session")
+        .to_string();
+    let url = format!("http://{}/", camd.addr);
+    command(
+        &driver,
+        "POST",
+        &format!("/session/{session}/url"),
+        json!({ "url": url }),
+    );
+
+    // All four views show a whole frame, with the frame's settings beside it.
+    let first = wait_for(&driver, &session, VIEWS, |views| {
+        views.as_array().is_some_and(|v| {
+            v.len() == 4
+                && v.iter()
+                    .all(|p| p["width"] == width && p["frame"].as_i64() > Some(0))
+        })
+    });
+    for view in first.as_array().unwrap() {
+        assert!(
+            view["exposure"]
+                .as_str()
+                .is_some_and(|e| e.ends_with(" ms")),
+            "{view}"
+        );
+        assert_eq!(view["error"], "", "{view}");
+    }
+    // And they are live: every port moves on to later frames.
+    let started: Vec<i64> = first
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["frame"].as_i64().unwrap())
+        .collect();
+    wait_for(&driver, &session, VIEWS, |views| {
+        views.as_array().is_some_and(|v| {
+            v.iter()
+                .zip(&started)
+                .all(|(p, &s)| p["frame"].as_i64() > Some(s + 2))
+        })
+    });
+
+    // What the browser shows is the frame it names: its mean colour matches that frame's JPEG
+    // decoded here (two decoders: within a level).
+    let shown = run(&driver, &session, PIXELS);
+    let frame = shown["frame"].as_u64().expect("a frame");
+    let reply = common::get(camd.addr, &format!("/ports/0/img?frame={frame}"));
+    assert_eq!(reply.status, 200, "frame {frame} is still in the ring");
+    let mut decoder = jpeg_decoder::Decoder::new(&reply.body[..]);
+    let rgb = decoder.decode().expect("the JPEG decodes");
+    let pixels = (rgb.len() / 3) as f64;
+    for c in 0..3 {
+        let here = rgb
+            .iter()
+            .skip(c)
+            .step_by(3)
+            .map(|&v| v as f64)
+            .sum::<f64>()
+            / pixels;
+        let browser = shown["mean"][c].as_f64().unwrap();
+        assert!(
+            (here - browser).abs() < 1.0,
+            "channel {c}: browser {browser:.2}, decoded {here:.2}"
+        );
+    }
+
+    // The header reports the simulation, and the depth map appears.
+    let summary = run(
+        &driver,
+        &session,
+        "return document.getElementById('summary').textContent;",
+    );
+    assert!(
+        summary
+            .as_str()
+            .is_some_and(|s| s.starts_with("simulation · 4 ports")),
+        "{summary}"
+    );
+    wait_for(
+        &driver,
+        &session,
+        "const img = document.querySelector('#depth-view img.view');
+         return img ? img.naturalWidth : 0;",
+        |width| width.as_u64() > Some(0),
+    );
+
+    command(&driver, "DELETE", &format!("/session/{session}"), json!({}));
+    assert!(camd.terminate().success());
+}
