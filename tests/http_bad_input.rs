@@ -7,17 +7,9 @@
 mod common;
 
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::{SocketAddr, TcpStream};
 
 use common::{PATIENCE, get, http};
-
-/// A loopback port that was free a moment ago (the imgsrv listener needs a fixed number).
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
-}
 
 /// Writes `request` as is and reads the reply until the server closes.
 fn raw(addr: SocketAddr, request: &[u8]) -> Vec<u8> {
@@ -44,7 +36,7 @@ fn assert_decodes(jpeg: &[u8]) {
 
 #[test]
 fn bad_requests_get_typed_errors_and_the_daemon_serves_on() {
-    let imgsrv_port = free_port();
+    let imgsrv_port = common::free_port();
     let camd = common::start(&["--ports", "1", "--imgsrv-base", &imgsrv_port.to_string()]);
     let addr = camd.addr;
     let imgsrv: SocketAddr = ([127, 0, 0, 1], imgsrv_port).into();
@@ -78,6 +70,8 @@ fn bad_requests_get_typed_errors_and_the_daemon_serves_on() {
         ("POST", "/ports/0/img", 405, "method_not_allowed"),
         ("DELETE", "/ports/0/mjpeg", 405, "method_not_allowed"),
         ("PUT", "/api/v1/status", 405, "method_not_allowed"),
+        ("POST", "/", 405, "method_not_allowed"),
+        ("GET", "/index.htm", 404, "not_found"),
     ];
     for &(method, path, status, code) in cases {
         let reply = http(addr, method, path, None);

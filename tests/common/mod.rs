@@ -45,6 +45,14 @@ pub const fn patience(native: Duration) -> Duration {
     Duration::from_millis(native.as_millis() as u64 * SLOWDOWN as u64)
 }
 
+/// A loopback port that was free a moment ago, for a program that must be told its port.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
 pub struct Camd {
     pub child: Child,
     pub addr: SocketAddr,
