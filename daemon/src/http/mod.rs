@@ -1,5 +1,6 @@
-//! The HTTP server (hyper on tokio): the JSON API, images ([`images`]), the Elphel-compatible
-//! imgsrv listeners ([`imgsrv`]) and the DSI of the tile processor ([`dsi`]).
+//! The HTTP server (hyper on tokio): the live page ([`page`]), the JSON API, images
+//! ([`images`]), the Elphel-compatible imgsrv listeners ([`imgsrv`]) and the DSI of the tile
+//! processor ([`dsi`]).
 //!
 //! It holds no camera logic: handlers read what the frame and image threads publish and format
 //! it.
