@@ -526,6 +526,19 @@ fn get_head(addr: SocketAddr, path: &str) -> String {
     String::from_utf8_lossy(&reply[..end]).to_lowercase()
 }
 
+/// The head of `/ports/0/img` once port 0 has compressed a frame (until then camd answers
+/// `no_frame`; under emulation the first frame can take seconds after start-up).
+fn first_image_head(addr: SocketAddr) -> String {
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        let head = get_head(addr, "/ports/0/img");
+        if head.starts_with("http/1.1 200") || Instant::now() > deadline {
+            return head;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 #[test]
 fn the_descriptor_limit_is_raised_to_what_camd_can_use_or_a_warning_says_why_not() {
     let needed = camd::service::DESCRIPTORS_NEEDED as u64;
@@ -569,7 +582,8 @@ fn out_of_descriptors_camd_stays_up_and_serves_once_they_are_free() {
     let limit = 160;
     let mut camd = Daemon::spawn(camd_with_descriptor_limit(limit, limit));
     let addr = camd.http_addr();
-    assert!(get_head(addr, "/ports/0/img").starts_with("http/1.1 200"));
+    let head = first_image_head(addr);
+    assert!(head.starts_with("http/1.1 200"), "{head}");
     // More idle connections than camd has descriptors left (fewer than its connection limit,
     // so accepting stops at the descriptors, not at the limit).
     let idle: Vec<std::net::TcpStream> = (0..limit as usize * 2)
