@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 
 use proptest::prelude::*;
 
+use camd::frameno::FrameNo;
 use camd::framepars::params::{self, ParamId, ParamTable, p};
 use camd::framepars::past::PAST_PARAMS;
 use camd::framepars::recorder::Recorder;
@@ -202,7 +203,7 @@ proptest! {
     #[test]
     fn ring_matches_reference_model(ops in prop::collection::vec(op_strategy(), 1..80)) {
         let start = 1000;
-        let mut pp = PortParams::new(Recorder::new(0, start, false), start);
+        let mut pp = PortParams::new(Recorder::new(0, FrameNo(start), false), FrameNo(start));
         let mut model = Model {
             this: start,
             writes: BTreeMap::new(),
@@ -220,11 +221,11 @@ proptest! {
                         force_new: w.force_new,
                         just_this: w.just_this,
                     }).collect();
-                    let target = if absolute || ahead < 0 { TargetFrame::Absolute(frame) } else { TargetFrame::Relative(ahead as u32) };
+                    let target = if absolute || ahead < 0 { TargetFrame::Absolute(FrameNo(frame)) } else { TargetFrame::Relative(ahead as u32) };
                     let got = pp.apply(target, &writes);
                     let (late, earliest) = lateness(model.this, &writes, &model, frame);
                     if late {
-                        prop_assert_eq!(got, Err(TxnError::TooLate { frame, earliest }));
+                        prop_assert_eq!(got, Err(TxnError::TooLate { frame: FrameNo(frame), earliest: FrameNo(earliest) }));
                     } else {
                         prop_assert!(got.is_ok(), "{:?}", got);
                         if frame <= model.this + 15 {
@@ -243,21 +244,21 @@ proptest! {
                         _ => (vec![ParamWrite::new(p::QUALITY, 50)], |e| matches!(e, TxnError::TooEarly { .. })),
                     };
                     let frame = if kind == 3 { model.this + MAX_FUTURE_FRAMES + 1 } else { frame };
-                    let got = pp.apply(TargetFrame::Absolute(frame), &writes);
+                    let got = pp.apply(TargetFrame::Absolute(FrameNo(frame)), &writes);
                     prop_assert!(matches!(&got, Err(e) if check(e)), "{:?}", got);
                 }
                 Op::Advance(n) => {
                     for _ in 0..n {
                         model.advance();
-                        pp.sequencers().frame = model.this;
-                        pp.on_frame_sync(model.this, model.this as u64 * 1000);
+                        pp.sequencers().frame = FrameNo(model.this);
+                        pp.on_frame_sync(FrameNo(model.this), model.this as u64 * 1000);
                     }
                 }
             }
             // Every user parameter of every frame in reach, and beyond the ring via `get`.
             for ahead in 0..40u32 {
                 let frame = model.this + ahead;
-                let got = pp.get(frame, &PARAMS).unwrap();
+                let got = pp.get(FrameNo(frame), &PARAMS).unwrap();
                 let want: Vec<u32> = PARAMS.iter().map(|&id| model.expected(id, frame)).collect();
                 prop_assert_eq!(&got, &want, "frame {} (this {})", frame, model.this);
             }
@@ -265,7 +266,7 @@ proptest! {
             let kept: Vec<ParamId> = PARAMS.iter().copied().filter(|id| PAST_PARAMS.contains(id)).collect();
             for back in 1..=5u32.min(model.this - start) {
                 let frame = model.this - back;
-                let got = pp.get(frame, &kept).unwrap();
+                let got = pp.get(FrameNo(frame), &kept).unwrap();
                 let want: Vec<u32> = kept.iter().map(|&id| model.value(id, frame)).collect();
                 prop_assert_eq!(&got, &want, "past frame {}", frame);
             }

@@ -7,7 +7,8 @@ use std::collections::BTreeMap;
 
 use camd::framepars::params::{self, GAIN_ONE, ParamId, TRIG_GRR, TRIG_SNAPSHOT, p};
 use camd::framepars::sensor::{Mt9p006, Sensor};
-use camd::framepars::{ParamWrite, PortHandle, PortParams, TargetFrame, TxnError};
+use camd::frameno::FrameNo;
+use camd::framepars::{ParamWrite, PortParams, TargetFrame, TxnError};
 use camd::hw::mt9p006::{self, TriggerMode};
 use camd::hw::regmap::ext;
 use camd::sequencer::PortSequencers;
@@ -27,9 +28,18 @@ impl Rng {
     }
 }
 
+/// The port's parameters, owned by the test as the frame thread owns them in the daemon.
+struct Port(std::sync::Mutex<PortParams<PortSequencers>>);
+
+impl Port {
+    fn lock(&self) -> std::sync::MutexGuard<'_, PortParams<PortSequencers>> {
+        self.0.lock().unwrap()
+    }
+}
+
 struct Bench {
     sim: Simulator,
-    port: PortHandle<PortSequencers>,
+    port: Port,
 }
 
 fn bench(initial: &[(ParamId, u32)]) -> Bench {
@@ -54,13 +64,13 @@ fn bench(initial: &[(ParamId, u32)]) -> Bench {
     params.apply(TargetFrame::Relative(3), &writes).unwrap();
     Bench {
         sim,
-        port: PortHandle::new(params),
+        port: Port(std::sync::Mutex::new(params)),
     }
 }
 
 impl Bench {
     /// Applies one transaction for an absolute frame; it must be accepted.
-    fn apply_at(&self, frame: u32, writes: &[ParamWrite]) {
+    fn apply_at(&self, frame: FrameNo, writes: &[ParamWrite]) {
         self.port
             .lock()
             .apply(TargetFrame::Absolute(frame), writes)
@@ -68,17 +78,17 @@ impl Bench {
     }
 
     /// One frame, as the frame thread does it: the sync, then the frame-sync work.
-    fn step(&self) -> u32 {
+    fn step(&self) -> FrameNo {
         self.sim.step();
+        let mut params = self.port.lock();
         let (frame, timestamp) = {
-            let mut params = self.port.lock();
             let regs = self.sim.hardware().regs;
             let frame = params.sequencers().read_frame().unwrap();
             let sec = regs.read_word(ext::port_base(0) + ext::SYNC_SEC).unwrap() as u64;
             let usec = regs.read_word(ext::port_base(0) + ext::SYNC_USEC).unwrap() as u64;
             (frame, sec * 1_000_000 + usec)
         };
-        self.port.on_frame_sync(frame, timestamp).frame
+        params.on_frame_sync(frame, timestamp).frame
     }
 }
 
@@ -104,12 +114,12 @@ impl Expected {
             defaults,
         }
     }
-    fn set(&mut self, id: ParamId, frame: u32, value: u32) {
-        self.writes.insert((id.0, frame), value);
+    fn set(&mut self, id: ParamId, frame: FrameNo, value: u32) {
+        self.writes.insert((id.0, frame.get()), value);
     }
-    fn at(&self, id: ParamId, frame: u32) -> u32 {
+    fn at(&self, id: ParamId, frame: FrameNo) -> u32 {
         self.writes
-            .range((id.0, 0)..=(id.0, frame))
+            .range((id.0, 0)..=(id.0, frame.get()))
             .next_back()
             .map(|(_, &v)| v)
             .unwrap_or(self.defaults[&id.0])
@@ -262,12 +272,12 @@ fn random_run(seed: u64, frames: u32, modes: &[u32]) -> (u32, u32) {
     assert_eq!(stats.sequencer_errors, 0);
     let mut checked = 0;
     let mut shared = 0;
-    for frame in first..=last {
+    for frame in (first.get()..=last.get()).map(FrameNo) {
         let captured = bench.sim.captured(0, frame).expect("captured settings");
         // A snapshot frame followed by a continuous one share one latched shutter width.
         let this_mode = params::trigger_mode(expected.at(p::TRIG, frame));
         let next_mode = params::trigger_mode(expected.at(p::TRIG, frame + 1));
-        let rows = |f: u32| {
+        let rows = |f: FrameNo| {
             let row_ns = mt9p006::row_time_ns(
                 expected.at(p::WOI_WIDTH, f),
                 expected.at(p::DCM_HOR, f) - 1,
@@ -317,8 +327,8 @@ fn trigger_mode_switches_land_exactly_with_everything_else() {
 fn all_pages(bench: &Bench) -> Vec<(Box<[u32]>, u32)> {
     let params = bench.port.lock();
     let this = params.this_frame();
-    (this..this + 16)
-        .map(|f| params.page_snapshot(f).unwrap())
+    (0..16)
+        .map(|ahead| params.page_snapshot(this + ahead).unwrap())
         .collect()
 }
 
@@ -339,7 +349,7 @@ fn rejected_transactions_leave_every_page_unchanged() {
         (
             TargetFrame::Absolute(this + 2),
             vec![good],
-            |e| matches!(e, TxnError::TooLate { earliest, .. } if *earliest > 0),
+            |e| matches!(e, TxnError::TooLate { earliest, .. } if earliest.get() > 0),
         ),
         (TargetFrame::Absolute(this - 3), vec![good], |e| {
             matches!(e, TxnError::TooLate { .. })

@@ -6,6 +6,7 @@ use std::collections::HashMap;
 
 use proptest::prelude::*;
 
+use camd::frameno::FrameNo;
 use camd::hw::regmap::{self, SEQ_MAX_AHEAD, SEQ_SLOTS};
 use camd::sequencer::{FrameTarget, PortSequencers, Scheduled, SeqError};
 use camd::sim::{ClockMode, SimConfig, Simulator, WriteVia};
@@ -81,27 +82,31 @@ impl Model {
                 return Err(SeqError::RelativeOutOfRange(n));
             }
             FrameTarget::Relative(n) => current + n,
-            FrameTarget::Absolute(f) => f,
+            FrameTarget::Absolute(f) => f.get(),
         };
+        let (frame_no, current_no) = (FrameNo(frame), FrameNo(current));
         if frame <= current {
-            return Err(SeqError::TooLate { frame, current });
+            return Err(SeqError::TooLate {
+                frame: frame_no,
+                current: current_no,
+            });
         }
         if frame - current > SEQ_MAX_AHEAD {
             return Err(SeqError::TooFar {
-                frame,
-                current,
+                frame: frame_no,
+                current: current_no,
                 max_ahead: SEQ_MAX_AHEAD,
             });
         }
         let page = self.pages.entry((port, frame)).or_default();
         if page.len() == SEQ_SLOTS {
             return Err(SeqError::PageFull {
-                frame,
+                frame: frame_no,
                 slots: SEQ_SLOTS,
             });
         }
         page.push((register, data));
-        Ok(Scheduled::OnFrame(frame))
+        Ok(Scheduled::OnFrame(frame_no))
     }
 
     fn step(&mut self) {
@@ -110,7 +115,7 @@ impl Model {
             let frame = self.frame[port];
             for (register, data) in self.pages.remove(&(port, frame)).unwrap_or_default() {
                 self.history
-                    .push((register, data, WriteVia::Page { port, frame }));
+                    .push((register, data, WriteVia::Page { port, frame: FrameNo(frame) }));
             }
         }
     }
@@ -119,7 +124,7 @@ impl Model {
 fn resolve(target: Target, current: u32) -> FrameTarget {
     match target {
         Target::Asap => FrameTarget::Asap,
-        Target::Absolute(delta) => FrameTarget::Absolute(current.wrapping_add_signed(delta)),
+        Target::Absolute(delta) => FrameTarget::Absolute(FrameNo(current).offset(delta)),
         Target::Relative(n) => FrameTarget::Relative(n),
     }
 }
@@ -160,7 +165,7 @@ proptest! {
                     prop_assert_eq!(got, want);
                 }
                 Op::Burst { port, ahead, count } => {
-                    let frame = model.frame[port] + ahead;
+                    let frame = FrameNo(model.frame[port] + ahead);
                     for i in 0..count {
                         let got = drivers[port].command(FrameTarget::Absolute(frame), regmap::sensor::base(port) + regmap::sensor::HIST_LT0, i as u32);
                         let want = model.schedule(port, FrameTarget::Absolute(frame), regmap::sensor::base(port) + regmap::sensor::HIST_LT0, i as u32);

@@ -124,14 +124,14 @@ fn just_missed_page_is_redirected_to_asap() {
         })
     );
     // ...and the hardware, written directly, executes such a command at once.
-    let location = cmdseq::base(0) + cmdseq::ABS + current % 16;
+    let location = cmdseq::base(0) + cmdseq::ABS + current.slot(16) as u32;
     hw.regs.write_word(location, TARGET).unwrap();
     hw.regs.write_word(location, 0x55).unwrap();
     let history = sequenced(&sim);
     assert_eq!(history.len(), 1);
     assert_eq!(history[0].via, WriteVia::Asap { port: 0 });
     // A page one behind is "15 frames ahead" to the hardware: it waits for that frame.
-    let behind = cmdseq::base(0) + cmdseq::ABS + (current + 15) % 16;
+    let behind = cmdseq::base(0) + cmdseq::ABS + (current + 15).slot(16) as u32;
     hw.regs.write_word(behind, TARGET).unwrap();
     hw.regs.write_word(behind, 0x66).unwrap();
     step(&sim, &mut seq, 14);
@@ -186,7 +186,7 @@ fn pages_wrap_modulo_16_over_many_frames() {
             seq.command(
                 FrameTarget::Absolute(scheduled_up_to),
                 TARGET,
-                scheduled_up_to,
+                scheduled_up_to.get(),
             )
             .unwrap();
             expected.push(scheduled_up_to);
@@ -198,10 +198,10 @@ fn pages_wrap_modulo_16_over_many_frames() {
     let want: Vec<(u32, WriteVia)> = expected
         .iter()
         .filter(|&&f| f <= last)
-        .map(|&f| (f, WriteVia::Page { port: 0, frame: f }))
+        .map(|&f| (f.get(), WriteVia::Page { port: 0, frame: f }))
         .collect();
     assert_eq!(executed, want);
-    assert!(last >= 50, "crossed several wraps of the 4-bit counter");
+    assert!(last.get() >= 50, "crossed several wraps of the 4-bit counter");
 }
 
 #[test]
@@ -219,12 +219,12 @@ fn sixty_four_slots_per_page_and_the_65th_is_flagged() {
         Err(SeqError::PageFull { frame, slots: 64 })
     );
     // Bypassing the driver, the hardware takes no 65th command and says so.
-    let location = cmdseq::base(0) + cmdseq::ABS + frame % 16;
+    let location = cmdseq::base(0) + cmdseq::ABS + frame.slot(16) as u32;
     hw.regs.write_word(location, TARGET).unwrap();
     hw.regs.write_word(location, 999).unwrap();
     let (errors, _, _) = seq.hardware_errors().unwrap();
     assert_eq!(errors.rejected(), 1);
-    assert_eq!(errors.pages(), 1 << (frame % 16));
+    assert_eq!(errors.pages(), 1 << frame.slot(16));
     step(&sim, &mut seq, 3);
     let data: Vec<u32> = sequenced(&sim).iter().map(|w| w.data).collect();
     assert_eq!(data, (0..64).collect::<Vec<_>>());
@@ -335,7 +335,8 @@ fn i2c_page_longer_than_a_frame_delays_the_next_page() {
     // Without the overrun the red gain would show on frame + 2; the record shows how late.
     let on_time = sim.captured(0, frame + 2).unwrap();
     assert_eq!(on_time.gain_codes[0], 8, "red gain could not land on time");
-    let landed = (frame + 2..=frame + 5)
+    let landed = (2..=5)
+        .map(|ahead| frame + ahead)
         .find(|&f| sim.captured(0, f).unwrap().gain_codes[0] == 30)
         .expect("the delayed page is still delivered");
     assert!(landed >= frame + 3);
@@ -399,7 +400,7 @@ fn hardware_error_registers_clear() {
     let (_sim, hw) = stepped(1_000_000);
     let mut seq = port0(&hw);
     // Overflow an I2C page through raw writes, then clear.
-    let page = (seq.frame() + 3) % 16;
+    let page = (seq.frame() + 3).slot(16) as u32;
     let location = regmap::sensor::base(0) + regmap::sensor::I2C_ABS + page;
     for _ in 0..65 {
         hw.regs.write_word(location, 0).unwrap();

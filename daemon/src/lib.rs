@@ -12,14 +12,18 @@
 //! - [`config`]: the TOML file and command-line settings;
 //! - [`service`]: systemd integration (sd_notify, watchdog, socket activation) and real-time setup.
 
+pub mod api;
+pub mod app;
 pub mod camera;
 pub mod circbuf;
 pub mod config;
 pub mod control;
+pub mod frameno;
 pub mod framepars;
 pub mod http;
 pub mod hw;
 pub mod sequencer;
+pub mod seqlock;
 pub mod service;
 pub mod sim;
 pub mod tileproc;

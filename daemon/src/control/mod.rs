@@ -28,7 +28,7 @@ use tokio::net::{TcpListener, UnixListener};
 use tokio::sync::{Semaphore, watch};
 use tokio::task::JoinSet;
 
-use crate::camera::CameraStatus;
+use crate::api::CameraLink;
 use crate::config::ControlSettings;
 use crate::http::images::ImageService;
 use server::Transport;
@@ -52,7 +52,7 @@ pub enum ControlError {
 
 /// What every connection shares.
 pub struct Shared {
-    pub status: Arc<CameraStatus>,
+    pub link: Arc<CameraLink>,
     pub images: Option<Arc<ImageService>>,
     pub settings: ControlSettings,
     clients: Arc<Semaphore>,
@@ -164,7 +164,7 @@ impl ControlServer {
     pub async fn start(
         path: &Path,
         settings: &ControlSettings,
-        status: Arc<CameraStatus>,
+        link: Arc<CameraLink>,
         images: Option<Arc<ImageService>>,
     ) -> Result<Self, ControlError> {
         let (unix, socket) = bind_unix(path)?;
@@ -186,7 +186,7 @@ impl ControlServer {
         }
         let clients = Arc::new(Semaphore::new(settings.max_clients));
         let shared = Arc::new(Shared {
-            status,
+            link,
             images,
             settings,
             clients,

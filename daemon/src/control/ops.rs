@@ -1,23 +1,23 @@
 //! What the control operations do, transport-independent: the socket server and the HTTP
 //! routes both call these with a parsed request and send back the JSON they return.
 //!
-//! They translate between the protocol's names and framepars' typed API — parameter names to
-//! ids, frame specs to frames, [`TxnError`]/[`GetError`] to stable error codes — and hold a
-//! port's lock only for one framepars call, so a client never holds up the frame thread for
-//! longer than framepars itself would.
-
-use std::sync::Arc;
+//! They translate between the protocol's names and the camera's typed API — parameter names
+//! to ids, frame specs to frames, [`TxnError`]/[`GetError`] to stable error codes. Transactions
+//! and reads go to the frame thread as requests ([`CameraLink::call`]); waits and frame events
+//! read the frame clocks and the past ring, which never hold the frame thread up.
 
 use serde_json::{Map, Value, json};
 
 use super::protocol::{FrameSpec, GetRequest, SetRequest, WaitRequest, code};
+use crate::api::link::{CameraLink, LinkError};
+use crate::camera::{
+    Camera, FrameAt, GetFailure, GetQuery, PortView, PortWrites, Request, SetError, SetTxn,
+};
+use crate::frameno::FrameNo;
 use crate::framepars::params::{FUNCTIONS, ParamDef, ParamTable, Valid, p};
 use crate::framepars::past::{PAST_PARAMS, PastError};
 use crate::framepars::waiters::FrameClock;
-use crate::framepars::{
-    Applied, BitField, FrameParams, GetError, MAX_FUTURE_FRAMES, ParamWrite, PortHandle,
-    PortParams, Sequencers, TargetFrame, TxnError,
-};
+use crate::framepars::{Applied, BitField, GetError, MAX_FUTURE_FRAMES, ParamWrite, TargetFrame, TxnError};
 
 /// A failed operation: a stable code, a message for people, and details for programs
 /// (`earliest` of `too_late`, the parameter `name`, ...).
@@ -70,24 +70,24 @@ fn txn_error(port: usize, e: TxnError) -> OpError {
     let message = format!("port {port}: {e}");
     let error = match e {
         TxnError::TooLate { frame, earliest } => OpError::new(code::TOO_LATE, message)
-            .with("frame", frame)
-            .with("earliest", earliest),
+            .with("frame", frame.get())
+            .with("earliest", earliest.get()),
         TxnError::TooEarly {
             frame,
             current,
             max_ahead,
         } => OpError::new(code::TOO_EARLY, message)
-            .with("frame", frame)
-            .with("current", current)
+            .with("frame", frame.get())
+            .with("current", current.get())
             .with("max_ahead", max_ahead),
-        TxnError::UnknownParameter(name) => {
-            OpError::new(code::UNKNOWN_PARAMETER, message).with("name", name)
+        TxnError::UnknownParameter(id) => {
+            OpError::new(code::UNKNOWN_PARAMETER, message).with("name", format!("{:#x}", id.0))
         }
         TxnError::ReadOnly { name } => OpError::new(code::READ_ONLY, message).with("name", name),
         TxnError::OutOfRange { name, value, valid } => OpError::new(code::OUT_OF_RANGE, message)
             .with("name", name)
             .with("value", value)
-            .with("valid", valid),
+            .with("valid", valid.to_string()),
         TxnError::BadBitField { start, width } => OpError::new(code::BAD_REQUEST, message)
             .with("start", start)
             .with("width", width),
@@ -101,18 +101,18 @@ fn txn_error(port: usize, e: TxnError) -> OpError {
 fn get_error(port: usize, e: GetError) -> OpError {
     let message = format!("port {port}: {e}");
     let error = match e {
-        GetError::UnknownParameter(name) => {
-            OpError::new(code::UNKNOWN_PARAMETER, message).with("name", name)
+        GetError::UnknownParameter(id) => {
+            OpError::new(code::UNKNOWN_PARAMETER, message).with("name", format!("{:#x}", id.0))
         }
         GetError::Past(PastError::NoLongerAvailable { frame, oldest }) => {
             OpError::new(code::NO_LONGER_AVAILABLE, message)
-                .with("frame", frame)
-                .with("oldest", oldest)
+                .with("frame", frame.get())
+                .with("oldest", oldest.get())
         }
         GetError::Past(PastError::NotYet { frame, current }) => {
             OpError::new(code::TOO_EARLY, message)
-                .with("frame", frame)
-                .with("current", current)
+                .with("frame", frame.get())
+                .with("current", current.get())
         }
         GetError::NotKept { name } => OpError::new(code::NOT_KEPT, message)
             .with("name", name)
@@ -129,21 +129,35 @@ fn past_names() -> Vec<String> {
         .collect()
 }
 
-/// A port's handle, or `no_such_port`.
-pub fn port_handle<S: Sequencers>(
-    params: &FrameParams<S>,
-    port: usize,
-) -> Result<&PortHandle<S>, OpError> {
-    params.port(port).ok_or_else(|| {
-        OpError::new(
-            code::NO_SUCH_PORT,
-            format!(
-                "port {port} does not exist (ports 0..{} run)",
-                params.ports.len()
-            ),
-        )
-        .with("port", port)
-    })
+/// `no_such_port` unless `port` runs.
+pub fn check_port(camera: &Camera, port: usize) -> Result<(), OpError> {
+    if port < camera.ports() {
+        return Ok(());
+    }
+    Err(no_such_port(port, camera.ports()))
+}
+
+fn no_such_port(port: usize, ports: usize) -> OpError {
+    OpError::new(
+        code::NO_SUCH_PORT,
+        format!("port {port} does not exist (ports 0..{ports} run)"),
+    )
+    .with("port", port)
+}
+
+/// A running port's view (clock, past ring), or `no_such_port`.
+pub fn port_view(camera: &Camera, port: usize) -> Result<&PortView, OpError> {
+    camera
+        .port(port)
+        .ok_or_else(|| no_such_port(port, camera.ports()))
+}
+
+/// The frame thread could not take or answer the request.
+fn link_error(e: LinkError) -> OpError {
+    match e {
+        LinkError::Busy(busy) => OpError::new(code::QUEUE_FULL, busy.to_string()).with("max", busy.max),
+        LinkError::NoAnswer => OpError::new(code::TIMEOUT, e.to_string()),
+    }
 }
 
 /// A parameter by name (case-insensitive) or index, or `unknown_parameter`.
@@ -207,10 +221,9 @@ pub fn writes_of(set: &SetRequest) -> Result<Vec<ParamWrite>, OpError> {
 
 fn target_of(frame: FrameSpec) -> Result<TargetFrame, OpError> {
     match frame {
-        FrameSpec::Absolute(n) => Ok(TargetFrame::Absolute(n)),
+        FrameSpec::Absolute(n) => Ok(TargetFrame::Absolute(FrameNo(n))),
         FrameSpec::Ahead(n) => Ok(TargetFrame::Relative(n)),
-        // "asap" starts at the next frame and moves to the earliest one the writes can reach.
-        FrameSpec::Asap => Ok(TargetFrame::Relative(1)),
+        FrameSpec::Asap => Ok(TargetFrame::Asap),
         FrameSpec::Behind(_) | FrameSpec::Now => Err(OpError::new(
             code::BAD_REQUEST,
             "past and current frames cannot change",
@@ -218,101 +231,50 @@ fn target_of(frame: FrameSpec) -> Result<TargetFrame, OpError> {
     }
 }
 
-/// Attempts of an "asap" transaction: the earliest frame may move on while it is computed.
-const ASAP_ATTEMPTS: usize = 4;
-
-/// Applies (or only checks, with `apply = false`) a transaction on a locked port, moving an
-/// "asap" transaction to the earliest frame it can reach.
-fn run_on_port<S: Sequencers>(
-    port: &mut PortParams<S>,
-    frame: FrameSpec,
-    writes: &[ParamWrite],
-    apply: bool,
-) -> Result<Applied, TxnError> {
-    let mut target = match target_of(frame) {
-        Ok(t) => t,
-        // Unreachable: the parser refuses these for set.
-        Err(_) => return Err(TxnError::Hardware("invalid target frame".into())),
-    };
-    let mut attempts = 0;
-    loop {
-        let result = if apply {
-            port.apply(target, writes)
-        } else {
-            port.check(target, writes)
-                .map(|frame| Applied::InRing { frame })
-        };
-        match result {
-            Err(TxnError::TooLate { earliest, .. })
-                if frame == FrameSpec::Asap && attempts < ASAP_ATTEMPTS =>
-            {
-                attempts += 1;
-                target = TargetFrame::Absolute(earliest);
-            }
-            other => return other,
-        }
-    }
-}
-
 fn applied_json(port: usize, applied: Applied) -> Value {
     json!({
         "port": port,
-        "frame": applied.frame(),
+        "frame": applied.frame().get(),
         "queued": matches!(applied, Applied::Queued { .. }),
     })
 }
 
-/// `set`: the transaction on each listed port — all of them or none.
-///
-/// With several ports, all their locks are taken (in port order, so two transactions cannot
-/// deadlock), each port's transaction is checked, and only then applied. Only a frame sync
-/// arriving between a port's check and its apply can make the apply fail (`partial`, listing
-/// the ports already applied); a single port's transaction is always all-or-nothing.
-pub fn set<S: Sequencers>(params: &FrameParams<S>, set: &SetRequest) -> Result<Value, OpError> {
+/// `set`: the transaction on each listed port — all of them or none. The frame thread checks
+/// every port's transaction before it applies any, with no frame sync processed in between.
+pub async fn set(link: &CameraLink, set: &SetRequest) -> Result<Value, OpError> {
     let writes = writes_of(set)?;
-    let handles = set
+    let camera = link.camera();
+    for &port in &set.ports {
+        check_port(camera, port)?;
+    }
+    let target = target_of(set.frame)?;
+    let txn = SetTxn {
+        target,
+        ports: set
+            .ports
+            .iter()
+            .map(|&port| PortWrites {
+                port,
+                writes: writes.clone(),
+                applied: None,
+            })
+            .collect(),
+        result: Ok(()),
+    };
+    let Request::Set(txn) = link.call(Request::Set(txn)).await.map_err(link_error)? else {
+        return Err(OpError::new(code::INTERNAL, "the frame thread answered another request"));
+    };
+    match txn.result {
+        Ok(()) => {}
+        Err(SetError::NoSuchPort(port)) => return Err(no_such_port(port, camera.ports())),
+        Err(SetError::Txn { port, error }) => return Err(txn_error(port, error)),
+    }
+    let applied: Vec<(usize, Applied)> = txn
         .ports
         .iter()
-        .map(|&p| port_handle(params, p))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut locked: Vec<_> = handles.iter().map(|h| h.lock()).collect();
-    let ports = &set.ports;
-    let mut applied = Vec::with_capacity(ports.len());
-    if let ([port], [only]) = (ports.as_slice(), locked.as_mut_slice()) {
-        let result =
-            run_on_port(&mut **only, set.frame, &writes, true).map_err(|e| txn_error(*port, e))?;
-        applied.push((*port, result));
-    } else {
-        let mut frames = Vec::with_capacity(ports.len());
-        for (&port, guard) in ports.iter().zip(locked.iter_mut()) {
-            let checked = run_on_port(&mut **guard, set.frame, &writes, false)
-                .map_err(|e| txn_error(port, e))?;
-            frames.push(checked.frame());
-        }
-        for ((&port, guard), frame) in ports.iter().zip(locked.iter_mut()).zip(frames) {
-            match guard.apply(TargetFrame::Absolute(frame), &writes) {
-                Ok(result) => applied.push((port, result)),
-                Err(e) => {
-                    let cause = txn_error(port, e);
-                    let done: Vec<Value> =
-                        applied.iter().map(|&(p, a)| applied_json(p, a)).collect();
-                    return Err(OpError::new(
-                        code::PARTIAL,
-                        format!(
-                            "applied to {} of {} ports; then {}",
-                            done.len(),
-                            ports.len(),
-                            cause.message
-                        ),
-                    )
-                    .with("applied", done)
-                    .with("cause", Value::Object(cause.body())));
-                }
-            }
-        }
-    }
-    drop(locked);
-    let first = applied.first().map(|&(_, a)| a.frame()).unwrap_or(0);
+        .filter_map(|w| w.applied.map(|a| (w.port, a)))
+        .collect();
+    let first = applied.first().map(|&(_, a)| a.frame().get()).unwrap_or(0);
     Ok(json!({
         "frame": first,
         "ports": applied.iter().map(|&(p, a)| applied_json(p, a)).collect::<Vec<_>>(),
@@ -321,17 +283,14 @@ pub fn set<S: Sequencers>(params: &FrameParams<S>, set: &SetRequest) -> Result<V
 
 /// `get`: values of parameters at a frame (past frames from the past ring, the current and
 /// future frames from the ring and the pending queue).
-pub fn get<S: Sequencers>(params: &FrameParams<S>, get: &GetRequest) -> Result<Value, OpError> {
+pub async fn get(link: &CameraLink, get: &GetRequest) -> Result<Value, OpError> {
     let defs = resolve_names(&get.names)?;
-    let ids: Vec<_> = defs.iter().map(|d| d.id).collect();
-    let handle = port_handle(params, get.port)?;
-    let port = handle.lock();
-    let this = port.this_frame();
-    let frame = match get.frame {
-        FrameSpec::Absolute(n) => n,
-        FrameSpec::Ahead(n) => this.wrapping_add(n),
-        FrameSpec::Behind(n) => this.wrapping_sub(n),
-        FrameSpec::Now => this,
+    check_port(link.camera(), get.port)?;
+    let at = match get.frame {
+        FrameSpec::Absolute(n) => FrameAt::Absolute(FrameNo(n)),
+        FrameSpec::Ahead(n) => FrameAt::Ahead(n),
+        FrameSpec::Behind(n) => FrameAt::Behind(n),
+        FrameSpec::Now => FrameAt::Now,
         FrameSpec::Asap => {
             return Err(OpError::new(
                 code::BAD_REQUEST,
@@ -339,40 +298,51 @@ pub fn get<S: Sequencers>(params: &FrameParams<S>, get: &GetRequest) -> Result<V
             ));
         }
     };
-    let ahead = frame.wrapping_sub(this) as i32 as i64;
-    let too_far = match get.frame {
-        FrameSpec::Ahead(n) => n > MAX_FUTURE_FRAMES,
-        _ => ahead > MAX_FUTURE_FRAMES as i64,
+    let query = GetQuery {
+        port: get.port,
+        at,
+        ids: defs.iter().map(|d| d.id).collect(),
+        values: Vec::with_capacity(defs.len()),
+        result: Err(GetFailure::NoSuchPort(get.port)),
     };
-    if too_far {
-        return Err(OpError::new(
-            code::TOO_EARLY,
-            format!(
-                "port {}: frame {frame} is more than {MAX_FUTURE_FRAMES} frames after the current frame {this}",
-                get.port
-            ),
-        )
-        .with("frame", frame)
-        .with("current", this)
-        .with("max_ahead", MAX_FUTURE_FRAMES)
-        .with("port", get.port));
-    }
-    let values = port.get(frame, &ids).map_err(|e| get_error(get.port, e))?;
-    let timestamp = (ahead <= 0)
-        .then(|| port.past(frame).ok().map(|past| past.timestamp_us))
-        .flatten();
-    drop(port);
+    let Request::Get(query) = link.call(Request::Get(query)).await.map_err(link_error)? else {
+        return Err(OpError::new(code::INTERNAL, "the frame thread answered another request"));
+    };
+    let got = match query.result {
+        Ok(got) => got,
+        Err(GetFailure::NoSuchPort(port)) => {
+            return Err(no_such_port(port, link.camera().ports()));
+        }
+        Err(GetFailure::TooFar {
+            frame,
+            current,
+            max_ahead,
+        }) => {
+            return Err(OpError::new(
+                code::TOO_EARLY,
+                format!(
+                    "port {}: frame {frame} is more than {max_ahead} frames after the current frame {current}",
+                    get.port
+                ),
+            )
+            .with("frame", frame.get())
+            .with("current", current.get())
+            .with("max_ahead", max_ahead)
+            .with("port", get.port));
+        }
+        Err(GetFailure::Get(e)) => return Err(get_error(get.port, e)),
+    };
     let mut named = Map::new();
-    for (def, value) in defs.iter().zip(values) {
+    for (def, value) in defs.iter().zip(query.values) {
         named.insert(def.name.clone(), Value::from(value));
     }
     let mut reply = json!({
         "port": get.port,
-        "frame": frame,
-        "current": this,
+        "frame": got.frame.get(),
+        "current": got.current.get(),
         "values": named,
     });
-    if let (Some(ts), Some(obj)) = (timestamp, reply.as_object_mut()) {
+    if let (Some(ts), Some(obj)) = (got.timestamp_us, reply.as_object_mut()) {
         obj.insert("timestamp_us".into(), Value::from(ts));
     }
     Ok(reply)
@@ -380,12 +350,12 @@ pub fn get<S: Sequencers>(params: &FrameParams<S>, get: &GetRequest) -> Result<V
 
 /// `wait`: the clock to wait on and the frame to wait for.
 pub fn wait_target(
-    params: &FrameParams<impl Sequencers>,
+    camera: &Camera,
     wait: &WaitRequest,
-) -> Result<(Arc<FrameClock>, u32), OpError> {
-    let handle = port_handle(params, wait.port)?;
-    let now = handle.clock.now().frame;
-    let too_early = |target: u32| {
+) -> Result<(std::sync::Arc<FrameClock>, FrameNo), OpError> {
+    let view = port_view(camera, wait.port)?;
+    let now = view.clock.now().frame;
+    let too_early = |target: FrameNo| {
         OpError::new(
             code::TOO_EARLY,
             format!(
@@ -393,15 +363,15 @@ pub fn wait_target(
                 wait.port
             ),
         )
-        .with("frame", target)
-        .with("current", now)
+        .with("frame", target.get())
+        .with("current", now.get())
         .with("max_ahead", MAX_FUTURE_FRAMES)
         .with("port", wait.port)
     };
     let target = match wait.frame {
-        FrameSpec::Absolute(n) => n,
-        FrameSpec::Ahead(n) if n <= MAX_FUTURE_FRAMES => now.wrapping_add(n),
-        FrameSpec::Ahead(n) => return Err(too_early(now.wrapping_add(n))),
+        FrameSpec::Absolute(n) => FrameNo(n),
+        FrameSpec::Ahead(n) if n <= MAX_FUTURE_FRAMES => now + n,
+        FrameSpec::Ahead(n) => return Err(too_early(now + n)),
         _ => {
             return Err(OpError::new(
                 code::BAD_REQUEST,
@@ -409,20 +379,20 @@ pub fn wait_target(
             ));
         }
     };
-    if target.wrapping_sub(now) as i32 as i64 > MAX_FUTURE_FRAMES as i64 {
+    if (target - now) as i64 > MAX_FUTURE_FRAMES as i64 {
         return Err(too_early(target));
     }
-    Ok((handle.clock.clone(), target))
+    Ok((view.clock.clone(), target))
 }
 
 /// The settings in effect for a past frame (for frame events): its timestamp and the values
 /// of `defs` (which must be parameters kept for past frames), or `None` if no longer kept.
 pub fn frame_settings(
-    handle: &PortHandle<impl Sequencers>,
-    frame: u32,
+    view: &PortView,
+    frame: FrameNo,
     defs: &[&'static ParamDef],
 ) -> Option<(u64, Map<String, Value>)> {
-    let past = handle.lock().past(frame).ok()?;
+    let past = view.past.get(frame).ok()?;
     let mut values = Map::new();
     for def in defs {
         if let Some(v) = past.get(def.id) {
@@ -540,112 +510,13 @@ mod tests {
         assert!(rows.len() < param_table(true)["params"].as_array().unwrap().len());
     }
 
-    use crate::framepars::recorder::Recorder;
-
-    /// Two ports on recorders (no hardware), at frame 100.
-    fn ports() -> FrameParams<Recorder> {
-        FrameParams {
-            ports: (0..2)
-                .map(|port| {
-                    let mut params = PortParams::new(Recorder::new(port, 100, false), 100);
-                    params.program_all();
-                    PortHandle::new(params)
-                })
-                .collect(),
-        }
-    }
-
-    fn expos(value: u32, frame: FrameSpec, ports: &[usize]) -> SetRequest {
-        SetRequest {
-            ports: ports.to_vec(),
-            frame,
-            params: vec![("EXPOS".into(), ParamValue { value, bits: None })],
-            force_new: false,
-            just_this_frame: false,
-        }
-    }
-
-    fn value_at(params: &FrameParams<Recorder>, port: usize, frame: FrameSpec) -> Value {
-        let get = GetRequest {
-            port,
-            frame,
-            names: vec!["EXPOS".into()],
-        };
-        get_values(params, &get)
-    }
-
-    fn get_values(params: &FrameParams<Recorder>, get: &GetRequest) -> Value {
-        super::get(params, get).unwrap()["values"]["EXPOS"].clone()
-    }
-
-    #[test]
-    fn sets_land_on_their_frame_or_fail_whole() {
-        let params = ports();
-        let done = set(&params, &expos(2500, FrameSpec::Ahead(5), &[0])).unwrap();
-        assert_eq!(done["frame"], json!(105));
-        assert_eq!(value_at(&params, 0, FrameSpec::Absolute(105)), json!(2500));
-        assert_ne!(value_at(&params, 0, FrameSpec::Absolute(104)), json!(2500));
-        // "asap" moves to the earliest frame the exposure's latency allows.
-        let asap = set(&params, &expos(2600, FrameSpec::Asap, &[1])).unwrap();
-        let frame = asap["frame"].as_u64().unwrap() as u32;
-        assert!(frame > 101, "{asap}");
-        let late = set(&params, &expos(1, FrameSpec::Absolute(frame - 1), &[1])).unwrap_err();
-        assert_eq!(
-            (late.code, &late.details["earliest"]),
-            (code::TOO_LATE, &json!(frame))
-        );
-        // Several ports: one refusal (port 1 too late) leaves both untouched.
-        let both = set(
-            &params,
-            &expos(2700, FrameSpec::Absolute(frame - 1), &[0, 1]),
-        );
-        assert_eq!(both.unwrap_err().code, code::TOO_LATE);
-        assert_ne!(
-            value_at(&params, 0, FrameSpec::Absolute(frame - 1)),
-            json!(2700)
-        );
-        let both = set(&params, &expos(2700, FrameSpec::Ahead(8), &[0, 1])).unwrap();
-        assert_eq!(both["ports"].as_array().unwrap().len(), 2);
-        assert_eq!(value_at(&params, 1, FrameSpec::Ahead(8)), json!(2700));
-        assert_eq!(
-            set(&params, &expos(1, FrameSpec::Ahead(5), &[2]))
-                .unwrap_err()
-                .code,
-            code::NO_SUCH_PORT
-        );
-    }
-
-    #[test]
-    fn frames_before_the_first_are_not_in_the_past() {
-        let params = ports();
-        // Start-up saves the first frame several times; the frame before it was never kept.
-        let get = GetRequest {
-            port: 0,
-            frame: FrameSpec::Behind(1),
-            names: vec!["EXPOS".into()],
-        };
-        assert_eq!(
-            super::get(&params, &get).unwrap_err().code,
-            code::NO_LONGER_AVAILABLE
-        );
-        let now = super::get(
-            &params,
-            &GetRequest {
-                frame: FrameSpec::Now,
-                ..get
-            },
-        )
-        .unwrap();
-        assert_eq!(now["frame"], json!(100));
-    }
-
     #[test]
     fn txn_errors_keep_their_details() {
         let e = txn_error(
             1,
             TxnError::TooLate {
-                frame: 10,
-                earliest: 12,
+                frame: FrameNo(10),
+                earliest: FrameNo(12),
             },
         );
         assert_eq!(

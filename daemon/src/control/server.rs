@@ -25,6 +25,8 @@ use super::ops::{self, OpError};
 use super::protocol::{
     MAX_LINE_BYTES, Op, RequestId, SubscribeRequest, WaitRequest, code, parse_request,
 };
+use crate::camera::Camera;
+use crate::frameno::FrameNo;
 use crate::framepars::params::ParamDef;
 
 /// Waits one connection may have pending.
@@ -258,10 +260,10 @@ impl Session {
         if let Err(e) = self.authorize(request.token.as_deref()) {
             return self.send(error_message(&id, &e)).await;
         }
-        let params = &self.shared.status.params;
+        let link = &self.shared.link;
         match request.op {
-            Op::Set(set) => self.reply(&id, ops::set(params, &set)).await,
-            Op::Get(get) => self.reply(&id, ops::get(params, &get)).await,
+            Op::Set(set) => self.reply(&id, ops::set(link, &set).await).await,
+            Op::Get(get) => self.reply(&id, ops::get(link, &get).await).await,
             Op::Params { all } => self.reply(&id, Ok(ops::param_table(all))).await,
             Op::Status => self.reply(&id, Ok(self.status())).await,
             Op::Wait(wait) => match self.start_wait(&id, &wait) {
@@ -278,24 +280,21 @@ impl Session {
 
     fn status(&self) -> Value {
         let shared = &self.shared;
-        let ports: Vec<Value> = shared
-            .status
-            .params
-            .ports
-            .iter()
-            .enumerate()
-            .map(|(port, handle)| {
-                let tick = handle.clock.now();
+        let camera = shared.link.camera();
+        let ports: Vec<Value> = (0..camera.ports())
+            .filter_map(|port| Some((port, camera.port(port)?)))
+            .map(|(port, view)| {
+                let tick = view.clock.now();
                 json!({
                     "port": port,
-                    "frame": tick.frame,
+                    "frame": tick.frame.get(),
                     "timestamp_us": tick.timestamp_us,
-                    "waiters": handle.clock.waiting(),
+                    "waiters": view.clock.waiting(),
                 })
             })
             .collect();
         json!({
-            "camera": shared.status.report(),
+            "camera": camera.status().report(),
             "ports": ports,
             "control": {
                 "clients": shared.clients_connected(),
@@ -316,7 +315,7 @@ impl Session {
             )
             .with("max", MAX_WAITS));
         }
-        let (clock, target) = ops::wait_target(&self.shared.status.params, wait)?;
+        let (clock, target) = ops::wait_target(self.shared.link.camera(), wait)?;
         let timeout = wait.timeout_ms.map(Duration::from_millis);
         let out = self.out.clone();
         let id = id.clone();
@@ -327,12 +326,12 @@ impl Session {
                 None => Some(frame_wait.await),
             };
             let reply = match tick {
-                Some(tick) if tick.frame.wrapping_sub(target) as i32 >= 0 => ok_message(
+                Some(tick) if tick.frame.reached(target) => ok_message(
                     &id,
                     json!({
-                        "frame": tick.frame,
+                        "frame": tick.frame.get(),
                         "timestamp_us": tick.timestamp_us,
-                        "target": target,
+                        "target": target.get(),
                     }),
                 ),
                 Some(tick) => error_message(
@@ -341,7 +340,7 @@ impl Session {
                         code::SHUTTING_DOWN,
                         "the camera is stopping; the frame will not come",
                     )
-                    .with("current", tick.frame),
+                    .with("current", tick.frame.get()),
                 ),
                 None => error_message(
                     &id,
@@ -349,8 +348,8 @@ impl Session {
                         code::TIMEOUT,
                         format!("frame {target} did not start within the timeout"),
                     )
-                    .with("target", target)
-                    .with("current", clock.now().frame),
+                    .with("target", target.get())
+                    .with("current", clock.now().frame.get()),
                 ),
             };
             let _ = out.send(reply).await;
@@ -359,14 +358,14 @@ impl Session {
     }
 
     async fn subscribe(&mut self, id: RequestId, sub: &SubscribeRequest) -> bool {
-        let params = self.shared.status.params.clone();
+        let camera = self.shared.link.camera().clone();
         let ports: Vec<usize> = if sub.ports.is_empty() {
-            (0..params.ports.len()).collect()
+            (0..camera.ports()).collect()
         } else {
             sub.ports.clone()
         };
         for &port in &ports {
-            if let Err(e) = ops::port_handle(&params, port) {
+            if let Err(e) = ops::check_port(&camera, port) {
                 return self.send(error_message(&id, &e)).await;
             }
         }
@@ -399,7 +398,7 @@ impl Session {
             if sub.frames {
                 tasks.spawn(frame_events(
                     sink.clone(),
-                    params.clone(),
+                    camera.clone(),
                     port,
                     defs.clone(),
                 ));
@@ -468,11 +467,11 @@ impl EventSink {
 
 /// The frames of `first..=last` to report, at most [`MAX_CATCH_UP`] (the newest); the others
 /// are counted as skipped.
-fn catch_up(sink: &EventSink, first: u32, last: u32) -> u32 {
-    let count = last.wrapping_sub(first).wrapping_add(1);
-    if count > MAX_CATCH_UP {
-        sink.skip((count - MAX_CATCH_UP) as u64);
-        last.wrapping_sub(MAX_CATCH_UP - 1)
+fn catch_up(sink: &EventSink, first: FrameNo, last: FrameNo) -> FrameNo {
+    let count = (last - first) as i64 + 1;
+    if count > MAX_CATCH_UP as i64 {
+        sink.skip((count - MAX_CATCH_UP as i64) as u64);
+        last - (MAX_CATCH_UP - 1)
     } else {
         first
     }
@@ -482,30 +481,30 @@ fn catch_up(sink: &EventSink, first: u32, last: u32) -> u32 {
 /// past ring, so a task woken late still reports each frame it missed).
 async fn frame_events(
     sink: Arc<EventSink>,
-    params: Arc<crate::framepars::FrameParams>,
+    camera: Camera,
     port: usize,
     defs: Arc<[&'static ParamDef]>,
 ) {
-    let Some(handle) = params.port(port) else {
+    let Some(view) = camera.port(port) else {
         return;
     };
-    let clock = handle.clock.clone();
-    let mut next = clock.now().frame.wrapping_add(1);
+    let clock = view.clock.clone();
+    let mut next = clock.now().frame + 1;
     loop {
         let tick = clock.wait_for(next).await;
-        if (tick.frame.wrapping_sub(next) as i32) < 0 {
+        if tick.frame.is_before(next) {
             return; // the clock was closed: the camera is stopping
         }
         let mut frame = catch_up(&sink, next, tick.frame);
         loop {
             let alive = sink.emit(|| {
                 let (timestamp_us, settings) =
-                    ops::frame_settings(handle, frame, &defs).unwrap_or_default();
+                    ops::frame_settings(view, frame, &defs).unwrap_or_default();
                 json!({
                     "event": "frame",
                     "subscription": sink.subscription,
                     "port": port,
-                    "frame": frame,
+                    "frame": frame.get(),
                     "timestamp_us": timestamp_us,
                     "settings": settings,
                 })
@@ -516,9 +515,9 @@ async fn frame_events(
             if frame == tick.frame {
                 break;
             }
-            frame = frame.wrapping_add(1);
+            frame += 1;
         }
-        next = tick.frame.wrapping_add(1);
+        next = tick.frame + 1;
     }
 }
 
@@ -532,13 +531,16 @@ async fn image_events(
     else {
         return;
     };
-    let mut last = newest.borrow_and_update().as_ref().map(|s| s.frame());
+    let mut last = newest
+        .borrow_and_update()
+        .as_ref()
+        .map(|s| FrameNo(s.frame()));
     while newest.changed().await.is_ok() {
-        let Some(frame) = newest.borrow_and_update().as_ref().map(|s| s.frame()) else {
+        let Some(frame) = newest.borrow_and_update().as_ref().map(|s| FrameNo(s.frame())) else {
             continue;
         };
         let first = match last {
-            Some(l) if frame.wrapping_sub(l) as i32 > 0 => l.wrapping_add(1),
+            Some(l) if frame.is_after(l) => l + 1,
             Some(_) => continue,
             None => frame,
         };
@@ -546,13 +548,13 @@ async fn image_events(
         let mut at = catch_up(&sink, first, frame);
         loop {
             // Frames the compressor skipped are not in the store: nothing to report for them.
-            if let Some(info) = store.info(at) {
+            if let Some(info) = store.info(at.get()) {
                 let alive = sink.emit(|| {
                     json!({
                         "event": "image",
                         "subscription": sink.subscription,
                         "port": port,
-                        "frame": at,
+                        "frame": at.get(),
                         "timestamp_us": info.timestamp_us,
                         "bytes": info.length(),
                     })
@@ -564,7 +566,7 @@ async fn image_events(
             if at == frame {
                 break;
             }
-            at = at.wrapping_add(1);
+            at += 1;
         }
     }
 }

@@ -5,9 +5,18 @@
 //! timestamp and a reference to a *version* of the saved parameter subset; a new version is
 //! made only when the frame's page has writes into one of those parameters. Saving an
 //! unchanged frame is three stores.
+//!
+//! The frame thread is the only writer ([`PastRing`]); servers and the image path read through
+//! [`PastReader`]s at any time without ever holding the writer up (a sequence lock: a read that
+//! overlapped a save is simply repeated).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 
 use super::params::{FRAME_PARAMS, ParamId, p};
 use super::ring::{BitSet, Page};
+use crate::frameno::FrameNo;
+use crate::seqlock::SeqLock;
 
 pub const PAST_FRAMES: usize = 2048;
 
@@ -43,22 +52,15 @@ pub const PAST_PARAMS: [ParamId; 28] = [
     p::DAEMON_EN,
 ];
 
-type Snapshot = [u32; PAST_PARAMS.len()];
-
-#[derive(Debug, Clone, Copy)]
-struct Entry {
-    frame: u32,
-    timestamp_us: u64,
-    version: u32,
-}
+const KEPT: usize = PAST_PARAMS.len();
 
 /// One past frame's settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PastFrame {
-    pub frame: u32,
+    pub frame: FrameNo,
     /// Frame-sync timestamp (µs since the epoch); 0 when the sync was missed.
     pub timestamp_us: u64,
-    pub values: [u32; PAST_PARAMS.len()],
+    pub values: [u32; KEPT],
 }
 
 impl PastFrame {
@@ -73,18 +75,41 @@ impl PastFrame {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum PastError {
     #[error("frame {frame} is no longer available (oldest kept: {oldest})")]
-    NoLongerAvailable { frame: u32, oldest: u32 },
+    NoLongerAvailable { frame: FrameNo, oldest: FrameNo },
     #[error("frame {frame} has not started yet (current frame {current})")]
-    NotYet { frame: u32, current: u32 },
+    NotYet { frame: FrameNo, current: FrameNo },
 }
 
-pub struct PastRing {
+#[derive(Default)]
+struct Entry {
+    frame: AtomicU32,
+    timestamp_us: AtomicU64,
+    version: AtomicU32,
+}
+
+/// What writer and readers share.
+struct Shared {
+    lock: SeqLock,
     entries: Box<[Entry]>,
-    snapshots: Box<[Snapshot]>,
+    snapshots: Box<[[AtomicU32; KEPT]]>,
+    newest: AtomicU32,
+    /// Frames saved so far (saturating): 0 until the first save.
+    saved: AtomicU32,
+}
+
+/// The writer side, owned by whoever advances the port's frames.
+pub struct PastRing {
+    shared: Arc<Shared>,
     mask: BitSet,
     version: u32,
-    newest: Option<u32>,
+    newest: Option<FrameNo>,
     saved: u32,
+}
+
+/// A read-only view of a port's past ring, for any thread.
+#[derive(Clone)]
+pub struct PastReader {
+    shared: Arc<Shared>,
 }
 
 impl Default for PastRing {
@@ -92,6 +117,8 @@ impl Default for PastRing {
         Self::new()
     }
 }
+
+const SLOTS: u32 = PAST_FRAMES as u32;
 
 impl PastRing {
     pub fn new() -> Self {
@@ -101,16 +128,15 @@ impl PastRing {
             mask.set(id.index());
         }
         PastRing {
-            entries: vec![
-                Entry {
-                    frame: 0,
-                    timestamp_us: 0,
-                    version: 0,
-                };
-                PAST_FRAMES
-            ]
-            .into_boxed_slice(),
-            snapshots: vec![[0; PAST_PARAMS.len()]; PAST_FRAMES].into_boxed_slice(),
+            shared: Arc::new(Shared {
+                lock: SeqLock::new(),
+                entries: (0..PAST_FRAMES).map(|_| Entry::default()).collect(),
+                snapshots: (0..PAST_FRAMES)
+                    .map(|_| std::array::from_fn(|_| AtomicU32::new(0)))
+                    .collect(),
+                newest: AtomicU32::new(0),
+                saved: AtomicU32::new(0),
+            }),
             mask,
             version: 0,
             newest: None,
@@ -118,38 +144,78 @@ impl PastRing {
         }
     }
 
+    pub fn reader(&self) -> PastReader {
+        PastReader {
+            shared: self.shared.clone(),
+        }
+    }
+
     /// Records frame `frame` (which has just started) with its page and sync timestamp.
-    pub fn save(&mut self, frame: u32, page: &Page, timestamp_us: u64) {
-        if self.newest.is_none() || page.modified.intersects(&self.mask) {
+    pub fn save(&mut self, frame: FrameNo, page: &Page, timestamp_us: u64) {
+        let new_version = self.newest.is_none() || page.modified.intersects(&self.mask);
+        if new_version {
             self.version = self.version.wrapping_add(1);
-            let snapshot = &mut self.snapshots[self.version as usize % PAST_FRAMES];
-            for (slot, id) in snapshot.iter_mut().zip(PAST_PARAMS) {
-                *slot = page.values[id.index()];
-            }
         }
         // Saving the same frame again (start-up does) replaces its record: it is still one
         // frame, and counting it twice would make frames before the first look kept.
         if self.newest != Some(frame) {
             self.saved = self.saved.saturating_add(1);
         }
-        self.entries[frame as usize % PAST_FRAMES] = Entry {
-            frame,
-            timestamp_us,
-            version: self.version,
-        };
         self.newest = Some(frame);
+        let shared = &*self.shared;
+        let version = self.version;
+        shared.lock.write(|| {
+            if new_version {
+                let snapshot = &shared.snapshots[(version % SLOTS) as usize];
+                for (slot, id) in snapshot.iter().zip(PAST_PARAMS) {
+                    slot.store(page.values[id.index()], Relaxed);
+                }
+            }
+            let entry = &shared.entries[frame.slot(SLOTS)];
+            entry.frame.store(frame.get(), Relaxed);
+            entry.timestamp_us.store(timestamp_us, Relaxed);
+            entry.version.store(version, Relaxed);
+            shared.newest.store(frame.get(), Relaxed);
+            shared.saved.store(self.saved, Relaxed);
+        });
     }
 
-    pub fn newest(&self) -> Option<u32> {
+    pub fn newest(&self) -> Option<FrameNo> {
         self.newest
     }
 
-    pub fn get(&self, frame: u32) -> Result<PastFrame, PastError> {
-        let Some(newest) = self.newest else {
-            return Err(PastError::NotYet { frame, current: 0 });
-        };
-        let back = newest.wrapping_sub(frame) as i32;
-        let kept = (self.saved as usize).min(PAST_FRAMES) as i32;
+    pub fn get(&self, frame: FrameNo) -> Result<PastFrame, PastError> {
+        read(&self.shared, frame)
+    }
+}
+
+impl PastReader {
+    pub fn get(&self, frame: FrameNo) -> Result<PastFrame, PastError> {
+        read(&self.shared, frame)
+    }
+
+    /// The newest frame saved (the port's current frame), once there is one.
+    pub fn newest(&self) -> Option<FrameNo> {
+        let shared = &*self.shared;
+        let (newest, saved) = shared
+            .lock
+            .read(|| (shared.newest.load(Relaxed), shared.saved.load(Relaxed)));
+        (saved > 0).then_some(FrameNo(newest))
+    }
+}
+
+fn read(shared: &Shared, frame: FrameNo) -> Result<PastFrame, PastError> {
+    shared.lock.read(|| {
+        let saved = shared.saved.load(Relaxed);
+        let newest = FrameNo(shared.newest.load(Relaxed));
+        if saved == 0 {
+            return Err(PastError::NotYet {
+                frame,
+                current: FrameNo(0),
+            });
+        }
+        let back = newest - frame;
+        let kept = saved.min(SLOTS) as i32;
         if back < 0 {
             return Err(PastError::NotYet {
                 frame,
@@ -159,15 +225,16 @@ impl PastRing {
         if back >= kept {
             return Err(PastError::NoLongerAvailable {
                 frame,
-                oldest: newest.wrapping_sub(kept as u32 - 1),
+                oldest: newest - (kept as u32 - 1),
             });
         }
-        let entry = self.entries[frame as usize % PAST_FRAMES];
-        debug_assert_eq!(entry.frame, frame);
+        let entry = &shared.entries[frame.slot(SLOTS)];
+        let version = entry.version.load(Relaxed);
+        let snapshot = &shared.snapshots[(version % SLOTS) as usize];
         Ok(PastFrame {
             frame,
-            timestamp_us: entry.timestamp_us,
-            values: self.snapshots[entry.version as usize % PAST_FRAMES],
+            timestamp_us: entry.timestamp_us.load(Relaxed),
+            values: std::array::from_fn(|i| snapshot[i].load(Relaxed)),
         })
-    }
+    })
 }

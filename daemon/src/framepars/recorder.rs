@@ -2,6 +2,7 @@
 //! for benchmarks of the parameter logic alone and for tests that check what was scheduled.
 
 use super::Sequencers;
+use crate::frameno::FrameNo;
 use crate::sequencer::{FrameTarget, Scheduled, SeqError};
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -21,8 +22,8 @@ pub enum Recorded {
 #[derive(Debug, Default)]
 pub struct Recorder {
     pub port: usize,
-    /// The frame `hardware_frame` reports.
-    pub frame: u32,
+    /// The frame the "hardware" is in (what `read_sync` reports).
+    pub frame: FrameNo,
     /// Keep the recorded writes (off: count only, for benchmarks).
     pub keep: bool,
     pub recorded: Vec<Recorded>,
@@ -30,7 +31,7 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    pub fn new(port: usize, frame: u32, keep: bool) -> Self {
+    pub fn new(port: usize, frame: FrameNo, keep: bool) -> Self {
         Recorder {
             port,
             frame,
@@ -44,7 +45,7 @@ impl Recorder {
         match target {
             FrameTarget::Asap => Scheduled::Asap,
             FrameTarget::Absolute(frame) => Scheduled::OnFrame(frame),
-            FrameTarget::Relative(n) => Scheduled::OnFrame(self.frame.wrapping_add(n)),
+            FrameTarget::Relative(n) => Scheduled::OnFrame(self.frame + n),
         }
     }
 }
@@ -84,16 +85,16 @@ impl Sequencers for Recorder {
         Ok(self.scheduled(target))
     }
 
-    fn hardware_frame(&mut self) -> Result<u32, SeqError> {
-        Ok(self.frame)
+    fn read_sync(&mut self, _expected: FrameNo) -> Result<(FrameNo, u64), SeqError> {
+        Ok((self.frame, 0))
     }
 
-    fn known_frame(&self) -> u32 {
+    fn known_frame(&self) -> FrameNo {
         self.frame
     }
 
-    fn i2c_reach(&mut self) -> Result<u32, SeqError> {
-        Ok(self.frame.wrapping_add(crate::hw::regmap::SEQ_MAX_AHEAD))
+    fn i2c_reach(&mut self) -> Result<FrameNo, SeqError> {
+        Ok(self.frame + crate::hw::regmap::SEQ_MAX_AHEAD)
     }
 
     fn port(&self) -> usize {

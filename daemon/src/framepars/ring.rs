@@ -13,6 +13,7 @@
 //! per-parameter work at all.
 
 use super::params::{FRAME_PARAMS, MOD_WORDS, p};
+use crate::frameno::FrameNo;
 
 pub const PAGES: u32 = 16;
 
@@ -111,22 +112,22 @@ impl Page {
 
 pub struct Ring {
     pages: Box<[Page]>,
-    this: u32,
+    this: FrameNo,
     /// Pages with pending functions, by page index (a 16-bit summary of `functions != 0`).
     pending_pages: u16,
 }
 
-fn page_index(frame: u32) -> usize {
-    (frame % PAGES) as usize
+pub fn page_index(frame: FrameNo) -> usize {
+    frame.slot(PAGES)
 }
 
 impl Ring {
     /// A ring whose frames `this ..= this + 15` all hold `defaults`.
-    pub fn new(this: u32, defaults: [u32; FRAME_PARAMS]) -> Self {
+    pub fn new(this: FrameNo, defaults: [u32; FRAME_PARAMS]) -> Self {
         let mut pages: Vec<Page> = (0..PAGES).map(|_| Page::new(defaults)).collect();
         for ahead in 0..PAGES {
-            let frame = this.wrapping_add(ahead);
-            pages[page_index(frame)].values[p::FRAME.index()] = frame;
+            let frame = this + ahead;
+            pages[page_index(frame)].values[p::FRAME.index()] = frame.get();
         }
         Ring {
             pages: pages.into_boxed_slice(),
@@ -135,26 +136,31 @@ impl Ring {
         }
     }
 
-    pub fn this(&self) -> u32 {
+    pub fn this(&self) -> FrameNo {
         self.this
     }
 
-    /// Frames ahead of `this` that `frame` is (negative: past).
-    pub fn ahead(&self, frame: u32) -> i64 {
-        frame.wrapping_sub(self.this) as i32 as i64
+    /// The farthest frame the ring holds.
+    pub fn farthest(&self) -> FrameNo {
+        self.this + (PAGES - 1)
     }
 
-    pub fn in_ring(&self, frame: u32) -> bool {
-        (0..PAGES as i64).contains(&self.ahead(frame))
+    /// Frames ahead of `this` that `frame` is (negative: past).
+    pub fn ahead(&self, frame: FrameNo) -> i32 {
+        frame - self.this
+    }
+
+    pub fn in_ring(&self, frame: FrameNo) -> bool {
+        (0..PAGES as i32).contains(&self.ahead(frame))
     }
 
     /// The page of `frame`; the caller guarantees `in_ring(frame)`.
-    pub fn page(&self, frame: u32) -> &Page {
+    pub fn page(&self, frame: FrameNo) -> &Page {
         debug_assert!(self.in_ring(frame));
         &self.pages[page_index(frame)]
     }
 
-    pub fn value(&self, frame: u32, index: usize) -> u32 {
+    pub fn value(&self, frame: FrameNo, index: usize) -> u32 {
         self.page(frame).values[index]
     }
 
@@ -162,7 +168,7 @@ impl Ring {
     /// `functions` to the frame's pending set. With `propagate`, later frames without their
     /// own write of the parameter take the value too; the first frame with its own write gets
     /// `functions` as well if its value differs.
-    pub fn write(&mut self, frame: u32, index: usize, value: u32, functions: u32, propagate: bool) {
+    pub fn write(&mut self, frame: FrameNo, index: usize, value: u32, functions: u32, propagate: bool) {
         let this = self.this;
         let ahead = self.ahead(frame) as u32;
         debug_assert!(ahead < PAGES);
@@ -177,7 +183,7 @@ impl Ring {
         }
         if propagate {
             for later in ahead + 1..PAGES {
-                let frame = this.wrapping_add(later);
+                let frame = this + later;
                 let page = &mut self.pages[page_index(frame)];
                 if page.modified.contains(index) {
                     // That frame keeps its own value; but the frame before it now differs, so
@@ -199,7 +205,7 @@ impl Ring {
             }
         }
         for earlier in 0..ahead {
-            self.pages[page_index(this.wrapping_add(earlier))]
+            self.pages[page_index(this + earlier)]
                 .modified_since
                 .set(index);
         }
@@ -207,11 +213,11 @@ impl Ring {
 
     /// Adds `functions` to every frame after `frame` that shares its value of parameter
     /// `index` (up to the next frame with its own write).
-    pub fn add_functions_after(&mut self, frame: u32, index: usize, functions: u32) {
+    pub fn add_functions_after(&mut self, frame: FrameNo, index: usize, functions: u32) {
         let this = self.this;
         let ahead = self.ahead(frame) as u32;
         for later in ahead + 1..PAGES {
-            let frame = this.wrapping_add(later);
+            let frame = this + later;
             let page = &mut self.pages[page_index(frame)];
             if page.modified.contains(index) {
                 break;
@@ -222,7 +228,7 @@ impl Ring {
     }
 
     /// Sets a value only in `frame`'s page (no bits, no propagation): for per-page facts.
-    pub fn set_page_value(&mut self, frame: u32, index: usize, value: u32) {
+    pub fn set_page_value(&mut self, frame: FrameNo, index: usize, value: u32) {
         self.pages[page_index(frame)].values[index] = value;
     }
 
@@ -232,7 +238,7 @@ impl Ring {
     /// programmed on time; the caller decides what to do with them).
     pub fn advance(&mut self) -> u32 {
         let finished = self.this;
-        let newest = finished.wrapping_add(PAGES - 1);
+        let newest = finished + (PAGES - 1);
         let recycled_index = page_index(finished);
         let source_index = page_index(newest);
         let leftover = self.pages[recycled_index].functions;
@@ -252,18 +258,18 @@ impl Ring {
         recycled.modified.clear();
         recycled.functions = 0;
         recycled.done = 0;
-        recycled.values[p::FRAME.index()] = finished.wrapping_add(PAGES);
+        recycled.values[p::FRAME.index()] = (finished + PAGES).get();
         self.pending_pages &= !(1 << recycled_index);
-        self.this = finished.wrapping_add(1);
+        self.this = finished + 1;
         leftover
     }
 
     /// Frames with pending functions, in increasing frame order.
-    pub fn frames_with_functions(&self) -> impl Iterator<Item = u32> + '_ {
+    pub fn frames_with_functions(&self) -> impl Iterator<Item = FrameNo> + '_ {
         let pending = self.pending_pages;
         let this = self.this;
         (0..PAGES)
-            .map(move |ahead| this.wrapping_add(ahead))
+            .map(move |ahead| this + ahead)
             .filter(move |&frame| pending & (1 << page_index(frame)) != 0)
     }
 
@@ -273,7 +279,7 @@ impl Ring {
 
     /// Takes the functions of `frame` that `due` selects (to run them now), leaving the rest
     /// pending; they count as done for the frame.
-    pub fn take_functions(&mut self, frame: u32, due: u32) -> u32 {
+    pub fn take_functions(&mut self, frame: FrameNo, due: u32) -> u32 {
         let index = page_index(frame);
         let page = &mut self.pages[index];
         let taken = page.functions & due;
@@ -285,7 +291,7 @@ impl Ring {
         taken
     }
 
-    pub fn functions(&self, frame: u32) -> u32 {
+    pub fn functions(&self, frame: FrameNo) -> u32 {
         self.page(frame).functions
     }
 }
@@ -294,48 +300,52 @@ impl Ring {
 mod tests {
     use super::*;
 
+    const fn f(n: u32) -> FrameNo {
+        FrameNo(n)
+    }
+
     fn ring() -> Ring {
-        Ring::new(100, [0; FRAME_PARAMS])
+        Ring::new(f(100), [0; FRAME_PARAMS])
     }
 
     #[test]
     fn write_propagates_until_the_next_own_write() {
         let mut ring = ring();
-        ring.write(105, 7, 50, 0, true);
-        ring.write(103, 7, 30, 0, true);
-        assert_eq!(ring.value(102, 7), 0);
-        assert_eq!(ring.value(103, 7), 30);
-        assert_eq!(ring.value(104, 7), 30);
-        assert_eq!(ring.value(105, 7), 50, "own write stops propagation");
-        ring.write(104, 8, 1, 0, true);
-        ring.write(102, 8, 2, 0b1, true);
+        ring.write(f(105), 7, 50, 0, true);
+        ring.write(f(103), 7, 30, 0, true);
+        assert_eq!(ring.value(f(102), 7), 0);
+        assert_eq!(ring.value(f(103), 7), 30);
+        assert_eq!(ring.value(f(104), 7), 30);
+        assert_eq!(ring.value(f(105), 7), 50, "own write stops propagation");
+        ring.write(f(104), 8, 1, 0, true);
+        ring.write(f(102), 8, 2, 0b1, true);
         assert_eq!(
-            ring.functions(104),
+            ring.functions(f(104)),
             0b1,
             "the stop frame reprograms the transition"
         );
-        assert_eq!(ring.value(115, 7), 50);
-        assert!(ring.page(100).modified_since.contains(7));
-        assert!(ring.page(104).modified_since.contains(7));
-        assert!(!ring.page(105).modified_since.contains(7));
+        assert_eq!(ring.value(f(115), 7), 50);
+        assert!(ring.page(f(100)).modified_since.contains(7));
+        assert!(ring.page(f(104)).modified_since.contains(7));
+        assert!(!ring.page(f(105)).modified_since.contains(7));
     }
 
     #[test]
     fn advance_recycles_with_changes_only() {
         let mut ring = ring();
-        ring.write(110, 9, 5, 0b10, true);
-        assert_eq!(ring.frames_with_functions().collect::<Vec<_>>(), [110]);
+        ring.write(f(110), 9, 5, 0b10, true);
+        assert_eq!(ring.frames_with_functions().collect::<Vec<_>>(), [f(110)]);
         for _ in 0..16 {
             ring.advance();
         }
-        assert_eq!(ring.this(), 116);
+        assert_eq!(ring.this(), f(116));
         for frame in 116..132 {
-            assert_eq!(ring.value(frame, 9), 5, "frame {frame}");
-            assert_eq!(ring.value(frame, p::FRAME.index()), frame);
+            assert_eq!(ring.value(f(frame), 9), 5, "frame {frame}");
+            assert_eq!(ring.value(f(frame), p::FRAME.index()), frame);
         }
         // The functions of frame 110 were never taken: advance reported them as leftover.
-        let mut ring = Ring::new(0, [0; FRAME_PARAMS]);
-        ring.write(1, 3, 1, 0b100, true);
+        let mut ring = Ring::new(f(0), [0; FRAME_PARAMS]);
+        ring.write(f(1), 3, 1, 0b100, true);
         assert_eq!(ring.advance(), 0);
         assert_eq!(ring.advance(), 0b100);
         assert!(!ring.has_pending_functions());

@@ -1,39 +1,53 @@
 //! Waiting for frames: a per-port clock the frame thread advances, and waits on it — as
 //! futures for async code (no runtime dependency: plain `std::task` wakers) or blocking.
 //!
-//! The frame thread only takes the clock's lock briefly to publish the new frame and wake the
-//! waiters that are due; it never waits for anyone.
+//! The frame thread only *publishes* the newest frame ([`FrameClock::publish`]: a few atomic
+//! stores under a sequence lock), so it never waits for a waiter. Waking the waiters that are
+//! due — which takes the waiter list's lock — is done by a non-real-time thread
+//! ([`FrameClock::wake_due`], the camera's event thread) right after each publish.
 
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::task::{Context, Poll, Waker};
 use std::time::{Duration, Instant};
 
+use crate::frameno::FrameNo;
+use crate::seqlock::SeqLock;
+
 /// A frame that has started.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameTick {
-    pub frame: u32,
+    pub frame: FrameNo,
     pub timestamp_us: u64,
 }
 
 struct Waiter {
     id: u64,
-    target: u32,
+    target: FrameNo,
     daemon_bit: Option<u8>,
     waker: Waker,
 }
 
-struct ClockState {
-    tick: FrameTick,
-    daemon_en: u32,
-    waiters: Vec<Waiter>,
+struct Waiters {
+    list: Vec<Waiter>,
     next_id: u64,
-    closed: bool,
+}
+
+/// The newest frame as the frame thread published it.
+#[derive(Default)]
+struct Published {
+    lock: SeqLock,
+    frame: AtomicU32,
+    timestamp_us: AtomicU64,
+    daemon_en: AtomicU32,
 }
 
 pub struct FrameClock {
-    state: Mutex<ClockState>,
+    published: Published,
+    closed: AtomicBool,
+    waiters: Mutex<Waiters>,
     ticked: Condvar,
 }
 
@@ -43,65 +57,96 @@ impl Default for FrameClock {
     }
 }
 
-fn reached(frame: u32, target: u32) -> bool {
-    frame.wrapping_sub(target) as i32 >= 0
+/// Whether a wait for `target` (and DAEMON_EN bit `bit`) is satisfied at `tick`.
+fn satisfied(tick: FrameTick, daemon_en: u32, target: FrameNo, bit: Option<u8>) -> bool {
+    tick.frame.reached(target) && bit.is_none_or(|bit| daemon_en & (1 << bit) != 0)
 }
 
 impl FrameClock {
     pub fn new() -> Self {
         FrameClock {
-            state: Mutex::new(ClockState {
-                tick: FrameTick {
-                    frame: 0,
-                    timestamp_us: 0,
-                },
-                daemon_en: 0,
-                waiters: Vec::new(),
+            published: Published::default(),
+            closed: AtomicBool::new(false),
+            waiters: Mutex::new(Waiters {
+                list: Vec::new(),
                 next_id: 0,
-                closed: false,
             }),
             ticked: Condvar::new(),
         }
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, ClockState> {
-        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    fn lock(&self) -> std::sync::MutexGuard<'_, Waiters> {
+        self.waiters.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn state(&self) -> (FrameTick, u32) {
+        let p = &self.published;
+        p.lock.read(|| {
+            (
+                FrameTick {
+                    frame: FrameNo(p.frame.load(Ordering::Relaxed)),
+                    timestamp_us: p.timestamp_us.load(Ordering::Relaxed),
+                },
+                p.daemon_en.load(Ordering::Relaxed),
+            )
+        })
     }
 
     pub fn now(&self) -> FrameTick {
-        self.lock().tick
+        self.state().0
     }
 
-    /// Frame thread: frame `tick.frame` has started, with `daemon_en` in effect.
-    pub fn advance(&self, tick: FrameTick, daemon_en: u32) {
-        let mut state = self.lock();
-        state.tick = tick;
-        state.daemon_en = daemon_en;
-        state.waiters.retain(|w| {
-            let due = reached(tick.frame, w.target)
-                && w.daemon_bit.is_none_or(|bit| daemon_en & (1 << bit) != 0);
+    /// Frame thread: frame `tick.frame` has started, with `daemon_en` in effect. Lock-free;
+    /// the waiters are woken by [`Self::wake_due`].
+    pub fn publish(&self, tick: FrameTick, daemon_en: u32) {
+        let p = &self.published;
+        p.lock.write(|| {
+            p.frame.store(tick.frame.get(), Ordering::Relaxed);
+            p.timestamp_us.store(tick.timestamp_us, Ordering::Relaxed);
+            p.daemon_en.store(daemon_en, Ordering::Relaxed);
+        });
+    }
+
+    /// Wakes the waiters the published frame satisfies (not on the frame thread: this takes
+    /// the waiter list's lock).
+    pub fn wake_due(&self) {
+        let mut waiters = self.lock();
+        let (tick, daemon_en) = self.state();
+        waiters.list.retain(|w| {
+            let due = satisfied(tick, daemon_en, w.target, w.daemon_bit);
             if due {
                 w.waker.wake_by_ref();
             }
             !due
         });
-        drop(state);
+        drop(waiters);
         self.ticked.notify_all();
+    }
+
+    /// Publishes and wakes at once: for single-threaded drivers (tests on a stepped
+    /// simulator) that have no event thread.
+    pub fn advance(&self, tick: FrameTick, daemon_en: u32) {
+        self.publish(tick, daemon_en);
+        self.wake_due();
     }
 
     /// Wakes everyone for good (shutdown): pending waits complete with the last frame.
     pub fn close(&self) {
-        let mut state = self.lock();
-        state.closed = true;
-        for waiter in state.waiters.drain(..) {
+        let mut waiters = self.lock();
+        self.closed.store(true, Ordering::SeqCst);
+        for waiter in waiters.list.drain(..) {
             waiter.waker.wake();
         }
-        drop(state);
+        drop(waiters);
         self.ticked.notify_all();
     }
 
+    pub fn is_closed(&self) -> bool {
+        self.closed.load(Ordering::SeqCst)
+    }
+
     /// A future that completes when frame `target` has started (at once if it has).
-    pub fn wait_for(self: &Arc<Self>, target: u32) -> FrameWait {
+    pub fn wait_for(self: &Arc<Self>, target: FrameNo) -> FrameWait {
         FrameWait {
             clock: self.clone(),
             target,
@@ -112,7 +157,7 @@ impl FrameClock {
 
     /// A future that completes at the first frame at or after `target` whose DAEMON_EN has
     /// bit `bit` set.
-    pub fn wait_for_daemon_bit(self: &Arc<Self>, target: u32, bit: u8) -> FrameWait {
+    pub fn wait_for_daemon_bit(self: &Arc<Self>, target: FrameNo, bit: u8) -> FrameWait {
         FrameWait {
             clock: self.clone(),
             target,
@@ -122,20 +167,21 @@ impl FrameClock {
     }
 
     /// Blocking wait with a timeout; `None` on timeout.
-    pub fn wait_blocking(&self, target: u32, timeout: Duration) -> Option<FrameTick> {
+    pub fn wait_blocking(&self, target: FrameNo, timeout: Duration) -> Option<FrameTick> {
         let deadline = Instant::now() + timeout;
-        let mut state = self.lock();
+        let mut waiters = self.lock();
         loop {
-            if reached(state.tick.frame, target) || state.closed {
-                return Some(state.tick);
+            let tick = self.now();
+            if tick.frame.reached(target) || self.is_closed() {
+                return Some(tick);
             }
             let now = Instant::now();
             if now >= deadline {
                 return None;
             }
-            state = self
+            waiters = self
                 .ticked
-                .wait_timeout(state, deadline - now)
+                .wait_timeout(waiters, deadline - now)
                 .unwrap_or_else(|e| e.into_inner())
                 .0;
         }
@@ -143,13 +189,13 @@ impl FrameClock {
 
     /// Waiters currently registered (for tests and status).
     pub fn waiting(&self) -> usize {
-        self.lock().waiters.len()
+        self.lock().list.len()
     }
 }
 
 pub struct FrameWait {
     clock: Arc<FrameClock>,
-    target: u32,
+    target: FrameNo,
     daemon_bit: Option<u8>,
     id: Option<u64>,
 }
@@ -159,26 +205,25 @@ impl Future for FrameWait {
 
     fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<FrameTick> {
         let this = &mut *self;
-        let mut state = this.clock.lock();
-        let satisfied = reached(state.tick.frame, this.target)
-            && this
-                .daemon_bit
-                .is_none_or(|bit| state.daemon_en & (1 << bit) != 0);
-        if satisfied || state.closed {
+        // Checked under the waiter lock: a frame published after this check is followed by a
+        // `wake_due`, which takes the lock after us and finds the waiter registered.
+        let mut waiters = this.clock.lock();
+        let (tick, daemon_en) = this.clock.state();
+        if satisfied(tick, daemon_en, this.target, this.daemon_bit) || this.clock.is_closed() {
             if let Some(id) = this.id.take() {
-                state.waiters.retain(|w| w.id != id);
+                waiters.list.retain(|w| w.id != id);
             }
-            return Poll::Ready(state.tick);
+            return Poll::Ready(tick);
         }
         match this.id {
             Some(id) => {
-                if let Some(w) = state.waiters.iter_mut().find(|w| w.id == id) {
+                if let Some(w) = waiters.list.iter_mut().find(|w| w.id == id) {
                     w.waker.clone_from(cx.waker());
                 } else {
                     // Woken but not satisfied (daemon bit not set): register again.
                     let waker = cx.waker().clone();
                     let (target, daemon_bit) = (this.target, this.daemon_bit);
-                    state.waiters.push(Waiter {
+                    waiters.list.push(Waiter {
                         id,
                         target,
                         daemon_bit,
@@ -187,9 +232,9 @@ impl Future for FrameWait {
                 }
             }
             None => {
-                let id = state.next_id;
-                state.next_id += 1;
-                state.waiters.push(Waiter {
+                let id = waiters.next_id;
+                waiters.next_id += 1;
+                waiters.list.push(Waiter {
                     id,
                     target: this.target,
                     daemon_bit: this.daemon_bit,
@@ -206,7 +251,7 @@ impl Drop for FrameWait {
     /// A cancelled wait (e.g. its client disconnected) leaves nothing behind.
     fn drop(&mut self) {
         if let Some(id) = self.id {
-            self.clock.lock().waiters.retain(|w| w.id != id);
+            self.clock.lock().list.retain(|w| w.id != id);
         }
     }
 }
@@ -226,7 +271,7 @@ mod tests {
 
     fn tick(frame: u32) -> FrameTick {
         FrameTick {
-            frame,
+            frame: FrameNo(frame),
             timestamp_us: frame as u64 * 1000,
         }
     }
@@ -238,19 +283,19 @@ mod tests {
         let counter = Arc::new(CountingWaker(AtomicUsize::new(0)));
         let waker = Waker::from(counter.clone());
         let mut cx = Context::from_waker(&waker);
-        let mut wait = Box::pin(clock.wait_for(12));
+        let mut wait = Box::pin(clock.wait_for(FrameNo(12)));
         assert!(wait.as_mut().poll(&mut cx).is_pending());
         clock.advance(tick(11), 0);
         assert_eq!(counter.0.load(Ordering::SeqCst), 0);
         clock.advance(tick(12), 0);
         assert_eq!(counter.0.load(Ordering::SeqCst), 1);
         assert_eq!(wait.as_mut().poll(&mut cx), Poll::Ready(tick(12)));
-        let mut cancelled = Box::pin(clock.wait_for(100));
+        let mut cancelled = Box::pin(clock.wait_for(FrameNo(100)));
         assert!(cancelled.as_mut().poll(&mut cx).is_pending());
         assert_eq!(clock.waiting(), 1);
         drop(cancelled);
         assert_eq!(clock.waiting(), 0);
-        let mut past = Box::pin(clock.wait_for(5));
+        let mut past = Box::pin(clock.wait_for(FrameNo(5)));
         assert!(past.as_mut().poll(&mut cx).is_ready());
     }
 
@@ -259,7 +304,7 @@ mod tests {
         let clock = Arc::new(FrameClock::new());
         let waker = Waker::from(Arc::new(CountingWaker(AtomicUsize::new(0))));
         let mut cx = Context::from_waker(&waker);
-        let mut wait = Box::pin(clock.wait_for_daemon_bit(1, 3));
+        let mut wait = Box::pin(clock.wait_for_daemon_bit(FrameNo(1), 3));
         assert!(wait.as_mut().poll(&mut cx).is_pending());
         clock.advance(tick(2), 0b0001);
         assert!(wait.as_mut().poll(&mut cx).is_pending());
@@ -270,9 +315,9 @@ mod tests {
     #[test]
     fn blocking_wait_times_out_or_returns() {
         let clock = Arc::new(FrameClock::new());
-        assert_eq!(clock.wait_blocking(1, Duration::from_millis(1)), None);
+        assert_eq!(clock.wait_blocking(FrameNo(1), Duration::from_millis(1)), None);
         let other = clock.clone();
-        let thread = std::thread::spawn(move || other.wait_blocking(3, Duration::from_secs(30)));
+        let thread = std::thread::spawn(move || other.wait_blocking(FrameNo(3), Duration::from_secs(30)));
         for frame in 1..=3 {
             clock.advance(tick(frame), 0);
         }

@@ -33,7 +33,7 @@ use serde::Serialize;
 use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
 
-use crate::camera::CameraStatus;
+use crate::api::CameraLink;
 
 /// Simultaneous connections; further clients wait in the listen backlog.
 pub const MAX_CONNECTIONS: usize = 512;
@@ -50,7 +50,8 @@ pub const X_COMPRESSED_US: hyper::header::HeaderName =
 
 /// What the handlers can see.
 pub struct HttpState {
-    pub status: Arc<CameraStatus>,
+    /// The camera: its status, and the frame thread for the parameter routes.
+    pub camera: Arc<CameraLink>,
     /// The image routes (`/ports/{p}/...`); `None` without an image path.
     pub images: Option<Arc<images::ImageService>>,
     /// Token and simulator of the parameter routes (`/api/v1/ports/{p}/params`, ...);
@@ -132,7 +133,7 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
     }
     match (request.method(), path) {
         (&Method::GET, "/api/v1/status") => {
-            let report = state.status.report();
+            let report = state.camera.camera().status().report();
             match (&state.dsi, serde_json::to_value(&report)) {
                 (Some(service), Ok(serde_json::Value::Object(mut map))) => {
                     map.insert(

@@ -196,7 +196,7 @@ pub async fn route(request: Request<Incoming>, state: &HttpState) -> HttpRespons
     if path.starts_with("/api/v1/sim/") {
         return match method {
             Method::GET if path == "/api/v1/sim/captured" => {
-                let ports = state.status.params.ports.len();
+                let ports = state.camera.camera().ports();
                 reply(captured(
                     state.params_api.as_deref(),
                     ports,
@@ -215,11 +215,12 @@ pub async fn route(request: Request<Incoming>, state: &HttpState) -> HttpRespons
         Ok(port) => port,
         Err(e) => return error(&e),
     };
-    let params = &state.status.params;
+    let link = &state.camera;
     match method {
-        Method::GET => {
-            reply(get_request(port, query.as_deref()).and_then(|get| ops::get(params, &get)))
-        }
+        Method::GET => match get_request(port, query.as_deref()) {
+            Ok(get) => reply(ops::get(link, &get).await),
+            Err(e) => error(&e),
+        },
         Method::POST => {
             if let Err(e) = authorize(state.params_api.as_deref(), &request) {
                 return error(&e);
@@ -228,11 +229,10 @@ pub async fn route(request: Request<Incoming>, state: &HttpState) -> HttpRespons
                 Ok(body) => body,
                 Err(e) => return error(&e),
             };
-            reply(
-                protocol::parse_set_body(port, &body)
-                    .map_err(OpError::from)
-                    .and_then(|set| ops::set(params, &set)),
-            )
+            match protocol::parse_set_body(port, &body) {
+                Ok(set) => reply(ops::set(link, &set).await),
+                Err(e) => error(&OpError::from(e)),
+            }
         }
         _ => method_not_allowed(&method, &path),
     }
@@ -311,7 +311,7 @@ fn captured(api: Option<&ParamsApi>, ports: usize, query: Option<&str>) -> Resul
             format!("port {port} does not exist"),
         ));
     }
-    let settings = sim.captured(port, frame).ok_or_else(|| {
+    let settings = sim.captured(port, crate::frameno::FrameNo(frame)).ok_or_else(|| {
         OpError::new(
             "not_captured",
             format!("the simulated sensor of port {port} has no record of frame {frame}"),

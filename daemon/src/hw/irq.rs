@@ -3,7 +3,11 @@
 //! Each line carries a running count, as Linux UIO reports it; a jump of more than one between
 //! two observations means interrupts were missed, and the source says how many. The frame
 //! thread owns one source for the frame-sync lines of all ports.
+//!
+//! A source also has a [`Doorbell`]: other threads ring it to wake the waiting thread early
+//! (the frame thread has requests to serve). Ringing never blocks on the waiter.
 
+use std::sync::Arc;
 use std::time::Duration;
 
 use thiserror::Error;
@@ -42,13 +46,22 @@ pub enum IrqError {
     Closed,
 }
 
+/// Wakes a thread blocked in [`InterruptSource::wait`] before any interrupt comes.
+pub trait Doorbell: Send + Sync {
+    fn ring(&self);
+}
+
 pub trait InterruptSource: Send {
     /// The kinds of the lines, by line index.
     fn lines(&self) -> &[IrqKind];
 
-    /// Blocks until at least one line has fired or `timeout` passes; appends what fired to
-    /// `events` (which is not cleared) and returns how many were appended.
+    /// Blocks until at least one line has fired, the doorbell rang or `timeout` passes;
+    /// appends what fired to `events` (which is not cleared) and returns how many were
+    /// appended (0 after a doorbell or a timeout).
     fn wait(&mut self, timeout: Duration, events: &mut Vec<IrqEvent>) -> Result<usize, IrqError>;
+
+    /// The doorbell that interrupts this source's `wait`.
+    fn doorbell(&self) -> Arc<dyn Doorbell>;
 }
 
 /// Gives out interrupt sources for sets of lines (a UIO device per line on the camera, the

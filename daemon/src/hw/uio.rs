@@ -10,13 +10,16 @@ use std::fs::{self, File, OpenOptions};
 use std::io::{self, Read, Write};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Duration;
 
 use mio::unix::SourceFd;
 use mio::{Events, Interest, Poll, Token};
 use thiserror::Error;
 
-use super::irq::{CountTracker, InterruptController, InterruptSource, IrqError, IrqEvent, IrqKind};
+use super::irq::{
+    CountTracker, Doorbell, InterruptController, InterruptSource, IrqError, IrqEvent, IrqKind,
+};
 use super::mmio::{MapError, Mapping, page_size};
 
 #[derive(Debug, Error)]
@@ -141,7 +144,8 @@ impl UioDevice {
     }
 }
 
-/// Interrupts from one UIO device per line, waited on together with one `poll`.
+/// Interrupts from one UIO device per line, waited on together with one `poll` (with an
+/// eventfd for the doorbell).
 pub struct UioInterrupts {
     kinds: Vec<IrqKind>,
     files: Vec<File>,
@@ -149,6 +153,20 @@ pub struct UioInterrupts {
     tracker: CountTracker,
     poll: Poll,
     events: Events,
+    doorbell: Arc<UioDoorbell>,
+}
+
+/// The poll token of the doorbell (no line has it).
+const DOORBELL: Token = Token(usize::MAX);
+
+/// An eventfd in the interrupt poll set: ringing is one `write(2)`.
+struct UioDoorbell(mio::Waker);
+
+impl Doorbell for UioDoorbell {
+    fn ring(&self) {
+        // Fails only if the eventfd's counter would overflow: then it is ringing already.
+        let _ = self.0.wake();
+    }
 }
 
 impl UioInterrupts {
@@ -194,6 +212,8 @@ impl UioInterrupts {
                 .register(&mut SourceFd(&fd), Token(line), Interest::READABLE)
                 .map_err(|e| io_err(&paths[line], e))?;
         }
+        let doorbell = mio::Waker::new(poll.registry(), DOORBELL)
+            .map_err(|e| io_err("doorbell eventfd", e))?;
         let mut source = UioInterrupts {
             tracker: CountTracker::new(kinds.len()),
             kinds,
@@ -201,6 +221,7 @@ impl UioInterrupts {
             paths,
             poll,
             events: Events::with_capacity(16),
+            doorbell: Arc::new(UioDoorbell(doorbell)),
         };
         for line in 0..source.files.len() {
             source.enable(line)?;
@@ -256,9 +277,15 @@ impl InterruptSource for UioInterrupts {
                 });
             }
         }
-        let ready: Vec<usize> = self.events.iter().map(|e| e.token().0).collect();
+        // Which lines are ready, without allocating: a bit per line (at most 64 lines).
+        let ready = self
+            .events
+            .iter()
+            .filter(|e| e.token() != DOORBELL && e.token().0 < 64)
+            .fold(0u64, |bits, e| bits | 1 << e.token().0);
         let before = out.len();
-        for line in ready {
+        let lines = (0..self.files.len()).filter(|line| ready & (1 << line) != 0);
+        for line in lines {
             if let Some(count) = self.read_count(line)? {
                 self.enable(line)?;
                 if let Some(missed) = self.tracker.observe(line, count) {
@@ -272,6 +299,10 @@ impl InterruptSource for UioInterrupts {
             }
         }
         Ok(out.len() - before)
+    }
+
+    fn doorbell(&self) -> Arc<dyn Doorbell> {
+        self.doorbell.clone()
     }
 }
 

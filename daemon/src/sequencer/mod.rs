@@ -13,6 +13,8 @@
 
 use thiserror::Error;
 
+use crate::frameno::FrameNo;
+
 use crate::hw::bus::{BusError, Region};
 use crate::hw::regmap::{
     self, CmdSeqMuxStatus, SEQ_MAX_AHEAD, SEQ_PAGES, SEQ_SLOTS, SeqErrors, WORD_ADDR_MASK, cmdseq,
@@ -25,7 +27,7 @@ pub enum FrameTarget {
     /// Immediately, not synchronised to a frame.
     Asap,
     /// At the sync of this absolute frame.
-    Absolute(u32),
+    Absolute(FrameNo),
     /// At the sync `n` frames from the current one (1..=14).
     Relative(u32),
 }
@@ -33,17 +35,17 @@ pub enum FrameTarget {
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum SeqError {
     #[error("frame {frame} has already started (current frame {current})")]
-    TooLate { frame: u32, current: u32 },
+    TooLate { frame: FrameNo, current: FrameNo },
     #[error("frame {frame} is more than {max_ahead} frames after the current frame {current}")]
     TooFar {
-        frame: u32,
-        current: u32,
+        frame: FrameNo,
+        current: FrameNo,
         max_ahead: u32,
     },
     #[error("relative frame +{0} is outside +1..+{max}", max = SEQ_MAX_AHEAD)]
     RelativeOutOfRange(u32),
     #[error("sequencer page for frame {frame} is full ({slots} slots)")]
-    PageFull { frame: u32, slots: usize },
+    PageFull { frame: FrameNo, slots: usize },
     #[error("register word address {0:#x} does not fit in {bits} bits", bits = regmap::WORD_ADDR_BITS)]
     RegisterOutOfRange(u32),
     #[error("I2C table entry {0} is not configured")]
@@ -56,9 +58,9 @@ pub enum SeqError {
         "the I2C sequencer is {lag} frames behind (at frame {i2c_frame}): the page of frame {frame} would be sent 16 frames early"
     )]
     I2cBehind {
-        frame: u32,
-        i2c_frame: u32,
-        lag: u32,
+        frame: FrameNo,
+        i2c_frame: FrameNo,
+        lag: i32,
     },
     #[error(transparent)]
     Bus(#[from] BusError),
@@ -68,54 +70,40 @@ pub enum SeqError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Scheduled {
     /// Queued for the sync of this frame.
-    OnFrame(u32),
+    OnFrame(FrameNo),
     /// Executed at once (requested ASAP).
     Asap,
     /// Meant for `frame`, but that frame started while the command was being written: the
     /// FPGA executed it at once, a fraction of a frame late.
-    Late { frame: u32 },
+    Late { frame: FrameNo },
 }
 
 /// Extends the hardware's 4-bit frame numbers to a full counter.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct FrameCounter {
-    full: u32,
+    full: FrameNo,
 }
 
 impl FrameCounter {
-    pub fn new(full: u32) -> Self {
+    pub fn new(full: FrameNo) -> Self {
         FrameCounter { full }
     }
 
-    pub fn get(self) -> u32 {
+    pub fn get(self) -> FrameNo {
         self.full
     }
 
     /// Updates from a 4-bit hardware frame number, assuming fewer than 16 frames passed.
-    pub fn update(&mut self, hw4: u32) -> u32 {
-        self.update_with_hint(hw4, 0)
+    pub fn update(&mut self, hw4: u32) -> FrameNo {
+        self.full = self.full.next_with_low_bits(hw4, SEQ_PAGES);
+        self.full
     }
 
     /// Updates from a 4-bit frame number when the full frame is known to be about `expected`
     /// (e.g. from interrupt counts): picks the candidate ≡ hw4 (mod 16) nearest to it, whoever
     /// updated the counter last.
-    pub fn update_near(&mut self, hw4: u32, expected: u32) -> u32 {
-        let offset = (hw4.wrapping_sub(expected) % SEQ_PAGES) as i32;
-        let offset = if offset >= (SEQ_PAGES / 2) as i32 {
-            offset - SEQ_PAGES as i32
-        } else {
-            offset
-        };
-        self.full = expected.wrapping_add_signed(offset);
-        self.full
-    }
-
-    /// Updates from a 4-bit frame number when about `expected` frames are known to have
-    /// passed (from interrupt counts): picks the candidate ≡ hw4 (mod 16) nearest to it.
-    pub fn update_with_hint(&mut self, hw4: u32, expected: u32) -> u32 {
-        let delta = (hw4.wrapping_sub(self.full)) % SEQ_PAGES;
-        let wraps = expected.saturating_sub(delta).saturating_add(SEQ_PAGES / 2) / SEQ_PAGES;
-        self.full = self.full.wrapping_add(delta + wraps * SEQ_PAGES);
+    pub fn update_near(&mut self, hw4: u32, expected: FrameNo) -> FrameNo {
+        self.full = FrameNo::nearest_with_low_bits(hw4, SEQ_PAGES, expected);
         self.full
     }
 }
@@ -124,7 +112,7 @@ impl FrameCounter {
 #[derive(Debug, Clone)]
 struct PageSlots {
     used: [usize; SEQ_PAGES as usize],
-    frame: [u32; SEQ_PAGES as usize],
+    frame: [Option<FrameNo>; SEQ_PAGES as usize],
     /// Estimated bus time per page (I²C only).
     bus_ns: [u64; SEQ_PAGES as usize],
 }
@@ -133,35 +121,35 @@ impl PageSlots {
     fn new() -> Self {
         PageSlots {
             used: [0; SEQ_PAGES as usize],
-            frame: [u32::MAX; SEQ_PAGES as usize],
+            frame: [None; SEQ_PAGES as usize],
             bus_ns: [0; SEQ_PAGES as usize],
         }
     }
 
-    fn page(frame: u32) -> usize {
-        (frame % SEQ_PAGES) as usize
+    fn page(frame: FrameNo) -> usize {
+        frame.slot(SEQ_PAGES)
     }
 
     /// Slots in use for `frame` (a page still counted for an older frame has been executed).
-    fn used(&self, frame: u32) -> usize {
+    fn used(&self, frame: FrameNo) -> usize {
         let page = Self::page(frame);
-        if self.frame[page] == frame {
+        if self.frame[page] == Some(frame) {
             self.used[page]
         } else {
             0
         }
     }
 
-    fn bus_ns(&self, frame: u32) -> u64 {
+    fn bus_ns(&self, frame: FrameNo) -> u64 {
         let page = Self::page(frame);
-        if self.frame[page] == frame {
+        if self.frame[page] == Some(frame) {
             self.bus_ns[page]
         } else {
             0
         }
     }
 
-    fn reserve(&mut self, frame: u32, slots: usize, bus_ns: u64) -> Result<(), SeqError> {
+    fn reserve(&mut self, frame: FrameNo, slots: usize, bus_ns: u64) -> Result<(), SeqError> {
         let used = self.used(frame);
         if used + slots > SEQ_SLOTS {
             return Err(SeqError::PageFull {
@@ -171,7 +159,7 @@ impl PageSlots {
         }
         let page = Self::page(frame);
         let bus = self.bus_ns(frame);
-        self.frame[page] = frame;
+        self.frame[page] = Some(frame);
         self.used[page] = used + slots;
         self.bus_ns[page] = bus + bus_ns;
         Ok(())
@@ -223,7 +211,7 @@ impl PortSequencers {
 
     /// Resets both sequencers, starts them and enables the frame-sync interrupt. Reads the
     /// hardware frame number so the full counter starts consistent with it.
-    pub fn init(&mut self) -> Result<u32, SeqError> {
+    pub fn init(&mut self) -> Result<FrameNo, SeqError> {
         let cmd_ctrl = cmdseq::base(self.port) + cmdseq::CTRL;
         self.regs.write_word(cmd_ctrl, cmdseq::CTRL_RESET)?;
         self.regs
@@ -244,32 +232,42 @@ impl PortSequencers {
         self.full_count = self.regs.read_word(ext::ID)? >> 16 == ext::ID_MAGIC;
         let full = match self.read_full_count()? {
             Some(full) => full,
-            None => self.read_hw_frame()?,
+            None => FrameNo(self.read_hw_frame()?),
         };
         self.frame = FrameCounter::new(full);
         Ok(self.frame.get())
     }
 
     /// The full frame count, where the bitstream has it.
-    fn read_full_count(&mut self) -> Result<Option<u32>, SeqError> {
+    fn read_full_count(&mut self) -> Result<Option<FrameNo>, SeqError> {
         if !self.full_count {
             return Ok(None);
         }
-        let full = self
-            .regs
-            .read_word(ext::port_base(self.port) + ext::FRAME_COUNT)?;
+        let full = FrameNo(
+            self.regs
+                .read_word(ext::port_base(self.port) + ext::FRAME_COUNT)?,
+        );
         self.frame = FrameCounter::new(full);
         Ok(Some(full))
     }
 
+    /// The 4-bit frame number of the stock x393.
     fn read_hw_frame(&self) -> Result<u32, SeqError> {
         Ok(CmdSeqMuxStatus(self.regs.read_word(status::CMDSEQMUX)?).frame(self.port))
+    }
+
+    /// The timestamp (µs since the epoch) the FPGA latched at this port's last frame sync.
+    pub fn sync_timestamp_us(&self) -> Result<u64, SeqError> {
+        let base = ext::port_base(self.port);
+        let sec = self.regs.read_word(base + ext::SYNC_SEC)? as u64;
+        let usec = self.regs.read_word(base + ext::SYNC_USEC)? as u64;
+        Ok(sec * 1_000_000 + usec)
     }
 
     /// Reads the hardware frame number and returns the full frame counter. With only the
     /// 4-bit number (stock x393) this assumes fewer than 16 frames passed since the last read;
     /// the frame thread, which knows better from interrupt counts, uses [`Self::read_frame_near`].
-    pub fn read_frame(&mut self) -> Result<u32, SeqError> {
+    pub fn read_frame(&mut self) -> Result<FrameNo, SeqError> {
         if let Some(full) = self.read_full_count()? {
             return Ok(full);
         }
@@ -277,17 +275,8 @@ impl PortSequencers {
         Ok(self.frame.update(hw4))
     }
 
-    /// As [`Self::read_frame`], when about `expected` frames are known to have passed.
-    pub fn read_frame_with_hint(&mut self, expected: u32) -> Result<u32, SeqError> {
-        if let Some(full) = self.read_full_count()? {
-            return Ok(full);
-        }
-        let hw4 = self.read_hw_frame()?;
-        Ok(self.frame.update_with_hint(hw4, expected))
-    }
-
     /// As [`Self::read_frame`], when the frame is known to be about `expected`.
-    pub fn read_frame_near(&mut self, expected: u32) -> Result<u32, SeqError> {
+    pub fn read_frame_near(&mut self, expected: FrameNo) -> Result<FrameNo, SeqError> {
         if let Some(full) = self.read_full_count()? {
             return Ok(full);
         }
@@ -296,7 +285,7 @@ impl PortSequencers {
     }
 
     /// The full frame counter as of the last read.
-    pub fn frame(&self) -> u32 {
+    pub fn frame(&self) -> FrameNo {
         self.frame.get()
     }
 
@@ -305,31 +294,31 @@ impl PortSequencers {
     }
 
     /// Free command slots in the page of `frame`.
-    pub fn free_command_slots(&self, frame: u32) -> usize {
+    pub fn free_command_slots(&self, frame: FrameNo) -> usize {
         SEQ_SLOTS - self.cmd_slots.used(frame)
     }
 
-    pub fn free_i2c_slots(&self, frame: u32) -> usize {
+    pub fn free_i2c_slots(&self, frame: FrameNo) -> usize {
         SEQ_SLOTS - self.i2c_slots.used(frame)
     }
 
     /// Estimated I²C bus time already scheduled for `frame`.
-    pub fn i2c_bus_ns(&self, frame: u32) -> u64 {
+    pub fn i2c_bus_ns(&self, frame: FrameNo) -> u64 {
         self.i2c_slots.bus_ns(frame)
     }
 
     /// Resolves a target against the current frame: `None` for ASAP.
-    fn resolve(&self, target: FrameTarget) -> Result<Option<u32>, SeqError> {
+    fn resolve(&self, target: FrameTarget) -> Result<Option<FrameNo>, SeqError> {
         let current = self.frame.get();
         let frame = match target {
             FrameTarget::Asap => return Ok(None),
             FrameTarget::Relative(n) if n == 0 || n > SEQ_MAX_AHEAD => {
                 return Err(SeqError::RelativeOutOfRange(n));
             }
-            FrameTarget::Relative(n) => current.wrapping_add(n),
+            FrameTarget::Relative(n) => current + n,
             FrameTarget::Absolute(frame) => frame,
         };
-        let ahead = frame.wrapping_sub(current) as i32;
+        let ahead = frame - current;
         if ahead <= 0 {
             return Err(SeqError::TooLate { frame, current });
         }
@@ -344,9 +333,9 @@ impl PortSequencers {
     }
 
     /// After writing for `frame`: did the frame start meanwhile?
-    fn confirm(&mut self, frame: u32) -> Result<Scheduled, SeqError> {
+    fn confirm(&mut self, frame: FrameNo) -> Result<Scheduled, SeqError> {
         let now = self.read_frame()?;
-        if (now.wrapping_sub(frame) as i32) >= 0 {
+        if now.reached(frame) {
             self.stats.late += 1;
             Ok(Scheduled::Late { frame })
         } else {
@@ -370,7 +359,7 @@ impl PortSequencers {
             None => base + cmdseq::REL,
             Some(frame) => {
                 self.cmd_slots.reserve(frame, 1, 0)?;
-                base + cmdseq::ABS + frame % SEQ_PAGES
+                base + cmdseq::ABS + frame.slot(SEQ_PAGES) as u32
             }
         };
         self.regs.write_word(location, register)?;
@@ -429,12 +418,12 @@ impl PortSequencers {
         let frame = self.resolve(target)?;
         if let Some(frame) = frame {
             let i2c_frame = self.i2c_frame()?;
-            let ahead = frame.wrapping_sub(i2c_frame);
-            if ahead > SEQ_MAX_AHEAD {
+            let ahead = frame - i2c_frame;
+            if !(0..=SEQ_MAX_AHEAD as i32).contains(&ahead) {
                 return Err(SeqError::I2cBehind {
                     frame,
                     i2c_frame,
-                    lag: self.frame.get().wrapping_sub(i2c_frame),
+                    lag: self.frame.get() - i2c_frame,
                 });
             }
         }
@@ -444,7 +433,7 @@ impl PortSequencers {
             Some(frame) => {
                 self.i2c_slots
                     .reserve(frame, entry.words(), entry.transaction_ns())?;
-                base + sensor::I2C_ABS + frame % SEQ_PAGES
+                base + sensor::I2C_ABS + frame.slot(SEQ_PAGES) as u32
             }
         };
         let mut words = std::mem::take(&mut self.words);
@@ -482,19 +471,18 @@ impl PortSequencers {
 
     /// The I²C sequencer's own frame (full width): it lags the port's frame while a page is
     /// still being sent after its frame ended (too much bus time for a frame).
-    pub fn i2c_frame(&mut self) -> Result<u32, SeqError> {
+    pub fn i2c_frame(&mut self) -> Result<FrameNo, SeqError> {
         // I²C first: a sync between the two reads then overstates the lag by one (the reach
         // shrinks, which is safe) instead of making the I²C sequencer look 15 frames behind.
         let i2c4 = self.i2c_status()?.frame();
         let port_frame = self.read_frame()?;
-        let lag = port_frame.wrapping_sub(i2c4) % SEQ_PAGES;
-        Ok(port_frame.wrapping_sub(lag))
+        Ok(port_frame.last_with_low_bits(i2c4, SEQ_PAGES))
     }
 
     /// The farthest frame whose I²C page can be written now: 14 frames after the frame the
     /// I²C sequencer is in (a page further would alias one it reaches earlier).
-    pub fn i2c_reach(&mut self) -> Result<u32, SeqError> {
-        Ok(self.i2c_frame()?.wrapping_add(SEQ_MAX_AHEAD))
+    pub fn i2c_reach(&mut self) -> Result<FrameNo, SeqError> {
+        Ok(self.i2c_frame()? + SEQ_MAX_AHEAD)
     }
 
     /// The I²C sequencer's status word.
@@ -509,15 +497,16 @@ mod tests {
 
     #[test]
     fn frame_counter_extends_nibbles() {
-        let mut counter = FrameCounter::new(14);
-        assert_eq!(counter.update(15), 15);
-        assert_eq!(counter.update(2), 18);
-        assert_eq!(counter.update(2), 18);
+        let f = FrameNo;
+        let mut counter = FrameCounter::new(f(14));
+        assert_eq!(counter.update(15), f(15));
+        assert_eq!(counter.update(2), f(18));
+        assert_eq!(counter.update(2), f(18));
         // 37 frames passed (interrupt counts say so): 18 + 37 = 55 ≡ 7 (mod 16).
-        assert_eq!(counter.update_with_hint(7, 37), 55);
-        assert_eq!(counter.update_with_hint(8, 1), 56);
+        assert_eq!(counter.update_near(7, f(18 + 37)), f(55));
+        assert_eq!(counter.update_near(8, f(56)), f(56));
         // Near an expected frame, regardless of the last update: 60 ≡ 12, 79 ≡ 15.
-        assert_eq!(counter.update_near(12, 58), 60);
-        assert_eq!(counter.update_near(15, 81), 79);
+        assert_eq!(counter.update_near(12, f(58)), f(60));
+        assert_eq!(counter.update_near(15, f(81)), f(79));
     }
 }

@@ -6,9 +6,9 @@
 //! - [`activation`]: listening sockets passed by `camd.socket`;
 //! - [`fault`]: simulator-only fault injection that lets tests stall the frame thread.
 //!
-//! [`FrameThreadSetup`] is what the frame thread applies to itself as it starts;
-//! [`raise_descriptor_limit`] makes room for the descriptors camd's connection and buffer
-//! limits can use.
+//! [`FrameThreadSetup`] is what the frame thread applies to itself as it starts (the camera's
+//! frame-thread hooks); [`raise_descriptor_limit`] makes room for the descriptors camd's
+//! connection and buffer limits can use.
 
 pub mod activation;
 pub mod fault;
@@ -31,11 +31,19 @@ pub struct FrameThreadSetup {
 }
 
 impl FrameThreadSetup {
-    /// The same setup without any injected fault (what hardware always gets).
-    pub fn without_faults(self) -> Self {
+    /// The setup for a backend: fault injection is for tests of the simulator; real hardware
+    /// never gets it.
+    pub fn for_backend(
+        backend: crate::hw::BackendKind,
+        policy: ThreadPolicy,
+        fault: Option<SimFault>,
+    ) -> Self {
         FrameThreadSetup {
-            fault: None,
-            ..self
+            policy,
+            fault: match backend {
+                crate::hw::BackendKind::Sim => fault,
+                crate::hw::BackendKind::Hw => None,
+            },
         }
     }
 
@@ -69,6 +77,34 @@ impl FrameThreadSetup {
                 Instant::now() + after
             }),
         }
+    }
+}
+
+/// The frame thread's hooks (see [`crate::camera::FrameThreadHooks`]): the setup applied as
+/// it starts, then the injected stall, if any, checked on every loop.
+pub struct SetupHooks {
+    setup: FrameThreadSetup,
+    fault: Option<FrameThreadFault>,
+}
+
+impl FrameThreadSetup {
+    pub fn into_hooks(self) -> Box<dyn crate::camera::FrameThreadHooks> {
+        Box::new(SetupHooks {
+            setup: self,
+            fault: None,
+        })
+    }
+}
+
+impl crate::camera::FrameThreadHooks for SetupHooks {
+    fn enter(&mut self) {
+        self.fault = Some(self.setup.enter_frame_thread());
+    }
+
+    fn stalled(&mut self) -> bool {
+        self.fault
+            .as_ref()
+            .is_some_and(FrameThreadFault::hold_if_stalled)
     }
 }
 
@@ -191,24 +227,16 @@ pub fn lock_memory_if_requested(settings: &RealtimeSettings) {
     }
 }
 
-/// Descriptors camd may hold at its limits: every connection's socket (the main listener's and
-/// four imgsrv listeners'), every live frame buffer's file (`circbuf::sendable`), and a margin
-/// for listeners, devices and the runtime.
-pub const DESCRIPTORS_NEEDED: usize = crate::http::MAX_CONNECTIONS
-    + crate::http::imgsrv::MAX_CONNECTIONS * 4
-    + crate::circbuf::sendable::MAX_FILES
-    + 256;
-
-/// Raises the soft limit on open descriptors towards [`DESCRIPTORS_NEEDED`] (up to the hard
-/// limit; the usual soft default, 1024, is below it). Short of it, camd still runs: frame
-/// buffers fall back to heap copies and accepts back off; one warning line.
-pub fn raise_descriptor_limit() {
+/// Raises the soft limit on open descriptors towards `needed` (up to the hard limit; the usual
+/// soft default, 1024, is below what camd's limits can use). Short of it, camd still runs:
+/// frame buffers fall back to heap copies and accepts back off; one warning line.
+pub fn raise_descriptor_limit(needed_descriptors: usize) {
     use nix::sys::resource::{Resource, getrlimit, setrlimit};
     let Ok((soft, hard)) = getrlimit(Resource::RLIMIT_NOFILE) else {
         return;
     };
     // rlim_t is 32 bits on armv7; the need fits either way.
-    let needed = DESCRIPTORS_NEEDED as nix::libc::rlim_t;
+    let needed = needed_descriptors as nix::libc::rlim_t;
     let wanted = needed.min(hard);
     if soft < wanted {
         if let Err(e) = setrlimit(Resource::RLIMIT_NOFILE, wanted, hard) {
@@ -220,7 +248,7 @@ pub fn raise_descriptor_limit() {
     if wanted < needed {
         tracing::warn!(
             limit = wanted,
-            needed = DESCRIPTORS_NEEDED,
+            needed = needed_descriptors,
             "descriptor limit below what camd's connection limits can use (LimitNOFILE= raises it)"
         );
     }

@@ -2,6 +2,7 @@
 //! and relative (+0 = ASAP .. +14) addressing, commands written as an address write followed
 //! by a data write to the same location, pages executed at their frame's sync.
 
+use crate::frameno::FrameNo;
 use crate::hw::regmap::{SEQ_PAGES, SEQ_SLOTS, SeqErrors, WORD_ADDR_MASK, cmdseq};
 
 /// What a write to the sequencer block asks the FPGA to do.
@@ -53,7 +54,7 @@ impl CmdSeq {
 
     /// A CPU write to location `loc` (0..=0x1f) of this port's block, while the port's
     /// current frame (whose page has already been executed) is `frame`.
-    pub fn write(&mut self, loc: u32, value: u32, frame: u32) -> CmdSeqAction {
+    pub fn write(&mut self, loc: u32, value: u32, frame: FrameNo) -> CmdSeqAction {
         if loc == cmdseq::CTRL {
             self.control(value);
             return CmdSeqAction::Nothing;
@@ -88,8 +89,8 @@ impl CmdSeq {
     }
 
     /// The page a location addresses, or `None` for "execute now".
-    fn page_of(&self, loc: u32, frame: u32) -> Option<u32> {
-        let current = frame % SEQ_PAGES;
+    fn page_of(&self, loc: u32, frame: FrameNo) -> Option<u32> {
+        let current = frame.slot(SEQ_PAGES) as u32;
         if loc < cmdseq::REL {
             // The page of the frame that has just started was executed at its sync: a write
             // to it is late and goes to ASAP (x393 "just missed" rule).
@@ -120,11 +121,11 @@ impl CmdSeq {
     }
 
     /// Frame sync of `frame`: hand out the page's commands in order (empty if stopped).
-    pub fn take_page(&mut self, frame: u32) -> Vec<Command> {
+    pub fn take_page(&mut self, frame: FrameNo) -> Vec<Command> {
         if !self.running {
             return Vec::new();
         }
-        std::mem::take(&mut self.pages[(frame % SEQ_PAGES) as usize])
+        std::mem::take(&mut self.pages[frame.slot(SEQ_PAGES)])
     }
 
     pub fn page_len(&self, page: u32) -> usize {

@@ -358,7 +358,7 @@ impl ImagePath {
         }
         let first_chunk_ns = (t + 20 * row_ns).min(done_ns);
         let job = Job {
-            frame: settings.frame,
+            frame: settings.frame.get(),
             settings: settings.clone(),
             format,
         };
@@ -370,7 +370,7 @@ impl ImagePath {
         let start = ch.write_pointer;
         ring_write(&ch.ring, start, &[0u8; HEADER_BYTES]);
         ch.active = Some(Active {
-            frame: settings.frame,
+            frame: settings.frame.get(),
             format,
             timestamp_us,
             start,

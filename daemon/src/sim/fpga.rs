@@ -2,6 +2,7 @@
 //! sequencers, the sensors on their I²C buses, and a discrete-event loop that advances it all
 //! in simulated time. It sees only register accesses — never camd's drivers.
 
+use crate::frameno::FrameNo;
 use std::collections::VecDeque;
 use std::sync::Arc;
 
@@ -26,7 +27,7 @@ pub enum WriteVia {
     /// Directly from the CPU.
     Cpu,
     /// From a command-sequencer page at the frame sync of `frame` of `port`.
-    Page { port: usize, frame: u32 },
+    Page { port: usize, frame: FrameNo },
     /// From the command sequencer, at once (ASAP or just-missed page).
     Asap { port: usize },
 }
@@ -46,9 +47,9 @@ pub struct I2cDelivery {
     pub port: usize,
     /// The port's frame when the stop condition went out (the sensor latches it at the next
     /// frame start).
-    pub port_frame: u32,
+    pub port_frame: FrameNo,
     /// The I²C sequencer's own frame (the page being sent, or the ASAP queue).
-    pub i2c_frame: u32,
+    pub i2c_frame: FrameNo,
     pub slave: u8,
     pub payload: Vec<u8>,
 }
@@ -56,7 +57,7 @@ pub struct I2cDelivery {
 pub struct PortState {
     pub connected: bool,
     /// Full frame counter (the hardware shows 4 bits of it).
-    pub frame: u32,
+    pub frame: FrameNo,
     /// Frame-sync period in 10 ns units (0 stopped).
     pub period: u32,
     pub delay: u32,
@@ -71,7 +72,7 @@ impl PortState {
     fn new(connected: bool) -> Self {
         PortState {
             connected,
-            frame: 0,
+            frame: FrameNo(0),
             period: 0,
             delay: 0,
             next_sync_ns: None,
@@ -176,7 +177,7 @@ impl Fpga {
 
     fn frame_sync(&mut self, port: usize, t: u64) {
         let p = &mut self.ports[port];
-        p.frame = p.frame.wrapping_add(1);
+        p.frame += 1;
         p.last_sync_ns = t;
         p.next_sync_ns = if p.period >= 256 {
             Some(t + p.period as u64 * PERIOD_UNIT_NS)
@@ -352,7 +353,7 @@ impl Fpga {
     pub fn read_word(&self, word: u32) -> u32 {
         let word = word & regmap::WORD_ADDR_MASK;
         if word == status::CMDSEQMUX {
-            let frames = [0, 1, 2, 3].map(|p| self.ports[p].frame);
+            let frames = [0, 1, 2, 3].map(|p| self.ports[p].frame.get());
             let mut pending = 0;
             let mut mask = 0;
             for (port, p) in self.ports.iter().enumerate() {
@@ -366,7 +367,7 @@ impl Fpga {
         }
         if let Some(port) = (0..PORTS).find(|&p| status::i2c(p) == word) {
             let i2c = &self.ports[port].i2c;
-            return regmap::i2c::Status::encode(i2c.frame, i2c.busy(), i2c.waiting, i2c.running).0;
+            return regmap::i2c::Status::encode(i2c.frame.get(), i2c.busy(), i2c.waiting, i2c.running).0;
         }
         if super::tileproc::TileProcessor::decodes(word) {
             return self.tileproc.as_ref().map_or(0, |tp| tp.read(word));
@@ -386,7 +387,7 @@ impl Fpga {
             let sync_us = self.timestamp_us(p.last_sync_ns);
             match reg {
                 ext::FRAME_PERIOD => return p.period,
-                ext::FRAME_COUNT => return p.frame,
+                ext::FRAME_COUNT => return p.frame.get(),
                 ext::SYNC_SEC => return (sync_us / 1_000_000) as u32,
                 ext::SYNC_USEC => return (sync_us % 1_000_000) as u32,
                 ext::CMDSEQ_ERRORS => return p.cmdseq.errors.0,

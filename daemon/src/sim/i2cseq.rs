@@ -3,6 +3,7 @@
 //! per transaction. The sequencer sends one page per frame; if a page is still being sent when
 //! the next frame starts, the frame advance waits (as on the FPGA) and the lag is counted.
 
+use crate::frameno::FrameNo;
 use std::collections::VecDeque;
 
 use crate::hw::regmap::i2c::{self, TableEntry};
@@ -24,7 +25,7 @@ pub struct I2cSeq {
     /// Words of the page being sent.
     sending: VecDeque<u32>,
     /// The sequencer's own frame counter (full width; the status shows 4 bits).
-    pub frame: u32,
+    pub frame: FrameNo,
     pub running: bool,
     /// Transaction on the bus and the time it completes.
     pub in_flight: Option<(u64, Transaction)>,
@@ -51,7 +52,7 @@ impl I2cSeq {
                 .collect(),
             asap: VecDeque::new(),
             sending: VecDeque::new(),
-            frame: 0,
+            frame: FrameNo(0),
             running: false,
             in_flight: None,
             waiting: false,
@@ -89,7 +90,7 @@ impl I2cSeq {
     /// Write of a data word to absolute page `page` (`relative == false`) or relative
     /// offset `page` (0 = ASAP).
     pub fn write(&mut self, page: u32, relative: bool, word: u32) {
-        let current = self.frame % SEQ_PAGES;
+        let current = self.frame.slot(SEQ_PAGES) as u32;
         let target = if relative {
             (page != 0).then_some((current + page) % SEQ_PAGES)
         } else {
@@ -152,15 +153,15 @@ impl I2cSeq {
 
     /// Starts the next transaction at `now` if the bus is free, advancing through frame
     /// pages up to `port_frame` (the command sequencer's frame) as pages finish.
-    pub fn try_start(&mut self, now: u64, port_frame: u32) {
+    pub fn try_start(&mut self, now: u64, port_frame: FrameNo) {
         if self.in_flight.is_some() {
             return;
         }
         if !self.running {
             // A stopped sequencer follows the frame counter without sending anything.
             while self.frame != port_frame {
-                self.frame = self.frame.wrapping_add(1);
-                self.pages[(self.frame % SEQ_PAGES) as usize].clear();
+                self.frame += 1;
+                self.pages[self.frame.slot(SEQ_PAGES)].clear();
             }
             self.waiting = false;
             return;
@@ -179,14 +180,14 @@ impl I2cSeq {
                 return;
             }
             // Page done: follow the command sequencer's frame, one page at a time.
-            self.frame = self.frame.wrapping_add(1);
-            let page = (self.frame % SEQ_PAGES) as usize;
+            self.frame += 1;
+            let page = self.frame.slot(SEQ_PAGES);
             self.sending.extend(self.pages[page].drain(..));
         }
     }
 
     /// The port's frame sync: note whether the sequencer can follow at once.
-    pub fn on_frame_sync(&mut self, now: u64, port_frame: u32) {
+    pub fn on_frame_sync(&mut self, now: u64, port_frame: FrameNo) {
         self.try_start(now, port_frame);
         if self.frame != port_frame {
             self.waiting = true;

@@ -596,7 +596,7 @@ mod tests {
 
     pub(crate) fn settings(exposure_us: f64, gain: f64) -> CapturedSettings {
         CapturedSettings {
-            frame: 1,
+            frame: crate::frameno::FrameNo(1),
             time_ns: 0,
             window: SensorWindow {
                 left: ACTIVE_LEFT,

@@ -1,11 +1,12 @@
 //! The simulated interrupt controller: per-line counters (like UIO's) raised by the device
-//! model, and interrupt sources that block on them with a condition variable.
+//! model, and interrupt sources that block on them with a condition variable. A source's
+//! doorbell is a flag beside the counters (the simulation's eventfd).
 
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use crate::hw::irq::{
-    CountTracker, InterruptController, InterruptSource, IrqError, IrqEvent, IrqKind,
+    CountTracker, Doorbell, InterruptController, InterruptSource, IrqError, IrqEvent, IrqKind,
 };
 use crate::hw::regmap::PORTS;
 
@@ -20,21 +21,45 @@ fn line_index(kind: IrqKind) -> usize {
 }
 
 #[derive(Default)]
+struct Lines {
+    counts: [u32; LINES],
+    /// Doorbells rung and not yet seen, by source.
+    rung: Vec<bool>,
+}
+
+#[derive(Default)]
 pub struct SimIrqLines {
-    counts: Mutex<[u32; LINES]>,
+    lines: Mutex<Lines>,
     raised: Condvar,
 }
 
 impl SimIrqLines {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Lines> {
+        self.lines.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     pub fn raise(&self, kind: IrqKind) {
-        let mut counts = self.counts.lock().unwrap_or_else(|e| e.into_inner());
-        let line = &mut counts[line_index(kind)];
+        let mut lines = self.lock();
+        let line = &mut lines.counts[line_index(kind)];
         *line = line.wrapping_add(1);
         self.raised.notify_all();
     }
 
     pub fn count(&self, kind: IrqKind) -> u32 {
-        self.counts.lock().unwrap_or_else(|e| e.into_inner())[line_index(kind)]
+        self.lock().counts[line_index(kind)]
+    }
+}
+
+struct SimDoorbell {
+    lines: Arc<SimIrqLines>,
+    source: usize,
+}
+
+impl Doorbell for SimDoorbell {
+    fn ring(&self) {
+        let mut lines = self.lines.lock();
+        lines.rung[self.source] = true;
+        self.lines.raised.notify_all();
     }
 }
 
@@ -49,10 +74,20 @@ impl InterruptController for SimInterruptController {
             // Interrupts raised before the source existed are history, not events.
             tracker.baseline(line, self.lines.count(*kind));
         }
+        let source = {
+            let mut lines = self.lines.lock();
+            lines.rung.push(false);
+            lines.rung.len() - 1
+        };
         Ok(Box::new(SimInterruptSource {
             kinds: kinds.to_vec(),
-            lines: self.lines.clone(),
             tracker,
+            doorbell: Arc::new(SimDoorbell {
+                lines: self.lines.clone(),
+                source,
+            }),
+            lines: self.lines.clone(),
+            source,
         }))
     }
 }
@@ -61,6 +96,8 @@ pub struct SimInterruptSource {
     kinds: Vec<IrqKind>,
     lines: Arc<SimIrqLines>,
     tracker: CountTracker,
+    source: usize,
+    doorbell: Arc<SimDoorbell>,
 }
 
 impl InterruptSource for SimInterruptSource {
@@ -70,11 +107,11 @@ impl InterruptSource for SimInterruptSource {
 
     fn wait(&mut self, timeout: Duration, out: &mut Vec<IrqEvent>) -> Result<usize, IrqError> {
         let deadline = Instant::now() + timeout;
-        let mut counts = self.lines.counts.lock().unwrap_or_else(|e| e.into_inner());
+        let mut lines = self.lines.lock();
         loop {
             let before = out.len();
             for (line, kind) in self.kinds.iter().enumerate() {
-                let count = counts[line_index(*kind)];
+                let count = lines.counts[line_index(*kind)];
                 if let Some(missed) = self.tracker.observe(line, count) {
                     out.push(IrqEvent {
                         line,
@@ -84,19 +121,24 @@ impl InterruptSource for SimInterruptSource {
                     });
                 }
             }
-            if out.len() > before {
+            let rung = std::mem::take(&mut lines.rung[self.source]);
+            if out.len() > before || rung {
                 return Ok(out.len() - before);
             }
             let now = Instant::now();
             if now >= deadline {
                 return Ok(0);
             }
-            counts = self
+            lines = self
                 .lines
                 .raised
-                .wait_timeout(counts, deadline - now)
+                .wait_timeout(lines, deadline - now)
                 .unwrap_or_else(|e| e.into_inner())
                 .0;
         }
+    }
+
+    fn doorbell(&self) -> Arc<dyn Doorbell> {
+        self.doorbell.clone()
     }
 }

@@ -23,6 +23,7 @@ pub mod sensor;
 pub mod tileproc;
 pub mod worker;
 
+use crate::frameno::FrameNo;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -222,12 +223,12 @@ impl Simulator {
 
     /// Stepped clock: advances to the next frame sync of any port and returns the ports that
     /// synced with their new frame numbers (empty if every generator is stopped).
-    pub fn step(&self) -> Vec<(usize, u32)> {
+    pub fn step(&self) -> Vec<(usize, FrameNo)> {
         let mut fpga = self.shared.lock();
         let Some(t) = fpga.next_sync_ns() else {
             return Vec::new();
         };
-        let before: Vec<u32> = fpga.ports.iter().map(|p| p.frame).collect();
+        let before: Vec<FrameNo> = fpga.ports.iter().map(|p| p.frame).collect();
         fpga.advance_to(t);
         (0..PORTS)
             .filter(|&p| fpga.ports[p].frame != before[p])
@@ -237,7 +238,7 @@ impl Simulator {
 
     /// Stepped clock: `n` frame syncs of `port`.
     pub fn step_frames(&self, port: usize, n: u32) {
-        let target = self.frame(port).wrapping_add(n);
+        let target = self.frame(port) + n;
         while self.frame(port) != target {
             if self.step().is_empty() {
                 break;
@@ -257,12 +258,12 @@ impl Simulator {
     }
 
     /// Full-width frame counter of a port (the hardware register shows 4 bits).
-    pub fn frame(&self, port: usize) -> u32 {
+    pub fn frame(&self, port: usize) -> FrameNo {
         self.shared.lock().ports[port].frame
     }
 
     /// Settings the sensor of `port` had in effect for `frame`, if still remembered.
-    pub fn captured(&self, port: usize, frame: u32) -> Option<CapturedSettings> {
+    pub fn captured(&self, port: usize, frame: FrameNo) -> Option<CapturedSettings> {
         self.shared.lock().ports[port]
             .sensor
             .captured(frame)
@@ -337,6 +338,7 @@ impl Simulator {
         let start = self.compressor_counts(port).0;
         let mut syncs = 0;
         loop {
+            // Counts of compressed frames (not frame numbers): the difference wraps with them.
             let done = self.compressor_counts(port).0.wrapping_sub(start);
             if done >= n || syncs > max_syncs {
                 return done;
@@ -361,7 +363,7 @@ impl Simulator {
     }
 
     /// The I²C sequencer's own frame counter (lags the port's when a page overran).
-    pub fn i2c_frame(&self, port: usize) -> u32 {
+    pub fn i2c_frame(&self, port: usize) -> FrameNo {
         self.shared.lock().ports[port].i2c.frame
     }
 }

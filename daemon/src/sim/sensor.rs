@@ -2,6 +2,7 @@
 //! the part's own pipeline latencies, and a record of the settings actually in effect for
 //! every frame it produced (what a test compares against what camd asked for).
 
+use crate::frameno::FrameNo;
 use std::collections::VecDeque;
 
 use serde::Serialize;
@@ -23,7 +24,7 @@ pub struct SensorWindow {
 /// What was in effect for one frame the sensor produced.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CapturedSettings {
-    pub frame: u32,
+    pub frame: FrameNo,
     /// Simulated time of the frame's start (ns since the simulation started).
     pub time_ns: u64,
     pub window: SensorWindow,
@@ -49,7 +50,7 @@ pub struct CapturedSettings {
 
 #[derive(Debug, Clone, Copy)]
 struct PendingWrite {
-    effective_frame: u32,
+    effective_frame: FrameNo,
     register: u8,
     value: u16,
 }
@@ -95,7 +96,7 @@ impl Mt9p006 {
     /// An I²C write transaction arriving while frame `current_frame` is being produced.
     /// Payload: register address, then 16-bit big-endian values for consecutive registers
     /// (the part auto-increments).
-    pub fn i2c_write(&mut self, current_frame: u32, payload: &[u8]) {
+    pub fn i2c_write(&mut self, current_frame: FrameNo, payload: &[u8]) {
         let Some((&first, data)) = payload.split_first() else {
             return;
         };
@@ -121,7 +122,7 @@ impl Mt9p006 {
                 }
                 self.written[target as usize] = value;
                 self.pending.push_back(PendingWrite {
-                    effective_frame: current_frame.wrapping_add(mt9p006::register_latency(target)),
+                    effective_frame: current_frame + mt9p006::register_latency(target),
                     register: target,
                     value,
                 });
@@ -139,10 +140,10 @@ impl Mt9p006 {
         self.i2c_writes
     }
 
-    fn apply_due(&mut self, frame: u32) {
+    fn apply_due(&mut self, frame: FrameNo) {
         // Pending writes are in arrival order; latencies differ, so scan rather than pop.
         self.pending.retain(|w| {
-            if (frame.wrapping_sub(w.effective_frame) as i32) >= 0 {
+            if frame.reached(w.effective_frame) {
                 self.active[w.register as usize] = w.value;
                 false
             } else {
@@ -152,7 +153,7 @@ impl Mt9p006 {
     }
 
     /// A new frame starts: latch the writes due for it and record what is in effect.
-    pub fn start_frame(&mut self, frame: u32, time_ns: u64) {
+    pub fn start_frame(&mut self, frame: FrameNo, time_ns: u64) {
         let previous = shutter_width(&self.active);
         self.previous_shutter = previous;
         self.apply_due(frame);
@@ -163,7 +164,7 @@ impl Mt9p006 {
         self.captured.push_back(settings);
     }
 
-    fn settings(&self, frame: u32, time_ns: u64) -> CapturedSettings {
+    fn settings(&self, frame: FrameNo, time_ns: u64) -> CapturedSettings {
         let r = |register: u8| self.active[register as usize];
         let row_mode = r(reg::ROW_ADDRESS_MODE);
         let col_mode = r(reg::COLUMN_ADDRESS_MODE);
@@ -214,9 +215,9 @@ impl Mt9p006 {
         }
     }
 
-    pub fn captured(&self, frame: u32) -> Option<&CapturedSettings> {
+    pub fn captured(&self, frame: FrameNo) -> Option<&CapturedSettings> {
         let newest = self.captured.back()?.frame;
-        let back = newest.wrapping_sub(frame) as usize;
+        let back = usize::try_from(newest - frame).ok()?;
         if back >= self.captured.len() {
             return None;
         }
@@ -242,6 +243,7 @@ mod tests {
     use super::*;
 
     fn write(sensor: &mut Mt9p006, frame: u32, register: u8, value: u16) {
+        let frame = FrameNo(frame);
         let [hi, lo] = value.to_be_bytes();
         sensor.i2c_write(frame, &[register, hi, lo]);
     }
@@ -249,24 +251,24 @@ mod tests {
     #[test]
     fn latencies_show_in_captured_record() {
         let mut sensor = Mt9p006::new();
-        sensor.start_frame(10, 0);
+        sensor.start_frame(FrameNo(10), 0);
         write(&mut sensor, 10, reg::SHUTTER_WIDTH_LOWER, 500);
         write(&mut sensor, 10, reg::RED_GAIN, 16);
         for frame in 11..=13 {
-            sensor.start_frame(frame, 0);
+            sensor.start_frame(FrameNo(frame), 0);
         }
         assert_eq!(
-            sensor.captured(11).unwrap().gain_codes[0],
+            sensor.captured(FrameNo(11)).unwrap().gain_codes[0],
             16,
             "gain: next frame"
         );
-        assert_ne!(sensor.captured(11).unwrap().shutter_rows, 500);
+        assert_ne!(sensor.captured(FrameNo(11)).unwrap().shutter_rows, 500);
         assert_eq!(
-            sensor.captured(12).unwrap().shutter_rows,
+            sensor.captured(FrameNo(12)).unwrap().shutter_rows,
             500,
             "exposure: two frames"
         );
-        assert_eq!(sensor.captured(10).unwrap().gain_codes[0], 8);
+        assert_eq!(sensor.captured(FrameNo(10)).unwrap().gain_codes[0], 8);
     }
 
     #[test]
@@ -278,12 +280,12 @@ mod tests {
             reg::READ_MODE_1,
             0x4006 | mt9p006::READ_MODE_1_SNAPSHOT,
         );
-        sensor.start_frame(1, 0);
+        sensor.start_frame(FrameNo(1), 0);
         assert_eq!(sensor.latest().unwrap().trigger, TriggerMode::Snapshot);
         write(&mut sensor, 1, reg::SHUTTER_WIDTH_LOWER, 77);
         write(&mut sensor, 1, reg::GLOBAL_GAIN, 24);
-        sensor.start_frame(2, 0);
-        let settings = sensor.captured(2).unwrap();
+        sensor.start_frame(FrameNo(2), 0);
+        let settings = sensor.captured(FrameNo(2)).unwrap();
         assert_eq!(settings.shutter_rows, 77);
         assert_eq!(settings.gain_codes, [24; 4]);
     }

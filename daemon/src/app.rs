@@ -1,0 +1,394 @@
+//! The daemon assembled: [`App::new`] starts the subsystems in order, [`App::run`] serves
+//! until a stop signal (or the frame thread ends), [`App::shutdown`] stops them in the reverse
+//! order, logging each step.
+//!
+//! Start-up order: the backend (simulator or hardware), the async runtime, the frame thread
+//! (and its camera handle), the image thread, live tile processing, the listeners (HTTP,
+//! imgsrv, control), the service manager's READY and watchdog. Shutdown: stop accepting and
+//! close connections (HTTP, then control), stop the image thread and tile processing, tell the
+//! service manager, stop the frame thread last (the servers may wait on it until then).
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use thiserror::Error;
+use tokio::runtime::Runtime;
+use tokio::signal::unix::{Signal, SignalKind, signal};
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+
+use crate::api::CameraLink;
+use crate::camera::{Camera, CameraError, CameraSetup, FrameParamsMeta, FrameThread};
+use crate::circbuf::store::MetaSlot;
+use crate::config::Settings;
+use crate::control::{ControlError, ControlServer};
+use crate::hw::{self, BackendKind, Hardware, HwError};
+use crate::service::{FrameThreadSetup, ServiceManager};
+use crate::sim::{ClockMode, SimConfig, Simulator};
+use crate::tileproc::live::{LiveError, LiveProcessor};
+
+/// Why the daemon could not start or did not stop cleanly; each is one line for the user.
+#[derive(Debug, Error)]
+pub enum AppError {
+    #[error("cannot start the simulation: {0}")]
+    Simulation(std::io::Error),
+    #[error("{0}")]
+    Scene(crate::sim::imaging::SceneFileError),
+    #[error("{0}")]
+    Hardware(HwError),
+    #[error("{0}")]
+    Fault(crate::service::fault::UnknownFault),
+    #[error("cannot start the async runtime: {0}")]
+    Runtime(std::io::Error),
+    #[error("socket activation: {0}")]
+    Activation(String),
+    #[error("cannot listen on {addr}: {source}")]
+    Listen {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Camera(CameraError),
+    #[error("cannot start the camera link: {0}")]
+    Link(std::io::Error),
+    #[error("image thread: {0}")]
+    Images(crate::hw::IrqError),
+    #[error("{0}")]
+    TileProcessor(LiveError),
+    #[error("cannot open imgsrv listeners from port {base}: {source}")]
+    Imgsrv { base: u16, source: std::io::Error },
+    #[error("{0}")]
+    Control(ControlError),
+    #[error("HTTP server: {0}")]
+    Http(std::io::Error),
+    #[error("frame thread: {0}")]
+    FrameThread(CameraError),
+    #[error("frame thread stopped responding")]
+    FrameThreadStalled,
+}
+
+/// Why the daemon is stopping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ExitCause {
+    Sigterm,
+    Sigint,
+    /// The signal handlers could not be installed: nothing can stop the daemon in order.
+    NoSignalHandlers,
+    /// The frame thread's heartbeat stopped (it ended on an error, or hangs).
+    FrameThreadEnded,
+    /// The HTTP server ended by itself (it could not start its connection threads).
+    HttpEnded,
+}
+
+impl ExitCause {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExitCause::Sigterm => "SIGTERM",
+            ExitCause::Sigint => "SIGINT",
+            ExitCause::NoSignalHandlers => "signal handlers unavailable",
+            ExitCause::FrameThreadEnded => "frame thread ended",
+            ExitCause::HttpEnded => "HTTP server ended",
+        }
+    }
+}
+
+/// How often the heartbeat watcher looks; the frame thread beats at least every 50 ms.
+const HEARTBEAT_CHECK: Duration = Duration::from_millis(500);
+
+/// The running daemon.
+pub struct App {
+    runtime: Runtime,
+    /// Kept alive for everything that uses its hardware (dropped last).
+    _simulator: Option<Arc<Simulator>>,
+    frame_thread: FrameThread,
+    camera: Camera,
+    images: crate::http::images::ImagePathHandle,
+    live: Arc<LiveProcessor>,
+    control: ControlServer,
+    http: Option<JoinHandle<std::io::Result<()>>>,
+    /// What the HTTP task returned, if it ended before the shutdown.
+    served: Option<Result<std::io::Result<()>, tokio::task::JoinError>>,
+    stop_http: oneshot::Sender<()>,
+    signals: Option<(Signal, Signal)>,
+    service: ServiceManager,
+    watchdog: Option<JoinHandle<()>>,
+    local: SocketAddr,
+}
+
+/// The backend's hardware, and the simulator behind it if it is one.
+fn open_backend(settings: &Settings) -> Result<(Hardware, Option<Arc<Simulator>>), AppError> {
+    match settings.backend {
+        BackendKind::Sim => {
+            let simulator = Arc::new(
+                Simulator::new(SimConfig {
+                    ports: settings.ports,
+                    clock: ClockMode::FreeRunning,
+                    initial_period_ns: (1e9 / settings.fps) as u64,
+                    circbuf_bytes: settings.sim_circbuf_bytes,
+                })
+                .map_err(AppError::Simulation)?,
+            );
+            if let Some(scene) = &settings.sim_scene {
+                let sensor = (hw::mt9p006::ACTIVE_WIDTH, hw::mt9p006::ACTIVE_HEIGHT);
+                let files = crate::sim::imaging::ImageFiles::load(scene, settings.ports, sensor)
+                    .map_err(AppError::Scene)?;
+                simulator.set_radiance_source(Arc::new(files));
+            }
+            simulator.configure_tile_processor(settings.sim_tileproc);
+            Ok((simulator.hardware(), Some(simulator)))
+        }
+        BackendKind::Hw => Ok((hw::open(&settings.hw).map_err(AppError::Hardware)?, None)),
+    }
+}
+
+/// Descriptors camd may hold at its limits: every connection's socket (the main listener's and
+/// four imgsrv listeners'), every live frame buffer's file, and a margin for listeners,
+/// devices and the runtime.
+pub const DESCRIPTORS_NEEDED: usize = crate::http::MAX_CONNECTIONS
+    + crate::http::imgsrv::MAX_CONNECTIONS * 4
+    + crate::circbuf::sendable::MAX_FILES
+    + 256;
+
+impl App {
+    /// Starts everything, in order; the first failure stops what was started and is the
+    /// error.
+    pub fn new(settings: Settings) -> Result<App, AppError> {
+        let (hardware, simulator) = open_backend(&settings)?;
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(AppError::Runtime)?;
+        let service = ServiceManager::from_env();
+        let fault = crate::service::fault::for_backend(settings.backend).map_err(AppError::Fault)?;
+        crate::service::lock_memory_if_requested(&settings.realtime);
+        crate::service::raise_descriptor_limit(DESCRIPTORS_NEEDED);
+        let _entered = runtime.enter();
+        let listener = runtime.block_on(http_listener(settings.http))?;
+        let local = listener.local_addr().map_err(AppError::Http)?;
+
+        let mut setup = CameraSetup::for_backend(settings.backend, settings.ports, settings.fps);
+        setup.initial.extend_from_slice(&settings.initial_params);
+        let hooks =
+            FrameThreadSetup::for_backend(settings.backend, settings.realtime.frame_thread, fault)
+                .into_hooks();
+        let (frame_thread, camera) = FrameThread::start_with(hardware.clone(), &setup, hooks)
+            .map_err(AppError::Camera)?;
+        tracing::info!(ports = settings.ports, "frame thread started");
+        let link = CameraLink::start(camera.clone()).map_err(AppError::Link)?;
+        // Frame metadata (exposure, gains, window) comes from the frame parameters' past ring.
+        let meta = Arc::new(MetaSlot::new(Arc::new(FrameParamsMeta(camera.clone()))));
+        let images = crate::http::images::ImageService::start(
+            &hardware,
+            settings.ports,
+            meta,
+            Duration::from_secs_f64(1.0 / settings.fps),
+        )
+        .map_err(AppError::Images)?;
+        let live = LiveProcessor::start(
+            &hardware,
+            settings.ports,
+            crate::tileproc::geometry::Rig::default_quad(),
+            settings.tileproc.clone(),
+        )
+        .map_err(AppError::TileProcessor)?;
+        let dsi = crate::http::dsi::DsiService::new(live.clone(), simulator.clone());
+
+        let mut endpoints = Vec::new();
+        if let Some(base) = settings.imgsrv_base {
+            let listeners = runtime
+                .block_on(crate::http::imgsrv::bind(local.ip(), base, settings.ports))
+                .map_err(|source| AppError::Imgsrv { base, source })?;
+            for (port, listener) in listeners {
+                endpoints.push(crate::http::imgsrv::endpoint(
+                    listener,
+                    port,
+                    images.service.clone(),
+                ));
+            }
+            tracing::info!(base, ports = settings.ports, "imgsrv listeners open");
+        }
+        // The control socket (and TCP, if configured) is up before camd reports itself ready.
+        let control = runtime
+            .block_on(ControlServer::start(
+                &settings.control,
+                &settings.control_server,
+                link.clone(),
+                Some(images.service.clone()),
+            ))
+            .map_err(AppError::Control)?;
+        tracing::info!(socket = %control.socket_path().display(), tcp = ?control.tcp_addr(), "control server listening");
+        // Installed before camd reports itself ready: a stop request right after READY=1 (or
+        // the "listening" log line) must shut down in order, not kill.
+        let signals = stop_signals();
+
+        let state = Arc::new(crate::http::HttpState {
+            camera: link,
+            images: Some(images.service.clone()),
+            params_api: Some(Arc::new(crate::http::params::ParamsApi {
+                token: settings.control_server.token.clone(),
+                sim: simulator.clone(),
+            })),
+            dsi: Some(dsi),
+        });
+        endpoints.insert(0, crate::http::Endpoint::api(listener, state));
+        let (stop_http, http_stopped) = oneshot::channel::<()>();
+        let http = runtime.spawn(crate::http::serve(endpoints, async {
+            let _ = http_stopped.await;
+        }));
+        tracing::info!(
+            backend = settings.backend.as_str(),
+            ports = settings.ports,
+            fps = settings.fps,
+            addr = %local,
+            "camd running; HTTP server listening"
+        );
+        service.ready(&format!(
+            "{} backend, {} ports, HTTP on {local}",
+            settings.backend.as_str(),
+            settings.ports
+        ));
+        let watchdog = service.spawn_watchdog({
+            let status = camera.status().clone();
+            move || status.heartbeat.load(Ordering::Relaxed)
+        });
+        drop(_entered);
+        Ok(App {
+            runtime,
+            _simulator: simulator,
+            frame_thread,
+            camera,
+            images,
+            live,
+            control,
+            http: Some(http),
+            served: None,
+            stop_http,
+            signals,
+            service,
+            watchdog,
+            local,
+        })
+    }
+
+    /// The HTTP address actually bound.
+    pub fn http_addr(&self) -> SocketAddr {
+        self.local
+    }
+
+    /// Serves until a stop signal or the end of the frame thread, then shuts down.
+    pub fn run(mut self) -> Result<(), AppError> {
+        let signals = self.signals.take();
+        let status = self.camera.status().clone();
+        let mut http = self.http.take();
+        let (cause, served) = self.runtime.block_on(async {
+            let frame_thread_ended = async {
+                // The frame thread beats at least every 50 ms; a still heartbeat means it ended
+                // on an error (or hangs).
+                let mut last = status.heartbeat.load(Ordering::Relaxed);
+                loop {
+                    tokio::time::sleep(HEARTBEAT_CHECK).await;
+                    let beat = status.heartbeat.load(Ordering::Relaxed);
+                    if beat == last {
+                        return;
+                    }
+                    last = beat;
+                }
+            };
+            let (Some((mut term, mut int)), Some(task)) = (signals, http.as_mut()) else {
+                return (ExitCause::NoSignalHandlers, None);
+            };
+            tokio::select! {
+                _ = term.recv() => (ExitCause::Sigterm, None),
+                _ = int.recv() => (ExitCause::Sigint, None),
+                () = frame_thread_ended => (ExitCause::FrameThreadEnded, None),
+                served = task => (ExitCause::HttpEnded, Some(served)),
+            }
+        });
+        if served.is_none() {
+            self.http = http;
+        }
+        self.served = served;
+        self.shutdown(cause)
+    }
+
+    /// Stops everything in order (see the module documentation); the error, if any, says why
+    /// the daemon did not end cleanly.
+    pub fn shutdown(self, cause: ExitCause) -> Result<(), AppError> {
+        let App {
+            runtime,
+            frame_thread,
+            images,
+            live,
+            control,
+            http,
+            served,
+            stop_http,
+            service,
+            watchdog,
+            ..
+        } = self;
+        tracing::info!(reason = cause.as_str(), "shutting down");
+        let served = runtime.block_on(async {
+            let _ = stop_http.send(());
+            let served = match (served, http) {
+                (Some(served), _) => served,
+                (None, Some(http)) => http.await,
+                (None, None) => Ok(Ok(())),
+            };
+            tracing::info!("HTTP server stopped");
+            control.stop().await;
+            tracing::info!("control server stopped");
+            served
+        });
+        images.stop();
+        tracing::info!("image thread stopped");
+        live.stop();
+        tracing::info!("tile processing stopped");
+        service.stopping();
+        if let Some(watchdog) = watchdog {
+            watchdog.abort();
+        }
+        let stopped = frame_thread.stop().map_err(AppError::FrameThread);
+        tracing::info!("frame thread stopped");
+        runtime.shutdown_timeout(Duration::from_millis(500));
+        // The frame thread is stopped either way; a server that could not start is the error.
+        match served {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => return Err(AppError::Http(e)),
+            Err(e) => return Err(AppError::Http(std::io::Error::other(e))),
+        }
+        if cause == ExitCause::FrameThreadEnded {
+            return Err(match stopped {
+                Err(e) => e,
+                Ok(()) => AppError::FrameThreadStalled,
+            });
+        }
+        stopped
+    }
+}
+
+/// The HTTP listener: passed in by `camd.socket` (socket activation), or bound here.
+async fn http_listener(addr: SocketAddr) -> Result<tokio::net::TcpListener, AppError> {
+    let activation = |e: std::io::Error| AppError::Activation(e.to_string());
+    match crate::service::activation::take_http_listener()
+        .map_err(|e| AppError::Activation(e.to_string()))?
+    {
+        Some(passed) => {
+            passed.set_nonblocking(true).map_err(activation)?;
+            tokio::net::TcpListener::from_std(passed).map_err(activation)
+        }
+        None => crate::http::bind(addr)
+            .await
+            .map_err(|source| AppError::Listen { addr, source }),
+    }
+}
+
+/// SIGTERM and SIGINT handlers.
+fn stop_signals() -> Option<(Signal, Signal)> {
+    let term = signal(SignalKind::terminate()).ok()?;
+    let int = signal(SignalKind::interrupt()).ok()?;
+    Some((term, int))
+}

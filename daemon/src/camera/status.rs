@@ -1,0 +1,177 @@
+//! What the camera publishes for everyone to read: per port the current frame, the measured
+//! frame rate, missed interrupts and late commands, and the frame thread's work times — all
+//! atomics written by the frame thread only, so readers never hold it up.
+
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::frameno::FrameNo;
+use crate::hw::BackendKind;
+
+/// Frames per second from hardware sync timestamps over a sliding window.
+#[derive(Debug)]
+pub struct FpsMeter {
+    samples: std::collections::VecDeque<(FrameNo, u64)>,
+}
+
+impl Default for FpsMeter {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl FpsMeter {
+    const SAMPLES: usize = 128;
+
+    pub fn new() -> Self {
+        FpsMeter {
+            samples: std::collections::VecDeque::with_capacity(Self::SAMPLES),
+        }
+    }
+
+    pub fn add(&mut self, frame: FrameNo, timestamp_us: u64) -> f64 {
+        if self.samples.len() == Self::SAMPLES {
+            self.samples.pop_front();
+        }
+        self.samples.push_back((frame, timestamp_us));
+        let (&(f0, t0), &(f1, t1)) = match (self.samples.front(), self.samples.back()) {
+            (Some(a), Some(b)) => (a, b),
+            _ => return 0.0,
+        };
+        if t1 <= t0 {
+            return 0.0;
+        }
+        (f1 - f0) as f64 * 1e6 / (t1 - t0) as f64
+    }
+}
+
+/// How long the frame thread's per-sync work takes: maximum and a histogram in 1 µs buckets
+/// (up to 4 ms; longer ones land in the last bucket), lock-free for the readers.
+pub struct WorkTimes {
+    max_ns: AtomicU64,
+    count: AtomicU64,
+    buckets: Box<[AtomicU32]>,
+}
+
+impl Default for WorkTimes {
+    fn default() -> Self {
+        WorkTimes {
+            max_ns: AtomicU64::new(0),
+            count: AtomicU64::new(0),
+            buckets: (0..Self::BUCKETS).map(|_| AtomicU32::new(0)).collect(),
+        }
+    }
+}
+
+impl WorkTimes {
+    const BUCKETS: usize = 4001;
+
+    pub fn record(&self, ns: u64) {
+        self.max_ns.fetch_max(ns, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+        let bucket = ((ns / 1000) as usize).min(Self::BUCKETS - 1);
+        self.buckets[bucket].fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count.load(Ordering::Relaxed)
+    }
+
+    pub fn max_us(&self) -> f64 {
+        self.max_ns.load(Ordering::Relaxed) as f64 / 1000.0
+    }
+
+    /// The `q` quantile (0..1) in µs, to 1 µs resolution (upper bucket edge).
+    pub fn quantile_us(&self, q: f64) -> f64 {
+        let total = self.count();
+        if total == 0 {
+            return 0.0;
+        }
+        let rank = ((q * total as f64).ceil() as u64).clamp(1, total);
+        let mut seen = 0;
+        for (bucket, n) in self.buckets.iter().enumerate() {
+            seen += n.load(Ordering::Relaxed) as u64;
+            if seen >= rank {
+                return (bucket + 1) as f64;
+            }
+        }
+        Self::BUCKETS as f64
+    }
+}
+
+/// Per-port figures the servers read.
+#[derive(Debug, Default)]
+pub struct PortStatus {
+    pub frame: AtomicU32,
+    pub missed_irqs: AtomicU64,
+    pub late_commands: AtomicU64,
+    /// Measured frames per second × 1000.
+    pub fps_milli: AtomicU64,
+    pub last_sync_us: AtomicU64,
+}
+
+/// What the camera publishes for the servers; written by the frame thread only.
+pub struct CameraStatus {
+    pub backend: BackendKind,
+    pub configured_fps: f64,
+    pub started: Instant,
+    pub ports: Vec<PortStatus>,
+    /// Frame-thread loop iterations: a watchdog sees it move while the thread is healthy.
+    pub heartbeat: AtomicU64,
+    /// Time the frame thread spends per frame sync.
+    pub work: WorkTimes,
+}
+
+#[derive(Debug, Serialize)]
+pub struct PortReport {
+    pub port: usize,
+    pub frame: u32,
+    pub fps: f64,
+    pub missed_irqs: u64,
+    pub late_commands: u64,
+    pub last_sync_us: u64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct StatusReport {
+    pub backend: &'static str,
+    pub ports: usize,
+    pub configured_fps: f64,
+    pub uptime_s: f64,
+    pub missed_irqs: u64,
+    /// Frame-thread time per frame sync: maximum and 99th percentile, µs.
+    pub frame_work_max_us: f64,
+    pub frame_work_p99_us: f64,
+    pub port_status: Vec<PortReport>,
+}
+
+impl CameraStatus {
+    pub fn report(&self) -> StatusReport {
+        let port_status: Vec<PortReport> = self
+            .ports
+            .iter()
+            .enumerate()
+            .map(|(port, p)| PortReport {
+                port,
+                frame: p.frame.load(Ordering::Relaxed),
+                fps: p.fps_milli.load(Ordering::Relaxed) as f64 / 1000.0,
+                missed_irqs: p.missed_irqs.load(Ordering::Relaxed),
+                late_commands: p.late_commands.load(Ordering::Relaxed),
+                last_sync_us: p.last_sync_us.load(Ordering::Relaxed),
+            })
+            .collect();
+        StatusReport {
+            backend: self.backend.as_str(),
+            ports: self.ports.len(),
+            configured_fps: self.configured_fps,
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            missed_irqs: port_status.iter().map(|p| p.missed_irqs).sum(),
+            frame_work_max_us: self.work.max_us(),
+            frame_work_p99_us: self.work.quantile_us(0.99),
+            port_status,
+        }
+    }
+}
+
