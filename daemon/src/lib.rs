@@ -1,6 +1,8 @@
 //! camd — the camera daemon for Zynq-7000 multi-sensor cameras (Elphel NC393 class).
 //!
 //! Layers, bottom up (docs/architecture.md has the picture and the rules):
+//! - [`formats`]: file encoders (PNG, TIFF, PFM, PLY, the DSI container) and a bitmap font,
+//!   with no transport and nothing else of camd;
 //! - [`hw`]: register bus, MMIO/UIO backends, interrupts, shared buffers, the register map;
 //! - [`sim`]: the simulated FPGA and sensors behind the same bus (the default backend);
 //! - [`sequencer`]: drivers of the frame-synchronous command and I²C sequencers;
@@ -16,6 +18,7 @@ pub mod camera;
 pub mod circbuf;
 pub mod config;
 pub mod control;
+pub mod formats;
 pub mod framepars;
 pub mod http;
 pub mod hw;

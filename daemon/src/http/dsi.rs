@@ -3,8 +3,10 @@
 //! on the simulator, `/api/v1/sim/truth`. Every DSI, texture and truth reply carries
 //! `X-Frame-Number`. docs/dsi.md documents the formats.
 //!
-//! The handlers only format what `tileproc::live` published; the stream uses a `watch` that
-//! holds the newest DSI only, so a slow client skips to the newest (bounded memory), as MJPEG.
+//! The handlers only pick what `tileproc::live` published and reply with it: the pictures and
+//! the point cloud come from `tileproc::export`, the encodings from `formats`. The stream uses
+//! a `watch` that holds the newest DSI only, so a slow client skips to the newest (bounded
+//! memory), as MJPEG.
 
 use std::sync::Arc;
 
@@ -18,25 +20,12 @@ use tokio::sync::{mpsc, watch};
 
 use super::images::ChannelBody;
 use super::{HttpBody, HttpResponse, error_response, full_body};
+use crate::formats::{FloatImage, layers, pfm, tiff};
 use crate::sim::Simulator;
-use crate::tileproc::dsi::{Dsi, DsiEntry};
-use crate::tileproc::geometry::tile_centre;
+use crate::sim::imaging::{TRUTH_LAYERS, tile_truth};
+use crate::tileproc::dsi::LAYER_NAMES;
+use crate::tileproc::export;
 use crate::tileproc::live::{DsiFrame, LiveProcessor};
-
-/// Magic of the binary DSI format.
-pub const DSI_MAGIC: &[u8; 8] = b"CAMDDSI1";
-/// Names of the DSI layers, in the order of the binary format.
-pub const DSI_LAYERS: [&str; 7] = [
-    "disparity",
-    "strength",
-    "disparity_h",
-    "strength_h",
-    "disparity_v",
-    "strength_v",
-    "target",
-];
-/// Names of the truth layers.
-pub const TRUTH_LAYERS: [&str; 3] = ["disparity", "depth", "textured"];
 
 /// What the DSI routes serve from.
 pub struct DsiService {
@@ -139,6 +128,18 @@ fn with_frame(mut r: HttpResponse, frame: Option<u32>) -> HttpResponse {
     r
 }
 
+/// A 500 for an encoder that refused what it was given (a bug, never the client's input).
+fn encode_failed(frame: u32, e: impl std::fmt::Display) -> HttpResponse {
+    with_frame(
+        error_response(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "encode_failed",
+            e.to_string(),
+        ),
+        Some(frame),
+    )
+}
+
 /// Routes a GET below the DSI paths.
 pub async fn route(service: &DsiService, path: &str, query: Option<&str>) -> HttpResponse {
     let latest = service.live.latest();
@@ -153,9 +154,11 @@ pub async fn route(service: &DsiService, path: &str, query: Option<&str>) -> Htt
             },
         )
     };
-    let pick = |q: &Query| -> Result<Arc<DsiFrame>, HttpResponse> {
-        match q.frame {
-            None => latest.clone().ok_or_else(not_yet),
+    // The query (of the allowed parameters) and the DSI it names: `frame`, or the newest.
+    let chosen = |allowed: &[&str]| -> Result<(Query, Arc<DsiFrame>), HttpResponse> {
+        let q = parse_query(query, allowed)?;
+        let d = match q.frame {
+            None => latest.clone().ok_or_else(not_yet)?,
             Some(f) => service.live.frame(f).ok_or_else(|| {
                 with_frame(
                     error_response(
@@ -165,59 +168,39 @@ pub async fn route(service: &DsiService, path: &str, query: Option<&str>) -> Htt
                     ),
                     Some(f),
                 )
-            }),
-        }
+            })?,
+        };
+        Ok((q, d))
     };
-    match path {
-        "/api/v1/dsi/latest" => {
-            let q = match parse_query(query, &["frame", "format", "layer"]) {
-                Ok(q) => q,
-                Err(r) => return r,
-            };
-            let d = match pick(&q) {
-                Ok(d) => d,
-                Err(r) => return r,
-            };
-            let layers = dsi_layers(&d.dsi);
-            serve_layers(&d, &layers, &DSI_LAYERS, &q, header_of(&d, &DSI_LAYERS))
-        }
-        "/api/v1/sim/truth" => {
-            let Some(sim) = &service.sim else {
-                return error_response(
-                    StatusCode::NOT_FOUND,
-                    "not_simulated",
-                    "ground truth exists only on the simulator",
-                );
-            };
-            let q = match parse_query(query, &["frame", "format", "layer"]) {
-                Ok(q) => q,
-                Err(r) => return r,
-            };
-            let d = match pick(&q) {
-                Ok(d) => d,
-                Err(r) => return r,
-            };
-            let layers = truth_layers(sim, &d);
-            serve_layers(&d, &layers, &TRUTH_LAYERS, &q, header_of(&d, &TRUTH_LAYERS))
-        }
-        "/api/v1/dsi/latest.png" => {
-            if let Err(r) = parse_query(query, &[]) {
-                return r;
-            }
-            match latest {
-                Some(d) => reply("image/png", d.frame, dsi_png(&d)),
-                None => not_yet(),
-            }
-        }
-        "/api/v1/textures/latest.png" => {
-            if let Err(r) = parse_query(query, &[]) {
-                return r;
-            }
+    let result = match path {
+        "/api/v1/dsi/latest" => chosen(&["frame", "format", "layer"])
+            .map(|(q, d)| serve_layers(&d, &d.dsi.layers(), &LAYER_NAMES, &q)),
+        "/api/v1/sim/truth" => match &service.sim {
+            None => Err(error_response(
+                StatusCode::NOT_FOUND,
+                "not_simulated",
+                "ground truth exists only on the simulator",
+            )),
+            Some(sim) => chosen(&["frame", "format", "layer"]).map(|(q, d)| {
+                let source = sim.radiance_source();
+                let truth = tile_truth(&*source, &d.window, d.dsi.tiles_x, d.dsi.tiles_y);
+                serve_layers(&d, &truth, &TRUTH_LAYERS, &q)
+            }),
+        },
+        "/api/v1/dsi/latest.png" => parse_query(query, &[]).map(|_| match latest {
+            Some(d) => match export::dsi_png(&d) {
+                Ok(png) => reply("image/png", d.frame, png),
+                Err(e) => encode_failed(d.frame, e),
+            },
+            None => not_yet(),
+        }),
+        "/api/v1/textures/latest.png" => parse_query(query, &[]).map(|_| {
             let Some(d) = service.live.latest() else {
                 return not_yet();
             };
-            match texture_png(&d) {
-                Some(png) => reply("image/png", d.frame, png),
+            match d.texture.as_ref().map(export::texture_png) {
+                Some(Ok(png)) => reply("image/png", d.frame, png),
+                Some(Err(e)) => encode_failed(d.frame, e),
                 None => with_frame(
                     error_response(
                         StatusCode::NOT_FOUND,
@@ -227,49 +210,39 @@ pub async fn route(service: &DsiService, path: &str, query: Option<&str>) -> Htt
                     Some(d.frame),
                 ),
             }
-        }
-        "/api/v1/dsi/latest/points.ply" => {
-            let q = match parse_query(query, &["min_strength", "frame"]) {
-                Ok(q) => q,
-                Err(r) => return r,
-            };
-            let d = match pick(&q) {
-                Ok(d) => d,
-                Err(r) => return r,
-            };
+        }),
+        "/api/v1/dsi/latest/points.ply" => chosen(&["min_strength", "frame"]).map(|(q, d)| {
             let min = q.min_strength.unwrap_or(d.min_strength);
-            let mut r = reply("application/octet-stream", d.frame, points_ply(&d, min));
+            let mut r = reply(
+                "application/octet-stream",
+                d.frame,
+                export::points_ply(&d, min),
+            );
             if let Ok(v) =
                 HeaderValue::from_str(&format!("inline; filename=\"dsi_{}.ply\"", d.frame))
             {
                 r.headers_mut().insert(CONTENT_DISPOSITION, v);
             }
             r
-        }
+        }),
         "/api/v1/dsi/stream" => {
-            let q = match parse_query(query, &["format"]) {
-                Ok(q) => q,
-                Err(r) => return r,
-            };
-            let png = match q.format.as_deref() {
-                None | Some("png") => true,
-                Some("bin") => false,
-                Some(other) => {
-                    return error_response(
-                        StatusCode::BAD_REQUEST,
-                        "bad_parameter",
-                        format!("format '{other}' (png or bin)"),
-                    );
-                }
-            };
-            stream(service, png)
+            parse_query(query, &["format"]).map(|q| match q.format.as_deref() {
+                None | Some("png") => stream(service, true),
+                Some("bin") => stream(service, false),
+                Some(other) => error_response(
+                    StatusCode::BAD_REQUEST,
+                    "bad_parameter",
+                    format!("format '{other}' (png or bin)"),
+                ),
+            })
         }
-        _ => error_response(
+        _ => Err(error_response(
             StatusCode::NOT_FOUND,
             "not_found",
             format!("no resource at {path}"),
-        ),
-    }
+        )),
+    };
+    result.unwrap_or_else(|response| response)
 }
 
 /// Per-part queue of a stream client: a part in flight and one waiting.
@@ -289,10 +262,17 @@ fn stream(service: &DsiService, png: bool) -> HttpResponse {
                 continue;
             };
             let (body, ctype) = if png {
-                (dsi_png(&d), "image/png")
+                match export::dsi_png(&d) {
+                    Ok(png) => (png, "image/png"),
+                    Err(e) => {
+                        // Not this client's doing: it waits for the next DSI.
+                        tracing::warn!(frame = d.frame, error = %e, "DSI picture not encoded");
+                        continue;
+                    }
+                }
             } else {
                 (
-                    binary(&d, &dsi_layers(&d.dsi), &header_of(&d, &DSI_LAYERS)),
+                    binary(&d, &d.dsi.layers(), &LAYER_NAMES),
                     "application/x-camd-dsi",
                 )
             };
@@ -325,52 +305,6 @@ fn stream(service: &DsiService, png: bool) -> HttpResponse {
 }
 
 // ---- layers ----------------------------------------------------------------------------------
-
-fn dsi_layers(dsi: &Dsi) -> Vec<Vec<f32>> {
-    let get: [fn(&DsiEntry) -> f32; 7] = [
-        |e| e.disparity,
-        |e| e.strength,
-        |e| e.disparity_h,
-        |e| e.strength_h,
-        |e| e.disparity_v,
-        |e| e.strength_v,
-        |e| e.target,
-    ];
-    get.iter()
-        .map(|g| dsi.entries.iter().map(g).collect())
-        .collect()
-}
-
-/// Ground truth on the DSI's tile grid: disparity at the tile centre (readout pixels), depth
-/// (m) and 1 where the tile's window sees one textured surface.
-fn truth_layers(sim: &Simulator, d: &DsiFrame) -> Vec<Vec<f32>> {
-    let scene = sim.radiance_source();
-    let (tx, ty) = (d.dsi.tiles_x, d.dsi.tiles_y);
-    let dec = d.window.decimation as f64;
-    let mut out: Vec<Vec<f32>> = (0..3).map(|_| Vec::with_capacity(tx * ty)).collect();
-    for y in 0..ty {
-        for x in 0..tx {
-            let [cx, cy] = tile_centre(x, y);
-            let [sx, sy] = d.window.to_sensor(cx, cy);
-            out[0].push(
-                scene
-                    .disparity_center(sx, sy)
-                    .map_or(f32::NAN, |v| (v / dec) as f32),
-            );
-            out[1].push(scene.depth_center(sx, sy).map_or(f32::NAN, |v| v as f32));
-            let surface = scene.surface_center(sx, sy);
-            let one = surface.is_some_and(|(_, textured)| textured)
-                && [-7.5, 0.0, 7.5].iter().all(|dy| {
-                    [-7.5, 0.0, 7.5].iter().all(|dx| {
-                        let [px, py] = d.window.to_sensor(cx + dx, cy + dy);
-                        scene.surface_center(px, py) == surface
-                    })
-                });
-            out[2].push(one as u8 as f32);
-        }
-    }
-    out
-}
 
 #[derive(Serialize)]
 struct Header<'a> {
@@ -405,6 +339,7 @@ struct Units {
     depth: &'static str,
 }
 
+/// The JSON header of the binary format: what the layers are and where they come from.
 fn header_of(d: &DsiFrame, layers: &[&str]) -> Vec<u8> {
     let h = Header {
         frame: d.frame,
@@ -433,347 +368,56 @@ fn header_of(d: &DsiFrame, layers: &[&str]) -> Vec<u8> {
     serde_json::to_vec(&h).unwrap_or_else(|_| b"{}".to_vec())
 }
 
-/// `CAMDDSI1`, u32 LE header length, JSON header, zero padding to a multiple of 4, then each
-/// layer as tiles_x × tiles_y f32 LE, row-major.
-fn binary(_d: &DsiFrame, layers: &[Vec<f32>], header: &[u8]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(16 + header.len() + layers.len() * layers[0].len() * 4);
-    out.extend_from_slice(DSI_MAGIC);
-    out.extend_from_slice(&(header.len() as u32).to_le_bytes());
-    out.extend_from_slice(header);
-    while out.len() % 4 != 0 {
-        out.push(0);
-    }
-    for l in layers {
-        for v in l {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    out
+/// The binary format ([`layers`]) of `layers` named `names`.
+fn binary(d: &DsiFrame, layers: &[Vec<f32>], names: &[&str]) -> Vec<u8> {
+    layers::encode(&header_of(d, names), layers)
 }
 
-fn serve_layers(
-    d: &DsiFrame,
-    layers: &[Vec<f32>],
-    names: &[&str],
-    q: &Query,
-    header: Vec<u8>,
-) -> HttpResponse {
+/// One reply of named layers: all in the binary format, or one as PFM or TIFF.
+fn serve_layers(d: &DsiFrame, layers: &[Vec<f32>], names: &[&str], q: &Query) -> HttpResponse {
     let bad = |m: String| {
         with_frame(
             error_response(StatusCode::BAD_REQUEST, "bad_parameter", m),
             Some(d.frame),
         )
     };
-    let layer = |name: Option<&str>| -> Result<&Vec<f32>, HttpResponse> {
+    let layer = |name: Option<&str>| -> Result<FloatImage<'_>, HttpResponse> {
         let name = name.unwrap_or("disparity");
-        names
+        let values = names
             .iter()
             .position(|n| *n == name)
-            .map(|i| &layers[i])
+            .and_then(|i| layers.get(i))
             .ok_or_else(|| {
                 bad(format!(
                     "unknown layer '{name}' (one of {})",
                     names.join(", ")
                 ))
-            })
+            })?;
+        FloatImage::new(d.dsi.tiles_x, d.dsi.tiles_y, values).map_err(|e| encode_failed(d.frame, e))
     };
-    let (w, h) = (d.dsi.tiles_x, d.dsi.tiles_y);
-    match q.format.as_deref() {
+    let (content_type, body) = match q.format.as_deref() {
         None | Some("bin") => {
             if q.layer.is_some() {
                 return bad("layer applies to format=pfm|tiff".into());
             }
-            reply(
-                "application/x-camd-dsi",
-                d.frame,
-                binary(d, layers, &header),
-            )
+            ("application/x-camd-dsi", binary(d, layers, names))
         }
         Some("pfm") => match layer(q.layer.as_deref()) {
-            Ok(l) => reply("image/x-portable-floatmap", d.frame, pfm(w, h, l)),
-            Err(r) => r,
+            Ok(image) => ("image/x-portable-floatmap", pfm::encode(&image)),
+            Err(r) => return r,
         },
         Some("tiff") => match layer(q.layer.as_deref()) {
-            Ok(l) => reply("image/tiff", d.frame, tiff(w, h, l)),
-            Err(r) => r,
+            Ok(image) => ("image/tiff", tiff::encode(&image)),
+            Err(r) => return r,
         },
-        Some(other) => bad(format!("format '{other}' (bin, pfm or tiff)")),
-    }
-}
-
-/// Middlebury PFM: `Pf`, scale −1 (little-endian), rows bottom to top.
-pub fn pfm(w: usize, h: usize, values: &[f32]) -> Vec<u8> {
-    let mut out = format!("Pf\n{w} {h}\n-1\n").into_bytes();
-    for y in (0..h).rev() {
-        for v in &values[y * w..(y + 1) * w] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    out
-}
-
-/// A baseline little-endian TIFF: one strip, one 32-bit IEEE float sample per pixel.
-pub fn tiff(w: usize, h: usize, values: &[f32]) -> Vec<u8> {
-    let data_len = w * h * 4;
-    let entries: [(u16, u16, u32, u32); 10] = [
-        (256, 4, 1, w as u32),        // ImageWidth
-        (257, 4, 1, h as u32),        // ImageLength
-        (258, 3, 1, 32),              // BitsPerSample
-        (259, 3, 1, 1),               // Compression: none
-        (262, 3, 1, 1),               // Photometric: black is zero
-        (273, 4, 1, 8),               // StripOffsets: right after the header
-        (277, 3, 1, 1),               // SamplesPerPixel
-        (278, 4, 1, h as u32),        // RowsPerStrip
-        (279, 4, 1, data_len as u32), // StripByteCounts
-        (339, 3, 1, 3),               // SampleFormat: IEEE float
-    ];
-    let mut out = Vec::with_capacity(8 + data_len + 2 + 12 * entries.len() + 4);
-    out.extend_from_slice(b"II*\0");
-    let ifd = 8 + data_len as u32;
-    out.extend_from_slice(&ifd.to_le_bytes());
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out.extend_from_slice(&(entries.len() as u16).to_le_bytes());
-    for (tag, kind, count, value) in entries {
-        out.extend_from_slice(&tag.to_le_bytes());
-        out.extend_from_slice(&kind.to_le_bytes());
-        out.extend_from_slice(&count.to_le_bytes());
-        if kind == 3 {
-            out.extend_from_slice(&(value as u16).to_le_bytes());
-            out.extend_from_slice(&[0, 0]);
-        } else {
-            out.extend_from_slice(&value.to_le_bytes());
-        }
-    }
-    out.extend_from_slice(&0u32.to_le_bytes());
-    out
-}
-
-// ---- images ----------------------------------------------------------------------------------
-
-fn encode_png(w: u32, h: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, w, h);
-        enc.set_color(color);
-        enc.set_depth(depth);
-        if let Ok(mut writer) = enc.write_header() {
-            let _ = writer.write_image_data(data);
-        }
-    }
-    out
-}
-
-/// Blue → cyan → green → yellow → red over 0..1.
-fn ramp(t: f32) -> [u8; 3] {
-    let s = 4.0 * t.clamp(0.0, 1.0);
-    let (r, g, b) = match s as u32 {
-        0 => (0.0, s, 1.0),
-        1 => (0.0, 1.0, 2.0 - s),
-        2 => (s - 2.0, 1.0, 0.0),
-        _ => (1.0, (4.0 - s).max(0.0), 0.0),
+        Some(other) => return bad(format!("format '{other}' (bin, pfm or tiff)")),
     };
-    [(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8]
-}
-
-/// 3×5 glyphs for the legend: digits, '.', '-', 'p', 'x'.
-fn glyph(c: char) -> [u8; 5] {
-    match c {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 7, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 1, 1, 1],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        '.' => [0, 0, 0, 0, 2],
-        '-' => [0, 0, 7, 0, 0],
-        'p' => [0, 7, 5, 7, 4],
-        'x' => [0, 5, 2, 5, 0],
-        _ => [0; 5],
-    }
-}
-
-fn draw_text(img: &mut [u8], w: usize, x0: usize, y0: usize, text: &str, scale: usize) {
-    for (i, c) in text.chars().enumerate() {
-        let g = glyph(c);
-        for (row, bits) in g.iter().enumerate() {
-            for col in 0..3 {
-                if (bits >> (2 - col)) & 1 == 0 {
-                    continue;
-                }
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        let x = x0 + (i * 4 + col) * scale + dx;
-                        let y = y0 + row * scale + dy;
-                        let o = 4 * (y * w + x);
-                        if x < w && o + 3 < img.len() {
-                            img[o..o + 4].copy_from_slice(&[255, 255, 255, 255]);
-                        }
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Colour-mapped disparity (blue = near the range minimum, red = maximum), strength as
-/// opacity (transparent = not measured), with a colour bar and its range below.
-pub fn dsi_png(d: &DsiFrame) -> Vec<u8> {
-    const S: usize = 4;
-    let (tx, ty) = (d.dsi.tiles_x, d.dsi.tiles_y);
-    let w = (tx * S).max(120);
-    let legend = 24;
-    let h = ty * S + legend;
-    let mut img = vec![0u8; w * h * 4];
-    let [lo, hi] = d.disparity_range;
-    let span = (hi - lo).max(1e-6);
-    for y in 0..ty {
-        for x in 0..tx {
-            let e = d.dsi.at(x, y);
-            if !e.disparity.is_finite() {
-                continue;
-            }
-            let [r, g, b] = ramp((e.disparity - lo) / span);
-            let a = (e.strength.clamp(0.0, 1.0) * 255.0) as u8;
-            for dy in 0..S {
-                for dx in 0..S {
-                    let o = 4 * ((y * S + dy) * w + x * S + dx);
-                    img[o..o + 4].copy_from_slice(&[r, g, b, a]);
-                }
-            }
-        }
-    }
-    let bar_y = ty * S + 2;
-    for x in 0..w {
-        let [r, g, b] = ramp(x as f32 / (w - 1) as f32);
-        for y in bar_y..bar_y + 8 {
-            let o = 4 * (y * w + x);
-            img[o..o + 4].copy_from_slice(&[r, g, b, 255]);
-        }
-    }
-    for y in bar_y + 8..h {
-        for x in 0..w {
-            img[4 * (y * w + x) + 3] = 255;
-        }
-    }
-    draw_text(&mut img, w, 1, bar_y + 9, &format!("{lo:.1}px"), 2);
-    let right = format!("{hi:.1}px");
-    draw_text(
-        &mut img,
-        w,
-        w.saturating_sub(right.len() * 8 + 1),
-        bar_y + 9,
-        &right,
-        2,
-    );
-    encode_png(
-        w as u32,
-        h as u32,
-        png::ColorType::Rgba,
-        png::BitDepth::Eight,
-        &img,
-    )
-}
-
-/// Linear texture value → 8-bit display value (gamma 1/2.2).
-fn display(v: u16) -> u8 {
-    ((v as f32 / 65535.0).powf(1.0 / 2.2) * 255.0).round() as u8
-}
-
-/// The combined texture as RGBA8 (display gamma on RGB, alpha = camera agreement).
-pub fn texture_png(d: &DsiFrame) -> Option<Vec<u8>> {
-    let t = d.texture.as_ref()?;
-    let mut img = Vec::with_capacity(t.data.len() * 4);
-    for p in &t.data {
-        img.extend_from_slice(&[
-            display(p[0]),
-            display(p[1]),
-            display(p[2]),
-            (p[3] >> 8) as u8,
-        ]);
-    }
-    Some(encode_png(
-        t.width as u32,
-        t.height as u32,
-        png::ColorType::Rgba,
-        png::BitDepth::Eight,
-        &img,
-    ))
-}
-
-/// Point cloud (ASCII PLY) in metres in the rig frame (x right, y down, z forward): one point
-/// per tile with strength ≥ `min_strength` and a positive disparity, coloured from the texture
-/// (or grey by strength), with its tile, disparity and strength as extra properties.
-pub fn points_ply(d: &DsiFrame, min_strength: f32) -> Vec<u8> {
-    let mut points = String::new();
-    let mut count = 0;
-    for ty in 0..d.dsi.tiles_y {
-        for tx in 0..d.dsi.tiles_x {
-            let e = d.dsi.at(tx, ty);
-            if !(e.disparity.is_finite() && e.disparity > 0.01 && e.strength >= min_strength) {
-                continue;
-            }
-            let [cx, cy] = tile_centre(tx, ty);
-            let (o, dir) = d.rig.reference.pixel_ray(cx, cy);
-            let z = d.rig.disparity_to_distance(e.disparity as f64);
-            let s = z / dir[2];
-            let p = [o[0] + dir[0] * s, o[1] + dir[1] * s, o[2] + dir[2] * s];
-            let rgb = match &d.texture {
-                Some(t) => {
-                    let (px, py) = (
-                        (8 * tx + 3).min(t.width - 1),
-                        (8 * ty + 3).min(t.height - 1),
-                    );
-                    let v = t.data[py * t.width + px];
-                    [display(v[0]), display(v[1]), display(v[2])]
-                }
-                None => [(e.strength.clamp(0.0, 1.0) * 255.0) as u8; 3],
-            };
-            points.push_str(&format!(
-                "{:.5} {:.5} {:.5} {} {} {} {tx} {ty} {:.4} {:.4}\n",
-                p[0], p[1], p[2], rgb[0], rgb[1], rgb[2], e.disparity, e.strength
-            ));
-            count += 1;
-        }
-    }
-    let header = format!(
-        "ply\nformat ascii 1.0\ncomment camd DSI of frame {}\nelement vertex {count}\n\
-         property float x\nproperty float y\nproperty float z\n\
-         property uchar red\nproperty uchar green\nproperty uchar blue\n\
-         property ushort tile_x\nproperty ushort tile_y\n\
-         property float disparity\nproperty float strength\nend_header\n",
-        d.frame
-    );
-    let mut out = header.into_bytes();
-    out.extend_from_slice(points.as_bytes());
-    out
+    reply(content_type, d.frame, body)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn pfm_and_tiff_layouts() {
-        let v = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
-        let p = pfm(3, 2, &v);
-        assert!(p.starts_with(b"Pf\n3 2\n-1\n"));
-        // Bottom row first.
-        let body = &p[p.len() - 24..];
-        assert_eq!(f32::from_le_bytes(body[0..4].try_into().unwrap()), 4.0);
-        let t = tiff(3, 2, &v);
-        assert_eq!(&t[..4], b"II*\0");
-        let ifd = u32::from_le_bytes(t[4..8].try_into().unwrap()) as usize;
-        assert_eq!(ifd, 8 + 24);
-        assert_eq!(f32::from_le_bytes(t[8..12].try_into().unwrap()), 1.0);
-        let entries = u16::from_le_bytes([t[ifd], t[ifd + 1]]) as usize;
-        assert_eq!(t.len(), ifd + 2 + 12 * entries + 4);
-    }
 
     #[test]
     fn queries_are_checked() {

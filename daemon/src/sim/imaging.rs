@@ -20,7 +20,8 @@ use thiserror::Error;
 use super::scene::{RgbImage, Scene, Window};
 use super::sensor::CapturedSettings;
 use crate::hw::cmprs::bayer_color;
-use crate::tileproc::geometry::Rig;
+use crate::tileproc::geometry::{Rig, tile_centre};
+use crate::tileproc::rawframe::ReadoutWindow;
 
 /// Sensor pixel coordinates of the first active pixel (MT9P006 default column/row start):
 /// register window (16, 54) is scene pixel (0, 0).
@@ -46,6 +47,45 @@ pub trait RadianceSource: Send + Sync {
         None
     }
     fn describe(&self) -> String;
+}
+
+/// Names of the layers of [`tile_truth`].
+pub const TRUTH_LAYERS: [&str; 3] = ["disparity", "depth", "textured"];
+
+/// Ground truth on a DSI's tile grid over a readout `window`: disparity at the tile centre
+/// (readout pixels), depth (m), and 1 where the tile's window sees one textured surface.
+pub fn tile_truth(
+    source: &dyn RadianceSource,
+    window: &ReadoutWindow,
+    tiles_x: usize,
+    tiles_y: usize,
+) -> Vec<Vec<f32>> {
+    let dec = window.decimation as f64;
+    let mut out: Vec<Vec<f32>> = (0..TRUTH_LAYERS.len())
+        .map(|_| Vec::with_capacity(tiles_x * tiles_y))
+        .collect();
+    for y in 0..tiles_y {
+        for x in 0..tiles_x {
+            let [cx, cy] = tile_centre(x, y);
+            let [sx, sy] = window.to_sensor(cx, cy);
+            out[0].push(
+                source
+                    .disparity_center(sx, sy)
+                    .map_or(f32::NAN, |v| (v / dec) as f32),
+            );
+            out[1].push(source.depth_center(sx, sy).map_or(f32::NAN, |v| v as f32));
+            let surface = source.surface_center(sx, sy);
+            let one = surface.is_some_and(|(_, textured)| textured)
+                && [-7.5, 0.0, 7.5].iter().all(|dy| {
+                    [-7.5, 0.0, 7.5].iter().all(|dx| {
+                        let [px, py] = window.to_sensor(cx + dx, cy + dy);
+                        source.surface_center(px, py) == surface
+                    })
+                });
+            out[2].push(one as u8 as f32);
+        }
+    }
+    out
 }
 
 /// The synthetic 3-D scene (textured surfaces at known depths) seen by a rig.

@@ -1,11 +1,15 @@
 //! The disparity space image (DSI): per tile of the reference grid, the measured disparity
-//! (target + residual) and its strength, plus the horizontal- and vertical-pair results; and its
-//! files — PFM (Middlebury conventions) and a colour PNG preview.
+//! (target + residual) and its strength, plus the horizontal- and vertical-pair results; its
+//! layers, and its files (encoded by [`crate::formats`]) — PFM (Middlebury conventions) and a
+//! colour PNG preview.
 
 use std::io::Write;
 use std::path::Path;
 
 use serde::Serialize;
+
+use crate::formats::png::{self, Pixels};
+use crate::formats::{FloatImage, colour, pfm};
 
 /// One tile's measurement. Disparities in pixels (rig baseline convention); strengths are
 /// normalised phase-correlation maxima (≈1 for identical tiles, ≈0 for no match).
@@ -34,6 +38,17 @@ impl DsiEntry {
         target: f32::NAN,
     };
 }
+
+/// Names of the DSI's layers ([`Dsi::layers`]), in the order of the binary format (docs/dsi.md).
+pub const LAYER_NAMES: [&str; 7] = [
+    "disparity",
+    "strength",
+    "disparity_h",
+    "strength_h",
+    "disparity_v",
+    "strength_v",
+    "target",
+];
 
 /// A DSI over a grid of tiles, row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -89,6 +104,23 @@ impl Dsi {
             .collect()
     }
 
+    /// Each field of the entries as a tiles_x × tiles_y layer, in [`LAYER_NAMES`] order.
+    pub fn layers(&self) -> Vec<Vec<f32>> {
+        let fields: [fn(&DsiEntry) -> f32; 7] = [
+            |e| e.disparity,
+            |e| e.strength,
+            |e| e.disparity_h,
+            |e| e.strength_h,
+            |e| e.disparity_v,
+            |e| e.strength_v,
+            |e| e.target,
+        ];
+        fields
+            .iter()
+            .map(|field| self.entries.iter().map(field).collect())
+            .collect()
+    }
+
     pub fn strength_map(&self) -> Vec<f32> {
         self.entries.iter().map(|e| e.strength).collect()
     }
@@ -109,113 +141,53 @@ impl Dsi {
                 rgb.extend_from_slice(&[0, 0, 0]);
                 continue;
             }
-            let t = ((e.disparity - range[0]) / span).clamp(0.0, 1.0);
             let bright = (0.35 + 0.65 * e.strength.clamp(0.0, 1.0)).min(1.0);
-            let (r, g, b) = ramp(t);
+            let [r, g, b] = colour::ramp((e.disparity - range[0]) / span);
             rgb.extend_from_slice(&[
                 (r * bright * 255.0) as u8,
                 (g * bright * 255.0) as u8,
                 (b * bright * 255.0) as u8,
             ]);
         }
-        write_png_rgb8(path, w as u32, h as u32, &rgb)
+        let name = || path.display().to_string();
+        let io = |source| DsiError::Io {
+            path: name(),
+            source,
+        };
+        let mut out = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+        png::write(&mut out, w as u32, h as u32, Pixels::Rgb8, &rgb).map_err(|e| {
+            DsiError::Encode {
+                path: name(),
+                message: e.to_string(),
+            }
+        })?;
+        out.flush().map_err(io)
     }
 }
 
-/// Blue → cyan → green → yellow → red.
-fn ramp(t: f32) -> (f32, f32, f32) {
-    let s = 4.0 * t;
-    match s as u32 {
-        0 => (0.0, s, 1.0),
-        1 => (0.0, 1.0, 2.0 - s),
-        2 => (s - 2.0, 1.0, 0.0),
-        _ => (1.0, (4.0 - s).max(0.0), 0.0),
-    }
-}
-
-/// Writes an 8-bit RGB PNG.
-pub fn write_png_rgb8(path: &Path, width: u32, height: u32, rgb: &[u8]) -> Result<(), DsiError> {
-    let io = |source| DsiError::Io {
-        path: path.display().to_string(),
-        source,
-    };
-    let file = std::fs::File::create(path).map_err(io)?;
-    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let enc = |e: png::EncodingError| DsiError::Encode {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    };
-    let mut writer = encoder.write_header().map_err(enc)?;
-    writer.write_image_data(rgb).map_err(enc)?;
-    writer.finish().map_err(enc)
-}
-
-/// Writes a one-channel PFM (Middlebury conventions: `Pf`, scale −1 = little-endian, rows from
-/// bottom to top, +∞ = unknown).
+/// Writes a one-channel PFM ([`pfm`]: Middlebury conventions, +∞ = unknown).
 pub fn write_pfm(path: &Path, width: usize, height: usize, values: &[f32]) -> Result<(), DsiError> {
-    let io = |source| DsiError::Io {
-        path: path.display().to_string(),
+    let name = || path.display().to_string();
+    let image = FloatImage::new(width, height, values).map_err(|e| DsiError::Encode {
+        path: name(),
+        message: e.to_string(),
+    })?;
+    std::fs::write(path, pfm::encode(&image)).map_err(|source| DsiError::Io {
+        path: name(),
         source,
-    };
-    let mut out = Vec::with_capacity(32 + 4 * values.len());
-    write!(out, "Pf\n{width} {height}\n-1\n").map_err(io)?;
-    for y in (0..height).rev() {
-        for v in &values[y * width..(y + 1) * width] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-    }
-    std::fs::write(path, out).map_err(io)
+    })
 }
 
 /// Reads a one-channel PFM written by [`write_pfm`] (or any little/big-endian `Pf`): returns
 /// width, height and rows top to bottom.
 pub fn read_pfm(path: &Path) -> Result<(usize, usize, Vec<f32>), DsiError> {
-    let name = path.display().to_string();
+    let name = || path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| DsiError::Io {
-        path: name.clone(),
+        path: name(),
         source,
     })?;
-    let bad = |message: &str| DsiError::BadPfm {
-        path: name.clone(),
-        message: message.to_string(),
-    };
-    // Three whitespace-terminated header tokens.
-    let mut tokens = Vec::new();
-    let mut pos = 0;
-    while tokens.len() < 4 && pos < bytes.len() {
-        while pos < bytes.len() && bytes[pos].is_ascii_whitespace() {
-            pos += 1;
-        }
-        let start = pos;
-        while pos < bytes.len() && !bytes[pos].is_ascii_whitespace() {
-            pos += 1;
-        }
-        tokens.push(String::from_utf8_lossy(&bytes[start..pos]).to_string());
-    }
-    pos += 1;
-    if tokens.len() < 4 || tokens[0] != "Pf" {
-        return Err(bad("expected a 'Pf' header"));
-    }
-    let w: usize = tokens[1].parse().map_err(|_| bad("bad width"))?;
-    let h: usize = tokens[2].parse().map_err(|_| bad("bad height"))?;
-    let scale: f32 = tokens[3].parse().map_err(|_| bad("bad scale"))?;
-    let data = bytes.get(pos..).ok_or_else(|| bad("no data"))?;
-    if data.len() < 4 * w * h {
-        return Err(bad("truncated data"));
-    }
-    let mut values = vec![0.0f32; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let o = 4 * ((h - 1 - y) * w + x);
-            let b = [data[o], data[o + 1], data[o + 2], data[o + 3]];
-            values[y * w + x] = if scale < 0.0 {
-                f32::from_le_bytes(b)
-            } else {
-                f32::from_be_bytes(b)
-            };
-        }
-    }
-    Ok((w, h, values))
+    pfm::decode(&bytes).map_err(|e| DsiError::BadPfm {
+        path: name(),
+        message: e.to_string(),
+    })
 }

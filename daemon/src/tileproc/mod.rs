@@ -11,7 +11,7 @@
 //! cores, [`planner`] sweeps and refines disparities, [`cli`] is `camd process`. In the daemon,
 //! [`live`] computes the DSI of the running camera from the raw frame memory ([`rawframe`]) on
 //! the FPGA tile processor ([`fpga`], the driver of the device in docs/registers.md) or the
-//! software backend (docs/dsi.md).
+//! software backend (docs/dsi.md); [`export`] turns it into pictures and a point cloud.
 //! docs/tileproc.md has the formats, the accuracy and the benchmark figures.
 
 // Tile kernels index several same-shaped arrays (pixels, windows, coefficients) with the same
@@ -23,6 +23,7 @@ pub mod backend;
 pub mod cli;
 pub mod correlation;
 pub mod dsi;
+pub mod export;
 pub mod fpga;
 pub mod geometry;
 pub mod image;
