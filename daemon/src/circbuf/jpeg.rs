@@ -5,7 +5,7 @@
 //! decodes to exactly the image it compressed. JP4 is a one-component (monochrome) JPEG whose
 //! 16×16 macroblocks hold the four Bayer colours in separate 8×8 blocks.
 
-use crate::hw::cmprs::{ColorMode, HUFFMAN_TABLES, ZIGZAG, quant_table};
+use crate::hw::cmprs::{ColorMode, FrameHeader, HUFFMAN_TABLES, ZIGZAG, quant_table};
 
 pub const SOI: [u8; 2] = [0xff, 0xd8];
 pub const EOI: [u8; 2] = [0xff, 0xd9];
@@ -17,6 +17,18 @@ pub struct HeaderKey {
     pub quality: u8,
     pub width: u16,
     pub height: u16,
+}
+
+impl HeaderKey {
+    /// The key of a ring record's format (colour JPEG if the record names none it knows).
+    pub fn of(header: &FrameHeader) -> HeaderKey {
+        HeaderKey {
+            color: header.color_mode().unwrap_or(ColorMode::Jpeg),
+            quality: header.quality,
+            width: header.width,
+            height: header.height,
+        }
+    }
 }
 
 fn segment(out: &mut Vec<u8>, marker: u8, body: &[u8]) {

@@ -66,16 +66,8 @@ impl FrameSnapshot {
 
     /// The file's pieces in order: SOI, Exif (or nothing), tables, data + EOI.
     pub fn parts(&self, exif: bool) -> [Bytes; 4] {
-        [
-            Bytes::from_static(&jpeg::SOI),
-            if exif {
-                self.exif.clone()
-            } else {
-                Bytes::new()
-            },
-            self.tables.clone(),
-            self.data.clone(),
-        ]
+        let [soi, exif, tables] = file_head(&self.exif, &self.tables, exif);
+        [soi, exif, tables, self.data.clone()]
     }
 
     pub fn file_len(&self, exif: bool) -> usize {
@@ -90,6 +82,38 @@ impl FrameSnapshot {
         }
         out
     }
+}
+
+/// What a ring record needs before its data (+ EOI) to be a JPEG file, from its header and the
+/// settings the frame was taken with.
+#[derive(Debug, Clone)]
+pub struct RecordHeader {
+    pub key: HeaderKey,
+    /// DQT..SOS for the record's format (shared between frames of the same format).
+    pub tables: Bytes,
+    /// APP1 Exif segment.
+    pub exif: Bytes,
+    pub settings: Option<FrameSettings>,
+}
+
+impl RecordHeader {
+    /// SOI, Exif (or nothing), tables.
+    pub fn parts(&self, exif: bool) -> [Bytes; 3] {
+        file_head(&self.exif, &self.tables, exif)
+    }
+}
+
+/// SOI, then the Exif segment if asked for (else an empty piece), then the tables.
+fn file_head(exif_segment: &Bytes, tables: &Bytes, exif: bool) -> [Bytes; 3] {
+    [
+        Bytes::from_static(&jpeg::SOI),
+        if exif {
+            exif_segment.clone()
+        } else {
+            Bytes::new()
+        },
+        tables.clone(),
+    ]
 }
 
 /// Counters of one port's store.
@@ -255,22 +279,9 @@ impl PortStore {
         }
     }
 
-    fn make_snapshot(
-        &self,
-        info: &FrameInfo,
-        data: Bytes,
-        histogram: Option<Arc<Histogram>>,
-        meta: &dyn FrameMetaProvider,
-    ) -> FrameSnapshot {
-        let key = HeaderKey {
-            color: info
-                .header
-                .color_mode()
-                .unwrap_or(crate::hw::cmprs::ColorMode::Jpeg),
-            quality: info.header.quality,
-            width: info.header.width,
-            height: info.header.height,
-        };
+    /// The header of an indexed record: its format's tables (cached) and its Exif segment.
+    pub fn record_header(&self, info: &FrameInfo, meta: &dyn FrameMetaProvider) -> RecordHeader {
+        let key = HeaderKey::of(&info.header);
         let settings = meta.frame_settings(self.port(), info.frame());
         let exif = jpeg::exif_segment(&ExifFields {
             port: self.port(),
@@ -279,12 +290,33 @@ impl PortStore {
             exposure_us: settings.map(|s| s.exposure_us),
             gains: settings.map(|s| s.gains),
         });
+        RecordHeader {
+            key,
+            tables: self.tables(key),
+            exif: Bytes::from(exif),
+            settings,
+        }
+    }
+
+    fn make_snapshot(
+        &self,
+        info: &FrameInfo,
+        data: Bytes,
+        histogram: Option<Arc<Histogram>>,
+        meta: &dyn FrameMetaProvider,
+    ) -> FrameSnapshot {
+        let RecordHeader {
+            key,
+            tables,
+            exif,
+            settings,
+        } = self.record_header(info, meta);
         FrameSnapshot {
             info: *info,
             key,
-            tables: self.tables(key),
+            tables,
             data,
-            exif: Bytes::from(exif),
+            exif,
             histogram,
             settings,
         }

@@ -26,7 +26,7 @@ use serde::Serialize;
 use tokio::sync::{mpsc, watch};
 
 use super::{BoxError, HttpBody, HttpResponse, error_response, json_response};
-use crate::circbuf::jpeg::{EOI, SOI};
+use crate::circbuf::jpeg::EOI;
 use crate::circbuf::meta::{FrameMetaProvider, FrameSettings};
 use crate::circbuf::store::{FrameListener, FrameSnapshot, ImageThread, MetaSlot, PortStore};
 use crate::circbuf::{CircbufReader, FrameInfo};
@@ -495,32 +495,8 @@ pub fn frame_response(
             let Some(store) = service.store(port) else {
                 return not_found(port, Some(info.frame()));
             };
-            // Header pieces from a metadata-only snapshot of the record.
-            let meta = service.meta.get();
-            let key = crate::circbuf::jpeg::HeaderKey {
-                color: info
-                    .header
-                    .color_mode()
-                    .unwrap_or(crate::hw::cmprs::ColorMode::Jpeg),
-                quality: info.header.quality,
-                width: info.header.width,
-                height: info.header.height,
-            };
-            let exif_segment = if exif {
-                let settings = meta.frame_settings(port, info.frame());
-                Bytes::from(crate::circbuf::jpeg::exif_segment(
-                    &crate::circbuf::jpeg::ExifFields {
-                        port,
-                        frame: info.frame(),
-                        timestamp_us: info.timestamp_us,
-                        exposure_us: settings.map(|s| s.exposure_us),
-                        gains: settings.map(|s| s.gains),
-                    },
-                ))
-            } else {
-                Bytes::new()
-            };
-            let head = [Bytes::from_static(&SOI), exif_segment, store.tables(key)];
+            let header = store.record_header(&info, &*service.meta.get());
+            let head = header.parts(exif);
             let body = RingBody::new(store.reader().clone(), info, head);
             let len = body.len() as usize;
             let mut response = Response::new(HttpBody::new(body));
