@@ -168,6 +168,10 @@ fn sweep_into<B: PassBackend>(
     dsi: &mut Dsi,
     report: &mut PlanReport,
 ) -> Result<(), B::Error> {
+    if tiles.is_empty() {
+        // Nothing to probe: no passes.
+        return Ok(());
+    }
     let step = plan.sweep_step.clamp(0.25, 8.0);
     let [lo, hi] = plan.disparity_range;
     let mut d = lo.min(hi);
@@ -281,16 +285,7 @@ pub fn sweep_and_refine_on<B: PassBackend>(
     backend: &mut B,
     plan: &PlanConfig,
 ) -> Result<(Dsi, PlanReport), B::Error> {
-    let start = std::time::Instant::now();
-    let (tx, ty) = backend.grid();
-    let mut dsi = Dsi::new(tx, ty);
-    let mut report = PlanReport::default();
-    let (xr, yr) = region(backend, plan);
-    let tiles = tiles_of(&xr, &yr);
-    sweep_into(backend, plan, &tiles, &mut dsi, &mut report)?;
-    refine_into(backend, plan, &tiles, &mut dsi, &mut report, "refine")?;
-    report.seconds = start.elapsed().as_secs_f64();
-    Ok((dsi, report))
+    plan_on(backend, None, plan)
 }
 
 /// Follows a previous DSI: strong tiles are refined from their previous disparity, the rest
@@ -310,6 +305,16 @@ pub fn follow_on<B: PassBackend>(
     previous: &Dsi,
     plan: &PlanConfig,
 ) -> Result<(Dsi, PlanReport), B::Error> {
+    plan_on(backend, Some(previous), plan)
+}
+
+/// Sweeps the tiles of the plan's region that `previous` does not know strongly, then refines
+/// them all (a refine of a followed DSI is reported as "follow").
+fn plan_on<B: PassBackend>(
+    backend: &mut B,
+    previous: Option<&Dsi>,
+    plan: &PlanConfig,
+) -> Result<(Dsi, PlanReport), B::Error> {
     let start = std::time::Instant::now();
     let (tx, ty) = backend.grid();
     let mut dsi = Dsi::new(tx, ty);
@@ -318,24 +323,28 @@ pub fn follow_on<B: PassBackend>(
     let mut known = Vec::new();
     let mut unknown = Vec::new();
     for (x, y) in tiles_of(&xr, &yr) {
-        let prev = if (x as usize) < previous.tiles_x && (y as usize) < previous.tiles_y {
-            *previous.at(x as usize, y as usize)
-        } else {
-            DsiEntry::EMPTY
-        };
-        if prev.disparity.is_finite() && prev.strength >= plan.min_strength {
-            *dsi.at_mut(x as usize, y as usize) = prev;
-            known.push((x, y));
-        } else {
-            unknown.push((x, y));
+        let (xu, yu) = (x as usize, y as usize);
+        let prev = previous
+            .filter(|p| xu < p.tiles_x && yu < p.tiles_y)
+            .map(|p| *p.at(xu, yu))
+            .filter(|e| e.disparity.is_finite() && e.strength >= plan.min_strength);
+        match prev {
+            Some(e) => {
+                *dsi.at_mut(xu, yu) = e;
+                known.push((x, y));
+            }
+            None => unknown.push((x, y)),
         }
     }
-    if !unknown.is_empty() {
-        sweep_into(backend, plan, &unknown, &mut dsi, &mut report)?;
-    }
+    sweep_into(backend, plan, &unknown, &mut dsi, &mut report)?;
     let mut all = known;
     all.extend(unknown);
-    refine_into(backend, plan, &all, &mut dsi, &mut report, "follow")?;
+    let kind = if previous.is_some() {
+        "follow"
+    } else {
+        "refine"
+    };
+    refine_into(backend, plan, &all, &mut dsi, &mut report, kind)?;
     report.seconds = start.elapsed().as_secs_f64();
     Ok((dsi, report))
 }
