@@ -37,7 +37,6 @@ use crate::tileproc::geometry::Rig;
 use crate::tileproc::image::Frame;
 use crate::tileproc::rawframe::frame_from_raw;
 use crate::tileproc::tasks::{TaskList, ops};
-use crate::tileproc::texture::overlap_add;
 
 /// What the simulated device does wrong, for fault tests.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
@@ -535,25 +534,12 @@ fn execute(mem: &SharedBuffer, job: &Job, latched: &mut Latched) -> Result<Outpu
         .iter()
         .any(|t| t.ops & ops::TEXTURE != 0)
         .then(|| {
-            let tiles: Vec<_> = run
-                .tiles
-                .iter()
-                .filter_map(|t| {
-                    t.texture
-                        .as_deref()
-                        .map(|tex| (t.tile_x as usize, t.tile_y as usize, tex))
-                })
-                .collect();
-            let (w, h) = (8 * tx, 8 * ty);
-            let image = overlap_add(w, h, &tiles);
-            let mut pixels = Vec::with_capacity(w * h * 8);
-            for p in &image.data {
-                for c in p {
-                    let v = (c.clamp(0.0, 1.0) * 65535.0).round() as u16;
-                    pixels.extend_from_slice(&v.to_le_bytes());
-                }
+            let image = run.texture(tx, ty);
+            let mut pixels = Vec::with_capacity(image.data.len() * 8);
+            for v in image.quantised().iter().flatten() {
+                pixels.extend_from_slice(&v.to_le_bytes());
             }
-            (w as u16, h as u16, pixels)
+            (image.width as u16, image.height as u16, pixels)
         })
         .filter(|(_, _, p)| p.len() <= mem::TEXTURE_MAX);
     Ok(Output {

@@ -28,7 +28,7 @@ use super::kernels::lanes::M256;
 use super::kernels::mclt::{self, Clt};
 use super::kernels::simd8::Simd8;
 use super::tasks::{Task, TaskError, TaskList, ops};
-use super::texture::{self, TextureConfig, TextureTile};
+use super::texture::{self, RgbaImage, TextureConfig, TextureTile};
 
 /// Backend settings.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -109,6 +109,20 @@ impl RunResults {
             }
         }
         dsi
+    }
+
+    /// The overlap-add of the run's texture tiles on a tiles_x × tiles_y grid (8 px a tile).
+    pub fn texture(&self, tiles_x: usize, tiles_y: usize) -> RgbaImage {
+        let tiles: Vec<_> = self
+            .tiles
+            .iter()
+            .filter_map(|t| {
+                t.texture
+                    .as_deref()
+                    .map(|tex| (t.tile_x as usize, t.tile_y as usize, tex))
+            })
+            .collect();
+        texture::overlap_add(8 * tiles_x, 8 * tiles_y, &tiles)
     }
 }
 

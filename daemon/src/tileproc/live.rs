@@ -33,7 +33,6 @@ use super::image::Frame;
 use super::planner::{self, PassBackend, PlanConfig, PlanReport, SoftwarePasses};
 use super::rawframe::{ReadoutWindow, frame_from_raw, rig_for_window};
 use super::tasks::{Task, TaskList, ops};
-use super::texture::overlap_add;
 use crate::hw::framemem::{self, RawFrameHeader};
 use crate::hw::regmap::tileproc as tp;
 use crate::hw::{Hardware, IrqKind, SharedBuffer};
@@ -587,25 +586,11 @@ impl PlanOutput {
 
 /// Software results of a texture pass → the combined image.
 fn texture_of(results: &RunResults, tiles_x: usize, tiles_y: usize) -> Texture16 {
-    let tiles: Vec<_> = results
-        .tiles
-        .iter()
-        .filter_map(|t| {
-            t.texture
-                .as_deref()
-                .map(|tex| (t.tile_x as usize, t.tile_y as usize, tex))
-        })
-        .collect();
-    let (w, h) = (8 * tiles_x, 8 * tiles_y);
-    let image = overlap_add(w, h, &tiles);
+    let image = results.texture(tiles_x, tiles_y);
     Texture16 {
-        width: w,
-        height: h,
-        data: image
-            .data
-            .iter()
-            .map(|p| p.map(|c| (c.clamp(0.0, 1.0) * 65535.0).round() as u16))
-            .collect(),
+        width: image.width,
+        height: image.height,
+        data: image.quantised(),
     }
 }
 

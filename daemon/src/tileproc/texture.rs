@@ -136,6 +136,17 @@ pub struct RgbaImage {
     pub data: Vec<[f32; 4]>,
 }
 
+impl RgbaImage {
+    /// The pixels as 16-bit linear values (65535 = 1.0, clamped): what the tile processor's
+    /// texture memory holds.
+    pub fn quantised(&self) -> Vec<[u16; 4]> {
+        self.data
+            .iter()
+            .map(|p| p.map(|c| (c.clamp(0.0, 1.0) * 65535.0).round() as u16))
+            .collect()
+    }
+}
+
 /// Overlap-add of texture tiles on the reference grid (tile `(tx, ty)` covers pixels
 /// `[8tx − 4, 8tx + 12)`). Pixels covered by fewer than the usual two tiles per axis (the
 /// image border) come out darker, as with any lapped transform.
