@@ -12,11 +12,11 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use camd::camera::{CameraSetup, FrameParamsMeta, FrameThread};
+use camd::camera::{CameraSetup, FrameParamsMeta, FrameThread, NoHooks};
 use camd::circbuf::store::MetaSlot;
 use camd::framepars::params::p;
 use camd::http::HttpState;
-use camd::http::images::ImageService;
+use camd::images::ImageService;
 use camd::hw::cmprs::ColorMode;
 use camd::sim::{ClockMode, SimConfig, Simulator};
 
@@ -48,7 +48,7 @@ struct Camera {
     addr: SocketAddr,
     _runtime: tokio::runtime::Runtime,
     _frame_thread: FrameThread,
-    images: Option<camd::http::images::ImagePathHandle>,
+    images: Option<camd::images::ImagePathHandle>,
 }
 
 impl Drop for Camera {
@@ -82,9 +82,9 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
             (p::DCM_VERT, 4),
         ],
     };
-    let (frame_thread, status) =
-        FrameThread::start_with(hw.clone(), &setup, Default::default()).expect("frame thread");
-    let meta = FrameParamsMeta(status.params.clone());
+    let (frame_thread, camera) =
+        FrameThread::start_with(hw.clone(), &setup, Box::new(NoHooks)).expect("frame thread");
+    let meta = FrameParamsMeta(camera.clone());
     let images = ImageService::start(
         &hw,
         1,
@@ -97,8 +97,12 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
         .enable_all()
         .build()
         .expect("runtime");
+    let link = {
+        let _entered = runtime.enter();
+        camd::api::CameraLink::start(camera).expect("camera link")
+    };
     let state = Arc::new(HttpState {
-        status,
+        camera: link,
         images: Some(images.service.clone()),
         params_api: None,
         dsi: None,

@@ -8,12 +8,12 @@ mod common;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use camd::camera::{frame_sync_work, start_port};
+use camd::camera::start_port;
 use camd::circbuf::meta::NoMeta;
 use camd::circbuf::store::{FrameListener, FrameSnapshot, ImageThread, MetaSlot, PortStore};
 use camd::circbuf::{CircbufReader, jpeg};
 use camd::framepars::params::{COLOR_JP4, ParamId, p};
-use camd::framepars::{ParamWrite, PortHandle, TargetFrame};
+use camd::framepars::{ParamWrite, PortParams, TargetFrame};
 use camd::hw::Hardware;
 use camd::hw::cmprs::{ColorMode, jp4_unshuffle};
 use camd::sim::{ClockMode, SimConfig, Simulator};
@@ -48,15 +48,16 @@ fn small_defaults() -> Vec<(ParamId, u32)> {
 struct Rig {
     sim: Simulator,
     hw: Hardware,
-    port: PortHandle,
+    /// The port's parameters, owned by the test as the frame thread owns them in the daemon.
+    port: std::sync::Mutex<PortParams>,
 }
 
 impl Rig {
     /// The frame thread's work, after the test stepped the simulation.
     fn sync(&self) -> u32 {
-        frame_sync_work(&self.hw.regs, &self.port, 0, 0)
-            .expect("frame sync")
-            .frame
+        let mut port = self.port.lock().unwrap();
+        port.sync_to_hardware(None).expect("frame sync");
+        port.this_frame().get()
     }
 
     /// A transaction `lead` frames ahead of the current frame.
@@ -68,9 +69,11 @@ impl Rig {
             .collect();
         self.port
             .lock()
+            .unwrap()
             .apply(TargetFrame::Relative(lead), &writes)
             .expect("transaction")
             .frame()
+            .get()
     }
 }
 
@@ -90,7 +93,11 @@ fn start(ring_bytes: usize, clock: ClockMode, fps: f64, initial: &[(ParamId, u32
         .collect();
     writes.push(ParamWrite::new(p::FP1000SLIM, (fps * 1000.0) as u32));
     let port = start_port(&hw, 0, &writes).expect("frame parameters");
-    Rig { sim, hw, port }
+    Rig {
+        sim,
+        hw,
+        port: std::sync::Mutex::new(port),
+    }
 }
 
 /// Decodes a served file; returns (width, height, pixels).

@@ -541,7 +541,7 @@ fn first_image_head(addr: SocketAddr) -> String {
 
 #[test]
 fn the_descriptor_limit_is_raised_to_what_camd_can_use_or_a_warning_says_why_not() {
-    let needed = camd::service::DESCRIPTORS_NEEDED as u64;
+    let needed = camd::app::DESCRIPTORS_NEEDED as u64;
     let (_, hard) = descriptor_limits(std::process::id() as i32);
     if hard < needed {
         eprintln!("skipped: this process's hard descriptor limit {hard} is below {needed}");

@@ -21,13 +21,12 @@
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt};
 
-use camd::camera::{CameraSetup, FrameThread};
+use camd::camera::{CameraSetup, FrameThread, NoHooks};
 use camd::config::{ControlSettings, DEFAULT_CONTROL_CLIENTS, DEFAULT_EVENT_QUEUE};
 use camd::control::ControlServer;
 use camd::framepars::params::p;
@@ -236,8 +235,8 @@ fn main() {
     let mut camera = CameraSetup::for_backend(BackendKind::Sim, 1, FPS);
     // No image thread here: the compressor stays off, the frame thread runs as usual.
     camera.initial.push((p::COMPRESSOR_RUN, 0));
-    let (frame_thread, status) =
-        FrameThread::start_with(simulator.hardware(), &camera, Default::default())
+    let (frame_thread, camera) =
+        FrameThread::start_with(simulator.hardware(), &camera, Box::new(NoHooks))
             .expect("frame thread");
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -254,13 +253,12 @@ fn main() {
         max_clients: DEFAULT_CONTROL_CLIENTS,
         event_queue: DEFAULT_EVENT_QUEUE,
     };
+    let link = {
+        let _entered = runtime.enter();
+        camd::api::CameraLink::start(camera).expect("camera link")
+    };
     let control = runtime
-        .block_on(ControlServer::start(
-            &control_path,
-            &settings,
-            Arc::clone(&status),
-            None,
-        ))
+        .block_on(ControlServer::start(&control_path, &settings, link, None))
         .expect("control server");
     let echo = {
         let _entered = runtime.enter();

@@ -9,6 +9,7 @@
 use std::hint::black_box;
 use std::time::Instant;
 
+use camd::frameno::FrameNo;
 use camd::framepars::params::{FRAME_PARAMS, ParamId, p};
 use camd::framepars::recorder::Recorder;
 use camd::framepars::{ParamWrite, PortParams, Sequencers, TargetFrame};
@@ -38,7 +39,7 @@ impl NaiveRing {
             modified: vec![[false; FRAME_PARAMS]; PAGES],
             this: 0,
             functions_run: 0,
-            seq: Recorder::new(0, 0, false),
+            seq: Recorder::new(0, FrameNo(0), false),
         }
     }
 
@@ -73,7 +74,7 @@ impl NaiveRing {
                     let payload = [i as u8, (value >> 8) as u8, value as u8];
                     let _ = self
                         .seq
-                        .i2c(FrameTarget::Absolute(self.this + ahead), 0, &payload);
+                        .i2c(FrameTarget::Absolute(FrameNo(self.this + ahead)), 0, &payload);
                 }
             }
         }
@@ -86,7 +87,7 @@ fn ids(changes: usize) -> Vec<ParamId> {
 
 /// ns per frame of camd's ring with `changes` parameters changed every frame.
 fn camd_frame(changes: usize, frames: u32) -> f64 {
-    let mut pp = PortParams::new(Recorder::new(0, 0, false), 0);
+    let mut pp = PortParams::new(Recorder::new(0, FrameNo(0), false), FrameNo(0));
     let mut writes: Vec<ParamWrite> = ids(changes)
         .into_iter()
         .map(|id| ParamWrite::new(id, 0))
@@ -96,13 +97,13 @@ fn camd_frame(changes: usize, frames: u32) -> f64 {
             let this = pp.this_frame();
             if !writes.is_empty() {
                 for w in &mut writes {
-                    w.value = (this & 0xffff) ^ 1;
+                    w.value = (this.get() & 0xffff) ^ 1;
                 }
                 pp.apply(TargetFrame::Absolute(this + LEAD), &writes)
                     .expect("apply");
             }
             pp.sequencers().frame = this + 1;
-            black_box(pp.on_frame_sync(this + 1, this as u64 * 200));
+            black_box(pp.on_frame_sync(this + 1, this.get() as u64 * 200));
         }
     };
     run(2000, &mut pp);

@@ -10,7 +10,8 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use camd::camera::{CameraSetup, FrameThread};
+use camd::camera::{CameraSetup, FrameThread, NoHooks};
+use camd::frameno::FrameNo;
 use camd::framepars::params::{GAIN_ONE, p};
 use camd::framepars::{ParamWrite, TargetFrame};
 use camd::hw::mt9p006;
@@ -39,7 +40,7 @@ impl Records {
         self.captured.extend(
             sim.drain_captured(0)
                 .into_iter()
-                .map(|c| (c.frame, c.gain_codes)),
+                .map(|c| (c.frame.get(), c.gain_codes)),
         );
         self.i2c_log.extend(sim.drain_i2c_log());
         self.history.extend(sim.drain_register_history());
@@ -79,9 +80,9 @@ fn main() {
             (p::GAINR, GAIN_ONE),
         ],
     };
-    let (frame_thread, status) =
-        FrameThread::start_with(hw.clone(), &setup, Default::default()).expect("frame thread");
-    let port = &status.params.ports[0];
+    let (frame_thread, camera) =
+        FrameThread::start_with(hw.clone(), &setup, Box::new(NoHooks)).expect("frame thread");
+    let port = camera.port(0).expect("port 0");
     let gains = [1.0, 2.0, 3.0, 1.5, 0.5];
     let mut expected_gain: BTreeMap<u32, u16> = BTreeMap::new();
     let mut expected_quality: BTreeMap<u32, u32> = BTreeMap::new();
@@ -106,34 +107,34 @@ fn main() {
             .wait_blocking(next - lead, Duration::from_secs(5))
             .expect("frames advance");
         let target = tick.frame + lead;
-        if target < next {
+        if target.is_before(next) {
             continue;
         }
-        let gain = gains[(target % gains.len() as u32) as usize];
-        let quality = 50 + target % 50;
+        let gain = gains[(target.get() % gains.len() as u32) as usize];
+        let quality = 50 + target.get() % 50;
         let writes = [
             ParamWrite::new(p::GAINR, (gain * GAIN_ONE as f64) as u32),
             ParamWrite::new(p::QUALITY, quality),
         ];
-        let mut params = port.lock();
-        let ring_this = params.this_frame();
-        let result = params.apply(TargetFrame::Absolute(target), &writes);
-        let hw_frame = params.sequencers().frame();
-        drop(params);
+        let result = camera
+            .set_blocking(0, TargetFrame::Absolute(target), &writes)
+            .expect("the frame thread answers");
+        // Where the port was when the answer came: a target already started means the
+        // transaction was applied too late for it.
+        let answered_at = port.clock.now().frame;
         how.insert(
-            target,
+            target.get(),
             (
                 result
                     .clone()
                     .map(|a| matches!(a, camd::framepars::Applied::Queued { .. })),
-                ring_this,
-                hw_frame,
+                answered_at,
             ),
         );
         match result {
             Ok(_) => {
-                expected_gain.insert(target, mt9p006::gain_to_code(gain));
-                expected_quality.insert(target, quality);
+                expected_gain.insert(target.get(), mt9p006::gain_to_code(gain));
+                expected_quality.insert(target.get(), quality);
                 submitted += 1;
             }
             // The script itself may fall behind on a loaded machine: that is its problem,
@@ -143,20 +144,26 @@ fn main() {
         next = target + 1;
         // The simulator's records are bounded (65,536 frames of sensor settings): collect
         // them as the run goes so that every frame is checked.
-        if target % 8192 == 0 {
+        if target.get() % 8192 == 0 {
             records.collect(&sim);
         }
     }
     let elapsed = started.elapsed();
     // Let the last changes land.
-    let last_target = next.saturating_sub(1);
+    let last_target = next - 1;
     port.clock
         .wait_blocking(last_target + 3, Duration::from_secs(10));
-    let report = status.report();
-    let stats = port.lock().stats();
-    let seq_late = port.lock().sequencers().stats().late;
-    let (cmd_errors, i2c_errors, i2c_late) =
-        port.lock().sequencers().hardware_errors().expect("errors");
+    let report = camera.status().report();
+    let inspection = camera
+        .inspect_blocking(0)
+        .expect("the frame thread answers")
+        .expect("port 0");
+    let (stats, seq_late) = (inspection.stats, inspection.sequencers.late);
+    let (cmd_errors, i2c_errors, i2c_late) = inspection.hardware_errors.expect("errors");
+    let (cmd_errors, i2c_errors) = (
+        camd::hw::regmap::SeqErrors(cmd_errors),
+        camd::hw::regmap::SeqErrors(i2c_errors),
+    );
     frame_thread.stop().expect("frame thread");
 
     // Wrong frames: the sensor's record and the FPGA's register history against the script.
@@ -176,7 +183,7 @@ fn main() {
     for write in &history {
         if let (WriteVia::Page { frame, .. }, true) = (write.via, write.target == format_register) {
             quality_at.insert(
-                frame,
+                frame.get(),
                 cmprs::Format::decode(write.data).map_or(0, |f| f.quality as u32),
             );
         }
@@ -190,7 +197,7 @@ fn main() {
             let delivered: BTreeMap<u32, u8> = i2c_log
                 .iter()
                 .filter(|d| d.payload.first() == Some(&0x2d))
-                .map(|d| (d.port_frame, d.payload[2]))
+                .map(|d| (d.port_frame.get(), d.payload[2]))
                 .collect();
             for f in fw.saturating_sub(40)..fw + 60 {
                 eprintln!(
@@ -209,7 +216,7 @@ fn main() {
     // the script was stalled between its check and its writes, and the writes went late.
     let written_late = |frame: u32| {
         how.get(&frame)
-            .is_some_and(|(_, _, hw)| (hw.wrapping_sub(frame) as i32) >= 0)
+            .is_some_and(|(_, answered_at)| answered_at.reached(FrameNo(frame)))
     };
     let mut wrong_frames = std::collections::BTreeSet::new();
     let mut checked = 0;
@@ -228,12 +235,12 @@ fn main() {
                         })
                         .collect();
                     eprintln!(
-                        "  wrong gain at frame {frame}: (frame, got, want) {around:?}; applied (queued?, ring this, hw) {:?}",
+                        "  wrong gain at frame {frame}: (frame, got, want) {around:?}; applied (queued?, port frame when answered) {:?}",
                         how.get(&frame)
                     );
                     for d in i2c_log
                         .iter()
-                        .filter(|d| (frame - 20..=frame + 20).contains(&d.port_frame))
+                        .filter(|d| (frame - 20..=frame + 20).contains(&d.port_frame.get()))
                     {
                         eprintln!(
                             "     i2c t={} port frame {} i2c frame {} payload {:02x?}",
@@ -260,12 +267,12 @@ fn main() {
                     })
                     .collect();
                 eprintln!(
-                    "  wrong quality at frame {frame}: (frame, got, want) {around:?}; applied (queued?, ring this, hw) {:?}",
+                    "  wrong quality at frame {frame}: (frame, got, want) {around:?}; applied (queued?, port frame when answered) {:?}",
                     how.get(&frame)
                 );
                 let want = expected_quality.get(&frame).copied();
                 let near = |via: &WriteVia| match via {
-                    WriteVia::Page { frame: f, .. } => f.abs_diff(frame) <= 40,
+                    WriteVia::Page { frame: f, .. } => (*f - FrameNo(frame)).abs() <= 40,
                     _ => true,
                 };
                 // The bus writes that built commands with that quality, with their neighbours.

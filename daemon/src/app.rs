@@ -104,7 +104,7 @@ pub struct App {
     _simulator: Option<Arc<Simulator>>,
     frame_thread: FrameThread,
     camera: Camera,
-    images: crate::http::images::ImagePathHandle,
+    images: crate::images::ImagePathHandle,
     live: Arc<LiveProcessor>,
     control: ControlServer,
     http: Option<JoinHandle<std::io::Result<()>>>,
@@ -180,7 +180,7 @@ impl App {
         let link = CameraLink::start(camera.clone()).map_err(AppError::Link)?;
         // Frame metadata (exposure, gains, window) comes from the frame parameters' past ring.
         let meta = Arc::new(MetaSlot::new(Arc::new(FrameParamsMeta(camera.clone()))));
-        let images = crate::http::images::ImageService::start(
+        let images = crate::images::ImageService::start(
             &hardware,
             settings.ports,
             meta,

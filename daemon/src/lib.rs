@@ -25,6 +25,7 @@ pub mod frameno;
 pub mod framepars;
 pub mod http;
 pub mod hw;
+pub mod images;
 pub mod sequencer;
 pub mod seqlock;
 pub mod service;

@@ -30,7 +30,7 @@ use tokio::task::JoinSet;
 
 use crate::api::CameraLink;
 use crate::config::ControlSettings;
-use crate::http::images::ImageService;
+use crate::images::ImageService;
 use server::Transport;
 
 /// Mode of the socket file: the daemon's user and group may connect, nobody else.

@@ -524,7 +524,7 @@ async fn frame_events(
 /// Image-ready events of one port: each frame the image thread has stored.
 async fn image_events(
     sink: Arc<EventSink>,
-    images: Arc<crate::http::images::ImageService>,
+    images: Arc<crate::images::ImageService>,
     port: usize,
 ) {
     let (Some(mut newest), Some(store)) = (images.hub.subscribe(port), images.store(port).cloned())

@@ -14,7 +14,6 @@ use std::future::Future;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::task::{Context, Poll};
-use std::time::Duration;
 
 use bytes::{Bytes, BytesMut};
 use hyper::body::{Body, Frame, SizeHint};
@@ -23,14 +22,14 @@ use hyper::header::{
 };
 use hyper::{Response, StatusCode};
 use serde::Serialize;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::mpsc;
 
 use super::{BoxError, HttpBody, HttpResponse, error_response, json_response};
 use crate::circbuf::jpeg::EOI;
 use crate::circbuf::meta::{FrameMetaProvider, FrameSettings};
-use crate::circbuf::store::{FrameListener, FrameSnapshot, ImageThread, MetaSlot, PortStore};
+use crate::circbuf::store::FrameSnapshot;
 use crate::circbuf::{CircbufReader, FrameInfo};
-use crate::hw::Hardware;
+use crate::images::{ImageService, LocateError, Located, NewestFrame, locate};
 use crate::hw::cmprs::{FLAG_FLIP_H, FLAG_FLIP_V, HIST_COLOR_NAMES, HIST_COLORS};
 
 /// Multipart boundary of MJPEG streams (a macro, so the pieces below are built from it).
@@ -46,82 +45,8 @@ const FIRST_BOUNDARY: &[u8] = concat!("--", boundary!(), "\r\n").as_bytes();
 /// delimiter (Firefox) shows a part only once it has seen it, so it goes out with the part,
 /// not with the next frame.
 const PART_END: &[u8] = concat!("\r\n--", boundary!(), "\r\n").as_bytes();
-/// How far ahead of the newest frame `?frame=N` waits, and for how long at most.
-pub const MAX_FRAMES_AHEAD: u32 = 16;
-pub const MAX_WAIT: Duration = Duration::from_secs(5);
 /// Pieces a ring-streamed body is sent in.
 const RING_PIECE: usize = 64 * 1024;
-
-/// The fan-out of new frames to the async side: one `watch` per port holding the newest.
-pub struct ImageHub {
-    ports: Vec<watch::Sender<Option<Arc<FrameSnapshot>>>>,
-}
-
-impl ImageHub {
-    pub fn new(ports: usize) -> Self {
-        ImageHub {
-            ports: (0..ports).map(|_| watch::Sender::new(None)).collect(),
-        }
-    }
-
-    pub fn subscribe(&self, port: usize) -> Option<watch::Receiver<Option<Arc<FrameSnapshot>>>> {
-        self.ports.get(port).map(watch::Sender::subscribe)
-    }
-}
-
-impl FrameListener for ImageHub {
-    fn frame_ready(&self, port: usize, snapshot: &Arc<FrameSnapshot>) {
-        if let Some(tx) = self.ports.get(port) {
-            // Never blocks: receivers see the newest value when they look.
-            tx.send_replace(Some(snapshot.clone()));
-        }
-    }
-}
-
-/// What the image routes need.
-pub struct ImageService {
-    pub hub: Arc<ImageHub>,
-    pub stores: Arc<Vec<Arc<PortStore>>>,
-    pub meta: Arc<MetaSlot>,
-    /// Nominal frame period, for wait timeouts.
-    pub frame_period: Duration,
-}
-
-/// The running image path: the image thread and the service the routes use.
-pub struct ImagePathHandle {
-    pub service: Arc<ImageService>,
-    thread: ImageThread,
-}
-
-impl ImagePathHandle {
-    pub fn stop(self) {
-        self.thread.stop();
-    }
-}
-
-impl ImageService {
-    /// Starts the image thread for `ports` ports and the fan-out to HTTP clients.
-    pub fn start(
-        hardware: &Hardware,
-        ports: usize,
-        meta: Arc<MetaSlot>,
-        frame_period: Duration,
-    ) -> Result<ImagePathHandle, crate::hw::IrqError> {
-        let hub = Arc::new(ImageHub::new(ports));
-        let thread = ImageThread::start(hardware, ports, meta.clone(), hub.clone())?;
-        let service = Arc::new(ImageService {
-            hub,
-            stores: thread.stores.clone(),
-            meta,
-            frame_period,
-        });
-        Ok(ImagePathHandle { service, thread })
-    }
-
-    pub fn store(&self, port: usize) -> Option<&Arc<PortStore>> {
-        self.stores.iter().find(|s| s.port() == port)
-    }
-}
 
 /// Query parameters of image routes.
 #[derive(Debug, Default)]
@@ -356,130 +281,20 @@ pub fn snapshot_response(snap: &FrameSnapshot, exif: bool) -> HttpResponse {
     response
 }
 
-/// Where to find a frame.
-pub enum Located {
-    Snapshot(Arc<FrameSnapshot>),
-    Ring(FrameInfo),
-}
-
-/// Finds frame `frame` (or the newest), waiting up to the timeout if it is a few frames ahead.
-pub async fn locate(
-    service: &ImageService,
-    port: usize,
-    frame: Option<u32>,
-) -> Result<Located, HttpResponse> {
-    let store = service.store(port).ok_or_else(|| {
-        error_response(
-            StatusCode::NOT_FOUND,
-            "no_such_port",
-            format!("port {port} has no image buffer"),
-        )
-    })?;
-    let Some(frame) = frame else {
-        if let Some(snap) = store.newest() {
-            return Ok(Located::Snapshot(snap));
+/// The HTTP form of a frame look-up failure: its status and stable code.
+pub fn locate_error(e: &LocateError) -> HttpResponse {
+    let (status, code) = match e {
+        LocateError::NoSuchPort { .. } => (StatusCode::NOT_FOUND, "no_such_port"),
+        LocateError::NoFrameYet { .. } => (StatusCode::SERVICE_UNAVAILABLE, "no_frame"),
+        LocateError::TooFarAhead { .. } => (StatusCode::NOT_FOUND, "too_far_ahead"),
+        LocateError::Timeout { .. } => (StatusCode::GATEWAY_TIMEOUT, "timeout"),
+        LocateError::NotCompressed { .. } | LocateError::Skipped { .. } => {
+            (StatusCode::NOT_FOUND, "not_compressed")
         }
-        // Nothing compressed yet: wait a little for the first frame.
-        let mut rx = service
-            .hub
-            .subscribe(port)
-            .ok_or_else(|| not_found(port, None))?;
-        let first = tokio::time::timeout(MAX_WAIT, rx.wait_for(Option::is_some)).await;
-        return match first {
-            Ok(Ok(snap)) => snap
-                .clone()
-                .map(Located::Snapshot)
-                .ok_or_else(|| not_found(port, None)),
-            _ => Err(error_response(
-                StatusCode::SERVICE_UNAVAILABLE,
-                "no_frame",
-                format!("port {port} has not compressed a frame yet"),
-            )),
-        };
+        LocateError::Overwritten { .. } => (StatusCode::NOT_FOUND, "overwritten"),
+        LocateError::NoFrame { .. } => (StatusCode::NOT_FOUND, "not_found"),
     };
-    if let Some(snap) = store.snapshot(frame) {
-        return Ok(Located::Snapshot(snap));
-    }
-    let newest = store.newest_frame();
-    let ahead = newest.map(|n| frame.wrapping_sub(n) as i32).unwrap_or(1);
-    if ahead > 0 {
-        if ahead as u32 > MAX_FRAMES_AHEAD {
-            return Err(error_response(
-                StatusCode::NOT_FOUND,
-                "too_far_ahead",
-                format!(
-                    "frame {frame} is more than {MAX_FRAMES_AHEAD} frames after the newest ({newest:?})"
-                ),
-            ));
-        }
-        let mut rx = service
-            .hub
-            .subscribe(port)
-            .ok_or_else(|| not_found(port, Some(frame)))?;
-        let limit = (service.frame_period * (ahead as u32 + 2))
-            .min(MAX_WAIT)
-            .max(Duration::from_millis(200));
-        let waited = tokio::time::timeout(
-            limit,
-            rx.wait_for(|s| {
-                s.as_ref()
-                    .is_some_and(|s| (s.frame().wrapping_sub(frame) as i32) >= 0)
-            }),
-        )
-        .await;
-        if waited.is_err() {
-            return Err(error_response(
-                StatusCode::GATEWAY_TIMEOUT,
-                "timeout",
-                format!(
-                    "frame {frame} did not arrive within {} ms",
-                    limit.as_millis()
-                ),
-            ));
-        }
-        if let Some(snap) = store.snapshot(frame) {
-            return Ok(Located::Snapshot(snap));
-        }
-        return Err(error_response(
-            StatusCode::NOT_FOUND,
-            "not_compressed",
-            format!("frame {frame} of port {port} was not compressed (compressor skipped it)"),
-        ));
-    }
-    match store.info(frame) {
-        Some(info) if store.reader().validate(&info).is_ok() => Ok(Located::Ring(info)),
-        Some(_) => Err(not_found(port, Some(frame))),
-        // Not indexed: before the first frame compressed since start-up, or a gap in the
-        // index (a frame the compressor skipped) — never compressed, not overwritten.
-        None => {
-            let is_before =
-                |other: Option<u32>| other.is_some_and(|o| (frame.wrapping_sub(o) as i32) < 0);
-            if is_before(store.first_frame()) || !is_before(store.oldest_frame()) {
-                Err(error_response(
-                    StatusCode::NOT_FOUND,
-                    "not_compressed",
-                    format!("frame {frame} of port {port} was not compressed"),
-                ))
-            } else {
-                Err(not_found(port, Some(frame)))
-            }
-        }
-    }
-}
-
-fn not_found(port: usize, frame: Option<u32>) -> HttpResponse {
-    match frame {
-        Some(frame) => error_response(
-            StatusCode::NOT_FOUND,
-            "overwritten",
-            format!("frame {frame} of port {port} is no longer in the circular buffer"),
-        ),
-        None => error_response(
-            StatusCode::NOT_FOUND,
-            "not_found",
-            format!("no frame on port {port}"),
-        ),
-    }
+    error_response(status, code, e.to_string())
 }
 
 /// The response for a located frame.
@@ -493,7 +308,10 @@ pub fn frame_response(
         Located::Snapshot(snap) => snapshot_response(&snap, exif),
         Located::Ring(info) => {
             let Some(store) = service.store(port) else {
-                return not_found(port, Some(info.frame()));
+                return locate_error(&LocateError::Overwritten {
+                    frame: crate::frameno::FrameNo(info.frame()),
+                    port,
+                });
             };
             let header = store.record_header(&info, &*service.meta.get());
             let head = header.parts(exif);
@@ -509,7 +327,7 @@ pub fn frame_response(
 pub async fn img(service: &ImageService, port: usize, query: &ImageQuery) -> HttpResponse {
     match locate(service, port, query.frame).await {
         Ok(located) => frame_response(service, port, located, query.exif.unwrap_or(true)),
-        Err(response) => response,
+        Err(e) => locate_error(&e),
     }
 }
 
@@ -552,7 +370,6 @@ pub fn mjpeg_stream(service: &ImageService, port: usize, every: u32, exif: bool)
     response
 }
 
-type NewestFrame = watch::Receiver<Option<Arc<FrameSnapshot>>>;
 type Changed = Pin<Box<dyn Future<Output = (NewestFrame, bool)> + Send>>;
 
 /// An MJPEG stream's body. Hyper polls it on the connection's thread when the socket can take
@@ -662,7 +479,7 @@ struct MetaReply {
 pub async fn meta(service: &ImageService, port: usize, query: &ImageQuery) -> HttpResponse {
     let located = match locate(service, port, query.frame).await {
         Ok(l) => l,
-        Err(response) => return response,
+        Err(e) => return locate_error(&e),
     };
     let (info, snap) = match &located {
         Located::Snapshot(s) => (s.info, Some(s.clone())),
@@ -724,7 +541,7 @@ struct HistogramReply {
 pub async fn histogram(service: &ImageService, port: usize, query: &ImageQuery) -> HttpResponse {
     let located = match locate(service, port, query.frame).await {
         Ok(l) => l,
-        Err(response) => return response,
+        Err(e) => return locate_error(&e),
     };
     let Located::Snapshot(snap) = located else {
         return error_response(

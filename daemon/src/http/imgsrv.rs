@@ -21,7 +21,8 @@ use hyper::header::{
 use hyper::{Response, StatusCode};
 use tokio::net::TcpListener;
 
-use super::images::{self, ImageService, Located};
+use super::images;
+use crate::images::{ImageService, Located};
 use super::{HttpResponse, full_body};
 use crate::circbuf::FrameInfo;
 use crate::circbuf::store::PortStore;
@@ -127,7 +128,7 @@ impl Chain<'_> {
         };
         let known = self.store.newest_frame();
         let arrived = tokio::time::timeout(
-            images::MAX_WAIT,
+            crate::images::MAX_WAIT,
             rx.wait_for(|s| s.as_ref().is_some_and(|s| Some(s.frame()) != known)),
         )
         .await;
@@ -380,9 +381,9 @@ async fn respond(
                     ));
                 }
             };
-            let located = match images::locate(&service, port, Some(frame)).await {
+            let located = match crate::images::locate(&service, port, Some(frame)).await {
                 Ok(l) => l,
-                Err(response) => return with_imgsrv_headers(response),
+                Err(e) => return with_imgsrv_headers(images::locate_error(&e)),
             };
             let info = match &located {
                 Located::Snapshot(s) => s.info,

@@ -53,7 +53,7 @@ pub struct HttpState {
     /// The camera: its status, and the frame thread for the parameter routes.
     pub camera: Arc<CameraLink>,
     /// The image routes (`/ports/{p}/...`); `None` without an image path.
-    pub images: Option<Arc<images::ImageService>>,
+    pub images: Option<Arc<crate::images::ImageService>>,
     /// Token and simulator of the parameter routes (`/api/v1/ports/{p}/params`, ...);
     /// `None`: no token, no simulator routes.
     pub params_api: Option<Arc<params::ParamsApi>>,
