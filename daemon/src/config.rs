@@ -179,14 +179,7 @@ pub struct ControlSection {
     pub event_queue: Option<usize>,
 }
 
-/// Resolved control-server settings (the socket path is [`Settings::control`]).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ControlSettings {
-    pub tcp: Option<SocketAddr>,
-    pub token: Option<String>,
-    pub max_clients: usize,
-    pub event_queue: usize,
-}
+pub use crate::control::ControlSettings;
 
 pub const DEFAULT_CONTROL_CLIENTS: usize = 128;
 pub const MAX_CONTROL_CLIENTS: usize = 4096;
@@ -747,5 +740,42 @@ mod tests {
         }
         assert!(ConfigFile::parse("[params]\nEXPOS = -1\n").is_err());
         assert!(ConfigFile::parse("[params]\nEXPOS = \"fast\"\n").is_err());
+    }
+
+    fn resolve_text(text: &str) -> Result<Settings, String> {
+        let file = ConfigFile::parse(text)?;
+        Settings::resolve(file, Overrides::default()).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn control_settings_are_checked() {
+        let ok =
+            resolve_text("[control]\ntcp = \"127.0.0.1:0\"\ntoken = \"0123456789abcdef\"\n").unwrap();
+        assert_eq!(ok.control_server.token.as_deref(), Some("0123456789abcdef"));
+        assert!(
+            resolve_text("[control]\ntcp = \"127.0.0.1:0\"\n")
+                .unwrap_err()
+                .contains("token")
+        );
+        assert!(
+            resolve_text("[control]\ntoken = \"short\"\n")
+                .unwrap_err()
+                .contains("token")
+        );
+        assert!(resolve_text("[control]\ntcp = \"nowhere\"\ntoken = \"0123456789abcdef\"\n").is_err());
+        assert!(
+            resolve_text("[control]\nmax_clients = 0\n")
+                .unwrap_err()
+                .contains("max_clients")
+        );
+        assert!(
+            resolve_text("[control]\nevent_queue = 1\n")
+                .unwrap_err()
+                .contains("event_queue")
+        );
+        assert!(resolve_text("[control]\nsockets = \"x\"\n").is_err());
+        let defaults = resolve_text("").unwrap().control_server;
+        assert_eq!(defaults.tcp, None);
+        assert_eq!(defaults.max_clients, crate::config::DEFAULT_CONTROL_CLIENTS);
     }
 }

@@ -29,7 +29,6 @@ use tokio::sync::{Semaphore, watch};
 use tokio::task::JoinSet;
 
 use crate::api::CameraLink;
-use crate::config::ControlSettings;
 use crate::images::ImageService;
 use server::Transport;
 
@@ -48,6 +47,15 @@ pub enum ControlError {
         addr: SocketAddr,
         source: std::io::Error,
     },
+}
+
+/// Resolved control-server settings (the socket path is the configuration's `control`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ControlSettings {
+    pub tcp: Option<SocketAddr>,
+    pub token: Option<String>,
+    pub max_clients: usize,
+    pub event_queue: usize,
 }
 
 /// What every connection shares.
@@ -319,46 +327,4 @@ async fn refuse(connection: Connection, max: usize) {
         }
     };
     let _ = tokio::time::timeout(REFUSAL_TIMEOUT, write).await;
-}
-
-#[cfg(test)]
-mod tests {
-    use crate::config::{ConfigFile, Overrides, Settings};
-
-    fn resolve(text: &str) -> Result<Settings, String> {
-        let file = ConfigFile::parse(text)?;
-        Settings::resolve(file, Overrides::default()).map_err(|e| e.to_string())
-    }
-
-    #[test]
-    fn control_settings_are_checked() {
-        let ok =
-            resolve("[control]\ntcp = \"127.0.0.1:0\"\ntoken = \"0123456789abcdef\"\n").unwrap();
-        assert_eq!(ok.control_server.token.as_deref(), Some("0123456789abcdef"));
-        assert!(
-            resolve("[control]\ntcp = \"127.0.0.1:0\"\n")
-                .unwrap_err()
-                .contains("token")
-        );
-        assert!(
-            resolve("[control]\ntoken = \"short\"\n")
-                .unwrap_err()
-                .contains("token")
-        );
-        assert!(resolve("[control]\ntcp = \"nowhere\"\ntoken = \"0123456789abcdef\"\n").is_err());
-        assert!(
-            resolve("[control]\nmax_clients = 0\n")
-                .unwrap_err()
-                .contains("max_clients")
-        );
-        assert!(
-            resolve("[control]\nevent_queue = 1\n")
-                .unwrap_err()
-                .contains("event_queue")
-        );
-        assert!(resolve("[control]\nsockets = \"x\"\n").is_err());
-        let defaults = resolve("").unwrap().control_server;
-        assert_eq!(defaults.tcp, None);
-        assert_eq!(defaults.max_clients, crate::config::DEFAULT_CONTROL_CLIENTS);
-    }
 }

@@ -8,24 +8,14 @@
 //! before depending on the trigger mode of the exposed frame.
 
 use super::params::{self, Function, ParamId, p};
-use super::pending::{PendingQueue, PendingWrites};
-use super::programmer::Programmer;
+use super::pending::PendingWrites;
+use super::programmer::Ctx;
 use super::ring::{self, Ring};
 use super::sensor::Geometry;
 use super::{ParamWrite, SeqOp, Sequencers};
-use crate::frameno::{FrameCount, FrameNo};
+use crate::frameno::FrameNo;
 use crate::hw::mt9p006::TriggerMode;
 use crate::hw::regmap::{cmprs, ext, global, sensor};
-
-/// What a function works on: the ring, the pending queue (for follow-ups beyond the ring) and
-/// the programmer (sequencers, sensor, per-page facts); `now` is the ring's current frame as a
-/// count.
-pub struct Ctx<'a, S: Sequencers> {
-    pub ring: &'a mut Ring,
-    pub pending: &'a mut PendingQueue,
-    pub prog: &'a mut Programmer<S>,
-    pub now: FrameCount,
-}
 
 impl<S: Sequencers> Ctx<'_, S> {
     fn value(&self, frame: FrameNo, id: ParamId) -> u32 {

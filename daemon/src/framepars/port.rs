@@ -113,7 +113,7 @@ impl<S: Sequencers> PortParams<S> {
             ring,
             past,
             pending: PendingQueue::with_capacity(MAX_PENDING + PENDING_SLACK),
-            prog: Programmer::new(seq, sensor),
+            prog: Programmer::new(seq, sensor, super::functions::run),
             now: FrameCount(this.get() as u64),
             globals,
             transactions: 0,

@@ -7,14 +7,26 @@
 //! order. A write whose page has already started goes out at once and is counted late: a late
 //! write is never silently moved to another frame.
 
-use super::functions::{self, Ctx};
-use super::params::{self, p};
+use super::params::{self, Function, p};
 use super::pending::PendingQueue;
 use super::ring::{self, PAGES, Ring};
 use super::sensor::{self, Sensor};
 use super::{SeqOp, Sequencers};
 use crate::frameno::{FrameCount, FrameNo};
 use crate::sequencer::{FrameTarget, Scheduled, SeqError};
+
+/// What a function works on: the ring, the pending queue (for follow-ups beyond the ring) and
+/// the programmer (sequencers, sensor, per-page facts); `now` is the ring's current frame as a
+/// count.
+pub struct Ctx<'a, S: Sequencers> {
+    pub ring: &'a mut Ring,
+    pub pending: &'a mut PendingQueue,
+    pub prog: &'a mut Programmer<S>,
+    pub now: FrameCount,
+}
+
+/// What runs one onchange function (the `functions` module's dispatcher).
+pub type FunctionRunner<S> = fn(&mut Ctx<S>, Function, FrameNo);
 
 /// Counters of what the programmer did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -40,11 +52,13 @@ pub struct Programmer<S: Sequencers> {
     pub(super) exposure_pages: [Option<(FrameNo, u32)>; PAGES as usize],
     pub(super) scratch: Vec<sensor::RegisterWrite>,
     pub(super) stats: ProgrammerStats,
+    run: FunctionRunner<S>,
 }
 
 impl<S: Sequencers> Programmer<S> {
-    pub fn new(seq: S, sensor: Box<dyn Sensor>) -> Self {
+    pub fn new(seq: S, sensor: Box<dyn Sensor>, run: FunctionRunner<S>) -> Self {
         Programmer {
+            run,
             port: seq.port(),
             seq,
             sensor,
@@ -119,9 +133,10 @@ impl<S: Sequencers> Programmer<S> {
             prog: self,
             now,
         };
+        let run = ctx.prog.run;
         for function in params::functions_in(mask) {
             ctx.prog.stats.functions_run += 1;
-            functions::run(&mut ctx, function, frame);
+            run(&mut ctx, function, frame);
         }
     }
 
