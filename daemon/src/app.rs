@@ -94,6 +94,10 @@ impl ExitCause {
     }
 }
 
+/// Frames of captured sensor settings the daemon's simulator keeps per port (for
+/// `/api/v1/sim/captured`): about a minute at the default rate.
+const SIM_CAPTURED_FRAMES: usize = 2048;
+
 /// How often the heartbeat watcher looks; the frame thread beats at least every 50 ms.
 const HEARTBEAT_CHECK: Duration = Duration::from_millis(500);
 
@@ -137,6 +141,9 @@ fn open_backend(settings: &Settings) -> Result<(Hardware, Option<Arc<Simulator>>
                 simulator.set_radiance_source(Arc::new(files));
             }
             simulator.configure_tile_processor(settings.sim_tileproc);
+            // The daemon inspects only recent captured settings (`/api/v1/sim/captured`):
+            // keep no register log and a minute of frames, so memory stays flat.
+            simulator.limit_history(0, SIM_CAPTURED_FRAMES);
             Ok((simulator.hardware(), Some(simulator)))
         }
         BackendKind::Hw => Ok((hw::open(&settings.hw).map_err(AppError::Hardware)?, None)),
@@ -367,6 +374,18 @@ impl App {
             });
         }
         stopped
+    }
+}
+
+/// Logging to stderr, as text or JSON lines, filtered as the settings say.
+pub fn init_logging(settings: &Settings) {
+    let filter = tracing_subscriber::EnvFilter::new(&settings.log_level);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    match settings.log_format {
+        crate::config::LogFormat::Text => builder.init(),
+        crate::config::LogFormat::Json => builder.json().flatten_event(true).init(),
     }
 }
 

@@ -76,20 +76,37 @@ enum Command {
     },
 }
 
-fn fail(message: impl std::fmt::Display) -> ExitCode {
-    eprintln!("camd: error: {message}");
-    ExitCode::from(1)
+impl Cli {
+    fn overrides(self) -> Overrides {
+        let backend = match (self.sim, self.hw) {
+            (true, _) => Some(BackendKind::Sim),
+            (_, true) => Some(BackendKind::Hw),
+            _ => None,
+        };
+        Overrides {
+            backend,
+            http: self.http,
+            control: self.control,
+            ports: self.ports.map(usize::from),
+            fps: self.fps,
+            log_format: self.log_format,
+            log_level: self.log_level,
+            imgsrv_base: self.imgsrv_base,
+            scene: self.scene,
+            tileproc: self.tileproc,
+        }
+    }
 }
 
-fn init_logging(settings: &Settings) {
-    let filter = tracing_subscriber::EnvFilter::new(&settings.log_level);
-    let builder = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr);
-    match settings.log_format {
-        LogFormat::Text => builder.init(),
-        LogFormat::Json => builder.json().flatten_event(true).init(),
-    }
+/// The daemon: configuration, logging, then the [`App`] until it stops.
+fn serve(mut cli: Cli) -> Result<(), String> {
+    let file = match cli.config.take() {
+        Some(path) => ConfigFile::load(&path).map_err(|e| e.to_string())?,
+        None => ConfigFile::default(),
+    };
+    let settings = Settings::resolve(file, cli.overrides()).map_err(|e| e.to_string())?;
+    camd::app::init_logging(&settings);
+    App::new(settings).and_then(App::run).map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {
@@ -107,59 +124,22 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Some(Command::Params { markdown, all }) = &cli.command {
-        let table = camd::framepars::params::ParamTable::get();
-        print!(
-            "{}",
-            match (markdown, all) {
-                (true, _) => table.to_markdown(),
-                (false, true) => table.to_text_all(),
-                (false, false) => table.to_text(),
-            }
-        );
-        return ExitCode::SUCCESS;
-    }
-    if let Some(Command::Process(args)) = &cli.command {
-        return match camd::tileproc::cli::run(args) {
-            Ok(line) => {
-                println!("{line}");
-                ExitCode::SUCCESS
-            }
-            Err(e) => fail(e),
-        };
-    }
-    let file = match &cli.config {
-        Some(path) => match ConfigFile::load(path) {
-            Ok(file) => file,
-            Err(e) => return fail(e),
-        },
-        None => ConfigFile::default(),
+    let result = match &cli.command {
+        Some(Command::Params { markdown, all }) => {
+            let table = camd::framepars::params::ParamTable::get();
+            print!("{}", table.render(*markdown, *all));
+            Ok(())
+        }
+        Some(Command::Process(args)) => camd::tileproc::cli::run(args)
+            .map(|line| println!("{line}"))
+            .map_err(|e| e.to_string()),
+        None => serve(cli),
     };
-    let overrides = Overrides {
-        backend: if cli.sim {
-            Some(BackendKind::Sim)
-        } else if cli.hw {
-            Some(BackendKind::Hw)
-        } else {
-            None
-        },
-        http: cli.http,
-        control: cli.control,
-        ports: cli.ports.map(usize::from),
-        fps: cli.fps,
-        log_format: cli.log_format,
-        log_level: cli.log_level,
-        imgsrv_base: cli.imgsrv_base,
-        scene: cli.scene,
-        tileproc: cli.tileproc,
-    };
-    let settings = match Settings::resolve(file, overrides) {
-        Ok(settings) => settings,
-        Err(e) => return fail(e),
-    };
-    init_logging(&settings);
-    match App::new(settings).and_then(App::run) {
+    match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => fail(e),
+        Err(e) => {
+            eprintln!("camd: error: {e}");
+            ExitCode::from(1)
+        }
     }
 }

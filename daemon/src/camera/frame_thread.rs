@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use crossbeam::queue::ArrayQueue;
 
 use super::requests::{
-    Deferred, FrameAt, GetFailure, GetQuery, GotFrame, MAX_IN_FLIGHT, PortInspection,
+    Deferred, FrameAt, GetFailure, GetQuery, DEFERRED_CAPACITY, GotFrame, PortInspection,
     Posted, Request, RequestQueue, SetError, SetTxn,
 };
 use super::status::{CameraStatus, FpsMeter};
@@ -37,7 +37,7 @@ use crate::hw::{InterruptSource, IrqEvent, IrqKind};
 
 /// Requests served between two looks at the interrupts: bounds how long a frame sync that
 /// arrives meanwhile waits for its turn (a request takes a few microseconds).
-pub const BATCH: usize = 32;
+pub const BATCH: usize = 4;
 /// Longest sleep of the frame thread without any interrupt: its heartbeat moves at least this
 /// often, and it notices a stop request.
 pub const IDLE_WAIT: Duration = Duration::from_millis(50);
@@ -85,7 +85,8 @@ impl FrameLoop {
             for event in &events {
                 if let IrqKind::FrameSync(port) = event.kind {
                     let started = Instant::now();
-                    self.on_interrupt(port, event.missed)?;
+                    let woke_us = unix_time_us();
+                    self.on_interrupt(port, event.missed, woke_us)?;
                     self.status
                         .work
                         .record(started.elapsed().as_nanos() as u64);
@@ -101,20 +102,30 @@ impl FrameLoop {
         Ok(())
     }
 
-    /// A frame-sync interrupt of `port`, `missed` more having been lost before it.
-    fn on_interrupt(&mut self, port: usize, missed: u32) -> Result<(), CameraError> {
+    /// A frame-sync interrupt of `port`, `missed` more having been lost before it; the
+    /// thread woke for it at `woke_us` (µs since the epoch).
+    fn on_interrupt(&mut self, port: usize, missed: u32, woke_us: u64) -> Result<(), CameraError> {
         if missed > 0 {
             self.status.ports[port]
                 .missed_irqs
                 .fetch_add(missed as u64, Ordering::Relaxed);
         }
         let expected = self.ports[port].params.this_frame() + (1 + missed);
-        self.sync_port(port, Some(expected))
+        if let Some(tick) = self.sync_port(port, Some(expected))? {
+            if let Some(delay_us) = woke_us.checked_sub(tick.timestamp_us) {
+                self.status.sync_delay.record(delay_us * 1000);
+            }
+        }
+        Ok(())
     }
 
     /// Brings `port`'s ring up to the hardware frame (see `PortParams::sync_to_hardware`) and
     /// publishes the new frame if it moved.
-    fn sync_port(&mut self, port: usize, expected: Option<FrameNo>) -> Result<(), CameraError> {
+    fn sync_port(
+        &mut self,
+        port: usize,
+        expected: Option<FrameNo>,
+    ) -> Result<Option<FrameTick>, CameraError> {
         let runtime = &mut self.ports[port];
         let tick = runtime
             .params
@@ -123,7 +134,7 @@ impl FrameLoop {
         if let Some(tick) = tick {
             self.publish(port, tick);
         }
-        Ok(())
+        Ok(tick)
     }
 
     /// Tells everyone that `tick.frame` started on `port`: status atomics, the frame clock,
@@ -156,7 +167,9 @@ impl FrameLoop {
             Request::Get(query) => query.result = self.get(query),
             Request::Inspect(inspect) => inspect.result = self.inspect(inspect.port),
         }
-        posted.complete(&self.deferred);
+        if posted.complete(&self.deferred) {
+            self.events.unpark();
+        }
     }
 
     /// A transaction on one or more ports: every port checked first, then all applied (no
@@ -259,6 +272,13 @@ impl FrameLoop {
     }
 }
 
+/// The wall clock in µs since the epoch (what the FPGA's sync timestamps count).
+fn unix_time_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_micros() as u64)
+}
+
 /// What the event thread drains.
 pub(super) struct EventChores {
     pub clocks: Vec<Arc<FrameClock>>,
@@ -293,7 +313,7 @@ impl EventChores {
 /// Room for what the frame thread hands off between two runs of the event thread.
 pub(super) fn handoff_queues() -> (Arc<Deferred>, Retired) {
     (
-        Arc::new(ArrayQueue::new(MAX_IN_FLIGHT)),
+        Arc::new(ArrayQueue::new(DEFERRED_CAPACITY)),
         Arc::new(ArrayQueue::new(crate::framepars::MAX_PENDING)),
     )
 }

@@ -33,7 +33,9 @@ pub use requests::{
     CameraBusy, FrameAt, GetFailure, GetQuery, GotFrame, Inspect, Notify, PortInspection,
     PortWrites, ReplyPump, Request, SetError, SetTxn, Ticket,
 };
-pub use status::{CameraStatus, PortReport, PortStatus, StatusReport, WorkTimes};
+pub use status::{
+    CameraStatus, PortReport, PortStatus, StatusReport, WorkSnapshot, WorkSummary, WorkTimes,
+};
 
 #[derive(Debug, Error)]
 pub enum CameraError {
@@ -293,6 +295,7 @@ impl FrameThread {
             ports: (0..ports).map(|_| PortStatus::default()).collect(),
             heartbeat: AtomicU64::new(0),
             work: WorkTimes::default(),
+            sync_delay: WorkTimes::default(),
         });
         let views = runtimes
             .iter()

@@ -160,19 +160,12 @@ pub struct Reply {
     waiting: AtomicBool,
     waker: Mutex<Option<Waker>>,
     notify: Notify,
-    in_flight: Arc<AtomicUsize>,
 }
 
 // SAFETY: `value` is written once by the frame thread before `state` becomes READY (release)
 // and read once by the requester after it sees READY (acquire) and moves the state to TAKEN;
 // no two threads ever access it at the same time.
 unsafe impl Sync for Reply {}
-
-impl Drop for Reply {
-    fn drop(&mut self) {
-        self.in_flight.fetch_sub(1, Ordering::Relaxed);
-    }
-}
 
 impl Reply {
     fn is_ready(&self) -> bool {
@@ -200,8 +193,10 @@ impl Reply {
     }
 }
 
-/// Where the frame thread hands what it must not drop itself.
+/// Where the frame thread hands what it must not drop itself (drained by the event thread).
 pub(super) type Deferred = ArrayQueue<Arc<Reply>>;
+/// Room in the hand-off queue; past a quarter of it the frame thread wakes the event thread.
+pub(super) const DEFERRED_CAPACITY: usize = 4 * MAX_IN_FLIGHT;
 
 /// The frame thread's side of a posted request.
 pub struct Posted {
@@ -211,8 +206,8 @@ pub struct Posted {
 
 impl Posted {
     /// Answers the request (frame thread). `deferred` takes the frame thread's reference
-    /// unless the pump does; it never blocks.
-    pub(super) fn complete(self, deferred: &Deferred) {
+    /// unless the pump does; it never blocks. True when the hand-off queue wants draining.
+    pub(super) fn complete(self, deferred: &Deferred) -> bool {
         let Posted { request, reply } = self;
         // SAFETY: see the `Sync` impl of `Reply`: the state is still PENDING, so the
         // requester does not read the value yet.
@@ -233,12 +228,21 @@ impl Posted {
             // Full only if the event thread is far behind; dropping here is the fallback.
             let _ = deferred.push(reply);
         }
+        deferred.len() > DEFERRED_CAPACITY / 4
     }
 }
 
-/// The requester's side of a posted request: wait for it blocking, or `.await` it.
+/// The requester's side of a posted request: wait for it blocking, or `.await` it. It counts
+/// as in flight until it is dropped.
 pub struct Ticket {
     reply: Arc<Reply>,
+    in_flight: Arc<AtomicUsize>,
+}
+
+impl Drop for Ticket {
+    fn drop(&mut self) {
+        self.in_flight.fetch_sub(1, Ordering::Relaxed);
+    }
 }
 
 impl Ticket {
@@ -388,11 +392,14 @@ impl RequestQueue {
             waiting: AtomicBool::new(false),
             waker: Mutex::new(None),
             notify,
-            in_flight: self.in_flight.clone(),
         });
         let posted = Posted {
             request,
             reply: reply.clone(),
+        };
+        let ticket = Ticket {
+            reply,
+            in_flight: self.in_flight.clone(),
         };
         if self.queue.push(posted).is_err() {
             // Cannot happen while the in-flight bound holds; refuse rather than block.
@@ -401,7 +408,7 @@ impl RequestQueue {
         if self.sleeping.load(Ordering::SeqCst) {
             self.doorbell.ring();
         }
-        Ok(Ticket { reply })
+        Ok(ticket)
     }
 
     /// Frame thread: the next request, if any.

@@ -101,6 +101,65 @@ impl WorkTimes {
     }
 }
 
+/// The counts of a [`WorkTimes`] at one moment, to measure a window of time against.
+#[derive(Debug, Clone)]
+pub struct WorkSnapshot {
+    buckets: Vec<u32>,
+}
+
+/// Work times over a window: how many, the 99th percentile and the longest (µs, to 1 µs).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct WorkSummary {
+    pub count: u64,
+    pub p99_us: f64,
+    pub max_us: f64,
+}
+
+impl WorkTimes {
+    pub fn snapshot(&self) -> WorkSnapshot {
+        WorkSnapshot {
+            buckets: self
+                .buckets
+                .iter()
+                .map(|b| b.load(Ordering::Relaxed))
+                .collect(),
+        }
+    }
+
+    /// What was recorded since `snapshot` (the longest to its bucket's upper edge).
+    pub fn since(&self, snapshot: &WorkSnapshot) -> WorkSummary {
+        let counts: Vec<u64> = self
+            .buckets
+            .iter()
+            .zip(&snapshot.buckets)
+            .map(|(now, then)| now.load(Ordering::Relaxed).wrapping_sub(*then) as u64)
+            .collect();
+        let count: u64 = counts.iter().sum();
+        if count == 0 {
+            return WorkSummary::default();
+        }
+        let rank = ((0.99 * count as f64).ceil() as u64).clamp(1, count);
+        let mut seen = 0;
+        let mut p99_us = 0.0;
+        for (bucket, n) in counts.iter().enumerate() {
+            seen += n;
+            if seen >= rank {
+                p99_us = (bucket + 1) as f64;
+                break;
+            }
+        }
+        let max_us = counts
+            .iter()
+            .rposition(|&n| n > 0)
+            .map_or(0.0, |bucket| (bucket + 1) as f64);
+        WorkSummary {
+            count,
+            p99_us,
+            max_us,
+        }
+    }
+}
+
 /// Per-port figures the servers read.
 #[derive(Debug, Default)]
 pub struct PortStatus {
@@ -122,6 +181,8 @@ pub struct CameraStatus {
     pub heartbeat: AtomicU64,
     /// Time the frame thread spends per frame sync.
     pub work: WorkTimes,
+    /// How long after its sync (the FPGA's timestamp) the frame thread began a frame's work.
+    pub sync_delay: WorkTimes,
 }
 
 #[derive(Debug, Serialize)]
@@ -144,6 +205,10 @@ pub struct StatusReport {
     /// Frame-thread time per frame sync: maximum and 99th percentile, µs.
     pub frame_work_max_us: f64,
     pub frame_work_p99_us: f64,
+    /// From a frame's sync (the FPGA's timestamp) to the start of its work: maximum and 99th
+    /// percentile, µs.
+    pub frame_sync_delay_max_us: f64,
+    pub frame_sync_delay_p99_us: f64,
     pub port_status: Vec<PortReport>,
 }
 
@@ -170,6 +235,8 @@ impl CameraStatus {
             missed_irqs: port_status.iter().map(|p| p.missed_irqs).sum(),
             frame_work_max_us: self.work.max_us(),
             frame_work_p99_us: self.work.quantile_us(0.99),
+            frame_sync_delay_max_us: self.sync_delay.max_us(),
+            frame_sync_delay_p99_us: self.sync_delay.quantile_us(0.99),
             port_status,
         }
     }

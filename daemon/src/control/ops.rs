@@ -510,6 +510,123 @@ mod tests {
         assert!(rows.len() < param_table(true)["params"].as_array().unwrap().len());
     }
 
+    use crate::camera::{CameraSetup, FrameThread, NoHooks};
+    use crate::sim::{ClockMode, SimConfig, Simulator};
+
+    /// Two ports of a stepped simulator at frame 100, their frame thread, and the link to it.
+    struct Bench {
+        _sim: Simulator,
+        _frame_thread: FrameThread,
+        link: std::sync::Arc<CameraLink>,
+    }
+
+    fn ports() -> Bench {
+        let sim = Simulator::new(SimConfig {
+            ports: 2,
+            clock: ClockMode::Stepped,
+            initial_period_ns: 10_000_000,
+            circbuf_bytes: 1 << 16,
+        })
+        .unwrap();
+        for _ in 0..100 {
+            sim.step();
+        }
+        let setup = CameraSetup {
+            ports: 2,
+            fps: 100.0,
+            initial: vec![(p::COMPRESSOR_RUN, 0)],
+        };
+        let (frame_thread, camera) =
+            FrameThread::start_with(sim.hardware(), &setup, Box::new(NoHooks)).unwrap();
+        Bench {
+            _sim: sim,
+            _frame_thread: frame_thread,
+            link: CameraLink::start(camera).unwrap(),
+        }
+    }
+
+    fn expos(value: u32, frame: FrameSpec, ports: &[usize]) -> SetRequest {
+        SetRequest {
+            ports: ports.to_vec(),
+            frame,
+            params: vec![("EXPOS".into(), ParamValue { value, bits: None })],
+            force_new: false,
+            just_this_frame: false,
+        }
+    }
+
+    async fn value_at(link: &CameraLink, port: usize, frame: FrameSpec) -> Value {
+        let get = GetRequest {
+            port,
+            frame,
+            names: vec!["EXPOS".into()],
+        };
+        super::get(link, &get).await.unwrap()["values"]["EXPOS"].clone()
+    }
+
+    #[tokio::test]
+    async fn sets_land_on_their_frame_or_fail_whole() {
+        let bench = ports();
+        let link = &*bench.link;
+        let done = set(link, &expos(2500, FrameSpec::Ahead(5), &[0])).await.unwrap();
+        assert_eq!(done["frame"], json!(105));
+        assert_eq!(value_at(link, 0, FrameSpec::Absolute(105)).await, json!(2500));
+        assert_ne!(value_at(link, 0, FrameSpec::Absolute(104)).await, json!(2500));
+        // "asap" moves to the earliest frame the exposure's latency allows.
+        let asap = set(link, &expos(2600, FrameSpec::Asap, &[1])).await.unwrap();
+        let frame = asap["frame"].as_u64().unwrap() as u32;
+        assert!(frame > 101, "{asap}");
+        let late = set(link, &expos(1, FrameSpec::Absolute(frame - 1), &[1]))
+            .await
+            .unwrap_err();
+        assert_eq!(
+            (late.code, &late.details["earliest"]),
+            (code::TOO_LATE, &json!(frame))
+        );
+        // Several ports: one refusal (port 1 too late) leaves both untouched.
+        let both = set(link, &expos(2700, FrameSpec::Absolute(frame - 1), &[0, 1])).await;
+        assert_eq!(both.unwrap_err().code, code::TOO_LATE);
+        assert_ne!(
+            value_at(link, 0, FrameSpec::Absolute(frame - 1)).await,
+            json!(2700)
+        );
+        let both = set(link, &expos(2700, FrameSpec::Ahead(8), &[0, 1])).await.unwrap();
+        assert_eq!(both["ports"].as_array().unwrap().len(), 2);
+        assert_eq!(value_at(link, 1, FrameSpec::Ahead(8)).await, json!(2700));
+        assert_eq!(
+            set(link, &expos(1, FrameSpec::Ahead(5), &[2]))
+                .await
+                .unwrap_err()
+                .code,
+            code::NO_SUCH_PORT
+        );
+    }
+
+    #[tokio::test]
+    async fn frames_before_the_first_are_not_in_the_past() {
+        let bench = ports();
+        // Start-up saves the first frame several times; the frame before it was never kept.
+        let get = GetRequest {
+            port: 0,
+            frame: FrameSpec::Behind(1),
+            names: vec!["EXPOS".into()],
+        };
+        assert_eq!(
+            super::get(&bench.link, &get).await.unwrap_err().code,
+            code::NO_LONGER_AVAILABLE
+        );
+        let now = super::get(
+            &bench.link,
+            &GetRequest {
+                frame: FrameSpec::Now,
+                ..get
+            },
+        )
+        .await
+        .unwrap();
+        assert_eq!(now["frame"], json!(100));
+    }
+
     #[test]
     fn txn_errors_keep_their_details() {
         let e = txn_error(

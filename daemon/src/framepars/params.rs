@@ -717,6 +717,16 @@ impl ParamTable {
     }
 
     /// By name, case-insensitively; also accepts a numeric index ("141", "0x1001").
+    /// The table as `camd params` prints it: aligned text (with the 256 sensor-register
+    /// shadows if `all`) or Markdown.
+    pub fn render(&self, markdown: bool, all: bool) -> String {
+        match (markdown, all) {
+            (true, _) => self.to_markdown(),
+            (false, true) => self.to_text_all(),
+            (false, false) => self.to_text(),
+        }
+    }
+
     pub fn lookup(&self, name: &str) -> Option<&ParamDef> {
         let upper = name.trim().to_ascii_uppercase();
         if let Some(&i) = self.by_name.get(&upper) {

@@ -89,6 +89,8 @@ pub struct Fpga {
     pub now_ns: u64,
     pub ports: Vec<PortState>,
     regfile: Vec<u32>,
+    /// Register writes and I²C deliveries kept for inspection (0: none).
+    pub history_len: usize,
     pub history: VecDeque<RegWrite>,
     /// I²C transactions as they completed on the buses.
     pub i2c_log: VecDeque<I2cDelivery>,
@@ -115,6 +117,7 @@ impl Fpga {
                 .collect(),
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
+            history_len: HISTORY_LEN,
             i2c_log: VecDeque::new(),
             epoch_us,
             mux_seq: 0,
@@ -216,10 +219,11 @@ impl Fpga {
             if tx.slave == crate::hw::mt9p006::I2C_ADDRESS {
                 p.sensor.i2c_write(p.frame, &tx.payload);
             }
-            if self.i2c_log.len() == HISTORY_LEN {
+            if self.i2c_log.len() >= self.history_len {
                 self.i2c_log.pop_front();
             }
-            self.i2c_log.push_back(I2cDelivery {
+            if self.history_len > 0 {
+                self.i2c_log.push_back(I2cDelivery {
                 time_ns: t,
                 port,
                 port_frame: p.frame,
@@ -227,6 +231,7 @@ impl Fpga {
                 slave: tx.slave,
                 payload: tx.payload,
             });
+            }
         }
         let p = &mut self.ports[port];
         p.i2c.try_start(t, p.frame);
@@ -235,7 +240,10 @@ impl Fpga {
     // ---- registers -----------------------------------------------------------------------
 
     fn record(&mut self, target: u32, data: u32, via: WriteVia) {
-        if self.history.len() == HISTORY_LEN {
+        if self.history_len == 0 {
+            return;
+        }
+        if self.history.len() >= self.history_len {
             self.history.pop_front();
         }
         self.history.push_back(RegWrite {

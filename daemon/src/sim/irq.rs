@@ -1,8 +1,14 @@
 //! The simulated interrupt controller: per-line counters (like UIO's) raised by the device
-//! model, and interrupt sources that block on them with a condition variable. A source's
-//! doorbell is a flag beside the counters (the simulation's eventfd).
+//! model, and interrupt sources that wait on them. A source's doorbell is a flag beside the
+//! counters (the simulation's eventfd).
+//!
+//! Waiting takes no lock, as waiting on UIO descriptors does not: counters and doorbells are
+//! atomics, and a waiting source thread is parked and unparked (a futex). So the frame thread
+//! never waits for a lock held by whoever rings its doorbell.
 
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::thread::Thread;
 use std::time::{Duration, Instant};
 
 use crate::hw::irq::{
@@ -20,46 +26,41 @@ fn line_index(kind: IrqKind) -> usize {
     }
 }
 
+/// What a source and the ones that wake it share.
 #[derive(Default)]
-struct Lines {
-    counts: [u32; LINES],
-    /// Doorbells rung and not yet seen, by source.
-    rung: Vec<bool>,
+struct Waiting {
+    /// The thread that waits on the source (set on its first wait).
+    thread: OnceLock<Thread>,
+    /// The doorbell rang and the waiter has not seen it yet.
+    rung: AtomicBool,
+}
+
+impl Waiting {
+    fn wake(&self) {
+        if let Some(thread) = self.thread.get() {
+            thread.unpark();
+        }
+    }
 }
 
 #[derive(Default)]
 pub struct SimIrqLines {
-    lines: Mutex<Lines>,
-    raised: Condvar,
+    counts: [AtomicU32; LINES],
+    /// Every source opened; raising a line wakes them all (they look at their own lines).
+    sources: Mutex<Vec<Arc<Waiting>>>,
 }
 
 impl SimIrqLines {
-    fn lock(&self) -> std::sync::MutexGuard<'_, Lines> {
-        self.lines.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
     pub fn raise(&self, kind: IrqKind) {
-        let mut lines = self.lock();
-        let line = &mut lines.counts[line_index(kind)];
-        *line = line.wrapping_add(1);
-        self.raised.notify_all();
+        self.counts[line_index(kind)].fetch_add(1, Ordering::SeqCst);
+        let sources = self.sources.lock().unwrap_or_else(|e| e.into_inner());
+        for source in sources.iter() {
+            source.wake();
+        }
     }
 
     pub fn count(&self, kind: IrqKind) -> u32 {
-        self.lock().counts[line_index(kind)]
-    }
-}
-
-struct SimDoorbell {
-    lines: Arc<SimIrqLines>,
-    source: usize,
-}
-
-impl Doorbell for SimDoorbell {
-    fn ring(&self) {
-        let mut lines = self.lines.lock();
-        lines.rung[self.source] = true;
-        self.lines.raised.notify_all();
+        self.counts[line_index(kind)].load(Ordering::SeqCst)
     }
 }
 
@@ -74,21 +75,28 @@ impl InterruptController for SimInterruptController {
             // Interrupts raised before the source existed are history, not events.
             tracker.baseline(line, self.lines.count(*kind));
         }
-        let source = {
-            let mut lines = self.lines.lock();
-            lines.rung.push(false);
-            lines.rung.len() - 1
-        };
+        let waiting = Arc::new(Waiting::default());
+        self.lines
+            .sources
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(waiting.clone());
         Ok(Box::new(SimInterruptSource {
             kinds: kinds.to_vec(),
-            tracker,
-            doorbell: Arc::new(SimDoorbell {
-                lines: self.lines.clone(),
-                source,
-            }),
             lines: self.lines.clone(),
-            source,
+            tracker,
+            doorbell: Arc::new(SimDoorbell(waiting.clone())),
+            waiting,
         }))
+    }
+}
+
+struct SimDoorbell(Arc<Waiting>);
+
+impl Doorbell for SimDoorbell {
+    fn ring(&self) {
+        self.0.rung.store(true, Ordering::SeqCst);
+        self.0.wake();
     }
 }
 
@@ -96,7 +104,7 @@ pub struct SimInterruptSource {
     kinds: Vec<IrqKind>,
     lines: Arc<SimIrqLines>,
     tracker: CountTracker,
-    source: usize,
+    waiting: Arc<Waiting>,
     doorbell: Arc<SimDoorbell>,
 }
 
@@ -107,11 +115,12 @@ impl InterruptSource for SimInterruptSource {
 
     fn wait(&mut self, timeout: Duration, out: &mut Vec<IrqEvent>) -> Result<usize, IrqError> {
         let deadline = Instant::now() + timeout;
-        let mut lines = self.lines.lock();
+        // Registered before the first look, so a raise after it unparks this thread.
+        let _ = self.waiting.thread.get_or_init(std::thread::current);
         loop {
             let before = out.len();
             for (line, kind) in self.kinds.iter().enumerate() {
-                let count = lines.counts[line_index(*kind)];
+                let count = self.lines.count(*kind);
                 if let Some(missed) = self.tracker.observe(line, count) {
                     out.push(IrqEvent {
                         line,
@@ -121,7 +130,7 @@ impl InterruptSource for SimInterruptSource {
                     });
                 }
             }
-            let rung = std::mem::take(&mut lines.rung[self.source]);
+            let rung = self.waiting.rung.swap(false, Ordering::SeqCst);
             if out.len() > before || rung {
                 return Ok(out.len() - before);
             }
@@ -129,12 +138,8 @@ impl InterruptSource for SimInterruptSource {
             if now >= deadline {
                 return Ok(0);
             }
-            lines = self
-                .lines
-                .raised
-                .wait_timeout(lines, deadline - now)
-                .unwrap_or_else(|e| e.into_inner())
-                .0;
+            // An unpark between the look above and this park makes it return at once.
+            std::thread::park_timeout(deadline - now);
         }
     }
 

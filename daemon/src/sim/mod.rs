@@ -262,6 +262,25 @@ impl Simulator {
         self.shared.lock().ports[port].frame
     }
 
+    /// How much the logic analyser keeps: register writes and I²C deliveries, and frames of
+    /// captured sensor settings per port (the newest is always kept). Tests keep a lot; the
+    /// daemon keeps little, so its memory stays flat however long it runs. The room is
+    /// reserved up front, so recording never allocates later.
+    pub fn limit_history(&self, register_writes: usize, captured_frames: usize) {
+        let mut fpga = self.shared.lock();
+        fpga.history_len = register_writes;
+        fpga.history.truncate(register_writes);
+        fpga.history.shrink_to_fit();
+        fpga.history.reserve_exact(register_writes);
+        fpga.i2c_log.truncate(register_writes);
+        fpga.i2c_log.shrink_to_fit();
+        fpga.i2c_log.reserve_exact(register_writes);
+        for port in fpga.ports.iter_mut() {
+            port.sensor.captured_len = captured_frames;
+            port.sensor.limit_captured(captured_frames);
+        }
+    }
+
     /// Settings the sensor of `port` had in effect for `frame`, if still remembered.
     pub fn captured(&self, port: usize, frame: FrameNo) -> Option<CapturedSettings> {
         self.shared.lock().ports[port]

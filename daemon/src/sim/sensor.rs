@@ -64,6 +64,8 @@ pub struct Mt9p006 {
     previous_shutter: u32,
     pending: VecDeque<PendingWrite>,
     captured: VecDeque<CapturedSettings>,
+    /// Frames of captured settings kept (at least the newest).
+    pub captured_len: usize,
     i2c_writes: u64,
 }
 
@@ -85,6 +87,7 @@ impl Mt9p006 {
             previous_shutter: shutter_width(&regs),
             pending: VecDeque::new(),
             captured: VecDeque::new(),
+            captured_len: CAPTURED_HISTORY,
             i2c_writes: 0,
         }
     }
@@ -158,7 +161,7 @@ impl Mt9p006 {
         self.previous_shutter = previous;
         self.apply_due(frame);
         let settings = self.settings(frame, time_ns);
-        if self.captured.len() == CAPTURED_HISTORY {
+        if self.captured.len() >= self.captured_len.max(1) {
             self.captured.pop_front();
         }
         self.captured.push_back(settings);
@@ -222,6 +225,16 @@ impl Mt9p006 {
             return None;
         }
         self.captured.get(self.captured.len() - 1 - back)
+    }
+
+    /// Keeps at most `frames` (at least one) captured frames, with room for them reserved.
+    pub fn limit_captured(&mut self, frames: usize) {
+        let frames = frames.max(1);
+        while self.captured.len() > frames {
+            self.captured.pop_front();
+        }
+        self.captured.shrink_to_fit();
+        self.captured.reserve_exact(frames - self.captured.len());
     }
 
     pub fn latest(&self) -> Option<&CapturedSettings> {

@@ -1,0 +1,46 @@
+//! The frame thread keeps its deadline while clients hold the API as hard as they can: a
+//! simulated camera at 1,000 fps (four ports), eight scripting clients posting transactions
+//! back to back and sixteen HTTP clients — every frame the sensors captured has exactly the
+//! gains the scripts set for it and no sequencer write was late.
+//! (The per-sync work times beside a run without clients: `cargo bench --bench frame_thread`.)
+
+mod common;
+
+use common::load::{self, LoadSetup, Pace};
+
+#[test]
+fn the_frame_thread_keeps_its_deadline_while_clients_hold_the_api() {
+    let setup = LoadSetup {
+        fps: common::sim_fps(1000.0),
+        ports: 4,
+        frames: 3000,
+        scripts: 8,
+        pace: Pace::FlatOut,
+        http_clients: 16,
+    };
+    let report = match load::run(&setup) {
+        Ok(report) => report,
+        Err(reason) => {
+            eprintln!("skipped: {reason}");
+            return;
+        }
+    };
+    eprintln!("{report:#?}");
+    assert!(
+        report.wrong.is_empty(),
+        "{} of {} frames wrong: {:?}",
+        report.wrong.len(),
+        report.checked,
+        &report.wrong[..report.wrong.len().min(10)]
+    );
+    assert!(report.checked > 1000 * setup.scripts as u64, "{report:?}");
+    assert!(report.transactions > 1000, "{report:?}");
+    assert!(report.http_replies > 100, "{report:?}");
+    assert_eq!(report.late_commands, 0, "late sequencer writes");
+    assert_eq!(report.sequencer_errors, 0, "refused sequencer writes");
+    // Syncs that came two at a time (the machine held the whole guest up): caught up and
+    // reported, not an error — the assertions above are what the deadline is for.
+    if report.missed_syncs > 0 {
+        eprintln!("frame syncs seen two at a time: {}", report.missed_syncs);
+    }
+}
