@@ -4,16 +4,28 @@
 //! what the fuzz target drives. It checks syntax and shape only — parameter names are
 //! resolved, ports and frames checked against the camera by [`super::ops`].
 //!
+//! The requests are declared: [`Op`] is a serde enum tagged by `op`, each op's fields a struct
+//! whose attributes say which check reads a field and what it defaults to, so that a new field
+//! is one edit. A line is read in three steps:
+//! 1. JSON text to a [`Value`] whose objects have distinct keys at every depth
+//!    (`serde_json` alone would keep the last of a repeated key);
+//! 2. the fields every request has, `id` first (it is echoed even in errors) and `token`;
+//! 3. the rest to an [`Op`], through [`Input`]: serde over the checked value, with errors
+//!    that keep apart which field was unknown or missing, for messages that name the object
+//!    and its known fields.
+//!
 //! Strictness is deliberate, because a script's typo must not silently do something else:
-//! unknown fields are rejected, every JSON object (at any depth) must have distinct keys
-//! (`serde_json` would keep the last of a repeated key), numbers must be integers of the right
-//! range, and lists are bounded.
+//! unknown fields are rejected, every JSON object (at any depth) must have distinct keys,
+//! numbers must be integers of the right range, and lists are bounded.
 
 use std::collections::BTreeSet;
 use std::fmt;
 
-use serde::Serialize;
-use serde::de::{self, Deserialize, Deserializer, MapAccess, SeqAccess, Visitor};
+use serde::de::value::{BorrowedStrDeserializer, MapDeserializer, SeqDeserializer};
+use serde::de::{
+    self, DeserializeOwned, Deserializer, IntoDeserializer, MapAccess, SeqAccess, Visitor,
+};
+use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use crate::framepars::MAX_WRITES;
@@ -93,71 +105,26 @@ pub struct ParamValue {
     pub bits: Option<(u8, u8)>,
 }
 
-/// `set`: one transaction, applied to every listed port on its frame, or to none.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SetRequest {
-    /// Distinct, ascending.
-    pub ports: Vec<usize>,
-    pub frame: FrameSpec,
-    /// In request order; names as given (resolved later).
-    pub params: Vec<(String, ParamValue)>,
-    pub force_new: bool,
-    pub just_this_frame: bool,
-}
-
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct GetRequest {
-    pub port: usize,
-    pub frame: FrameSpec,
-    /// Empty: every parameter kept for past frames.
-    pub names: Vec<String>,
-}
-
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct WaitRequest {
-    pub port: usize,
-    pub frame: FrameSpec,
-    pub timeout_ms: Option<u64>,
-}
-
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SubscribeRequest {
-    /// Empty: every port.
-    pub ports: Vec<usize>,
-    pub frames: bool,
-    pub images: bool,
-    /// Parameters reported in frame events; empty: every parameter kept for past frames.
-    pub names: Vec<String>,
-}
-
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// The ops, as the `op` field names them; each variant's fields are the op's own fields.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(tag = "op", rename_all = "lowercase", deny_unknown_fields)]
 pub enum Op {
     Set(SetRequest),
     Get(GetRequest),
     Wait(WaitRequest),
     Subscribe(SubscribeRequest),
-    Unsubscribe,
-    Status,
+    // Braces rather than unit variants: serde refuses unknown fields only where it expects a
+    // struct, and an op without fields must refuse them too.
+    Unsubscribe {},
+    Status {},
     /// The parameter table; `all` includes the 255 further sensor-register shadows.
     Params {
+        #[serde(default, deserialize_with = "all_flag")]
         all: bool,
     },
 }
 
-impl Op {
-    pub fn name(&self) -> &'static str {
-        match self {
-            Op::Set(_) => "set",
-            Op::Get(_) => "get",
-            Op::Wait(_) => "wait",
-            Op::Subscribe(_) => "subscribe",
-            Op::Unsubscribe => "unsubscribe",
-            Op::Status => "status",
-            Op::Params { .. } => "params",
-        }
-    }
-}
-
+/// The names of the ops, in [`Op`]'s order (a unit test checks them against serde's).
 pub const OPS: [&str; 7] = [
     "set",
     "get",
@@ -168,6 +135,155 @@ pub const OPS: [&str; 7] = [
     "params",
 ];
 
+impl Op {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Op::Set(_) => "set",
+            Op::Get(_) => "get",
+            Op::Wait(_) => "wait",
+            Op::Subscribe(_) => "subscribe",
+            Op::Unsubscribe {} => "unsubscribe",
+            Op::Status {} => "status",
+            Op::Params { .. } => "params",
+        }
+    }
+}
+
+/// `set`: one transaction, applied to every listed port on its frame, or to none.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(try_from = "SetFields")]
+pub struct SetRequest {
+    /// Distinct, ascending.
+    pub ports: Vec<usize>,
+    pub frame: FrameSpec,
+    /// In name order (a JSON object's order is not kept); names as given (resolved later).
+    pub params: Vec<(String, ParamValue)>,
+    pub force_new: bool,
+    pub just_this_frame: bool,
+}
+
+/// A `set` as written: on the socket, and as the body of `POST /api/v1/ports/{p}/params`
+/// (whose URL gives the port, see [`URL_FIELDS`]).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SetFields {
+    #[serde(default, deserialize_with = "some_port")]
+    port: Option<usize>,
+    #[serde(default, deserialize_with = "some_port_list")]
+    ports: Option<Vec<usize>>,
+    #[serde(default = "asap", deserialize_with = "set_frame")]
+    frame: FrameSpec,
+    #[serde(default, deserialize_with = "some_params")]
+    params: Option<Vec<(String, ParamValue)>>,
+    #[serde(default, deserialize_with = "set_options")]
+    options: SetOptions,
+}
+
+/// A `set`'s `options` object.
+#[derive(Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SetOptions {
+    #[serde(default, deserialize_with = "force_new_flag")]
+    force_new: bool,
+    #[serde(default, deserialize_with = "just_this_frame_flag")]
+    just_this_frame: bool,
+}
+
+/// The fields of a [`SetFields`] that the URL gives an HTTP body.
+const URL_FIELDS: [&str; 2] = ["port", "ports"];
+
+impl TryFrom<SetFields> for SetRequest {
+    type Error = String;
+
+    fn try_from(fields: SetFields) -> Result<Self, String> {
+        let ports = either_port(fields.port, fields.ports, true)?;
+        let params = fields.params.ok_or("set needs \"params\"")?;
+        Ok(SetRequest {
+            ports,
+            frame: fields.frame,
+            params,
+            force_new: fields.options.force_new,
+            just_this_frame: fields.options.just_this_frame,
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GetRequest {
+    #[serde(deserialize_with = "port_field")]
+    pub port: usize,
+    #[serde(default = "now", deserialize_with = "get_frame")]
+    pub frame: FrameSpec,
+    /// Empty: every parameter kept for past frames.
+    #[serde(default, deserialize_with = "names")]
+    pub names: Vec<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WaitRequest {
+    #[serde(deserialize_with = "port_field")]
+    pub port: usize,
+    #[serde(deserialize_with = "wait_frame")]
+    pub frame: FrameSpec,
+    #[serde(default, deserialize_with = "some_timeout")]
+    pub timeout_ms: Option<u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(try_from = "SubscribeFields")]
+pub struct SubscribeRequest {
+    /// Empty: every port.
+    pub ports: Vec<usize>,
+    pub frames: bool,
+    pub images: bool,
+    /// Parameters reported in frame events; empty: every parameter kept for past frames.
+    pub names: Vec<String>,
+}
+
+/// A `subscribe` as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SubscribeFields {
+    #[serde(default, deserialize_with = "some_port")]
+    port: Option<usize>,
+    #[serde(default, deserialize_with = "some_port_list")]
+    ports: Option<Vec<usize>>,
+    /// (frame events, image events).
+    #[serde(default = "every_event", deserialize_with = "event_kinds")]
+    events: (bool, bool),
+    #[serde(default, deserialize_with = "names")]
+    names: Vec<String>,
+}
+
+impl TryFrom<SubscribeFields> for SubscribeRequest {
+    type Error = String;
+
+    fn try_from(fields: SubscribeFields) -> Result<Self, String> {
+        let (frames, images) = fields.events;
+        Ok(SubscribeRequest {
+            ports: either_port(fields.port, fields.ports, false)?,
+            frames,
+            images,
+            names: fields.names,
+        })
+    }
+}
+
+/// A parameter value written as an object: the value, into a bit field if `start` and
+/// `width` are given. `value` stays a [`Value`] here: its message names the parameter.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BitFieldForm {
+    #[serde(default, deserialize_with = "some_value")]
+    value: Option<Value>,
+    #[serde(default, deserialize_with = "bit_start")]
+    start: Option<u8>,
+    #[serde(default, deserialize_with = "bit_width")]
+    width: Option<u8>,
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Request {
     pub id: RequestId,
@@ -177,20 +293,13 @@ pub struct Request {
 }
 
 /// Why a line is not a valid request; carries the request's id when it could be read.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{code}: {message}")]
 pub struct ProtocolError {
     pub id: RequestId,
     pub code: &'static str,
     pub message: String,
 }
-
-impl fmt::Display for ProtocolError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: {}", self.code, self.message)
-    }
-}
-
-impl std::error::Error for ProtocolError {}
 
 fn bad(message: impl Into<String>) -> ProtocolError {
     ProtocolError {
@@ -267,39 +376,238 @@ impl<'de> Visitor<'de> for StrictVisitor {
     }
 }
 
-/// The fields of one JSON object, taken one by one; whatever is left is unknown.
-struct Fields {
-    what: &'static str,
-    map: Map<String, Value>,
+/// A checked [`Value`] as serde input. Its errors keep serde's unknown and missing fields
+/// apart from the checks' own messages, for [`Place::explain`] to word.
+#[derive(Clone, Copy)]
+struct Input<'a>(&'a Value);
+
+#[derive(Debug, thiserror::Error)]
+enum WireError {
+    #[error("unknown field {field:?}")]
+    UnknownField {
+        field: String,
+        declared: &'static [&'static str],
+    },
+    /// Only [`Op`] has variants: an unknown one is an unknown op.
+    #[error("unknown variant {variant:?}")]
+    UnknownVariant {
+        variant: String,
+        declared: &'static [&'static str],
+    },
+    #[error("missing field {0:?}")]
+    MissingField(&'static str),
+    /// A check's message, as it is to be sent.
+    #[error("{0}")]
+    Invalid(String),
 }
 
-impl Fields {
-    fn new(what: &'static str, value: Value) -> Result<Self, ProtocolError> {
-        match value {
-            Value::Object(map) => Ok(Fields { what, map }),
-            other => Err(bad(format!(
-                "{what} must be a JSON object, got {}",
-                kind(&other)
-            ))),
+impl de::Error for WireError {
+    fn custom<T: fmt::Display>(message: T) -> Self {
+        WireError::Invalid(message.to_string())
+    }
+    fn unknown_field(field: &str, declared: &'static [&'static str]) -> Self {
+        WireError::UnknownField {
+            field: field.to_owned(),
+            declared,
+        }
+    }
+    fn unknown_variant(variant: &str, declared: &'static [&'static str]) -> Self {
+        WireError::UnknownVariant {
+            variant: variant.to_owned(),
+            declared,
+        }
+    }
+    fn missing_field(field: &'static str) -> Self {
+        WireError::MissingField(field)
+    }
+}
+
+impl<'de> Deserializer<'de> for Input<'de> {
+    type Error = WireError;
+
+    fn deserialize_any<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, WireError> {
+        match self.0 {
+            Value::Null => visitor.visit_unit(),
+            Value::Bool(b) => visitor.visit_bool(*b),
+            Value::Number(n) => match (n.as_u64(), n.as_i64(), n.as_f64()) {
+                (Some(u), _, _) => visitor.visit_u64(u),
+                (None, Some(i), _) => visitor.visit_i64(i),
+                (None, None, Some(f)) => visitor.visit_f64(f),
+                (None, None, None) => Err(de::Error::custom("numbers must be finite")),
+            },
+            Value::String(s) => visitor.visit_borrowed_str(s),
+            Value::Array(items) => {
+                SeqDeserializer::new(items.iter().map(Input)).deserialize_any(visitor)
+            }
+            Value::Object(map) => MapDeserializer::new(
+                map.iter()
+                    .map(|(key, value)| (BorrowedStrDeserializer::new(key), Input(value))),
+            )
+            .deserialize_any(visitor),
         }
     }
 
-    fn take(&mut self, key: &str) -> Option<Value> {
-        self.map.remove(key)
-    }
-
-    /// Errors on any field not taken.
-    fn finish(self, known: &[&str]) -> Result<(), ProtocolError> {
-        match self.map.keys().next() {
-            None => Ok(()),
-            Some(key) => Err(bad(format!(
-                "unknown field \"{}\" in {} (known: {})",
-                truncate(key, MAX_NAME_CHARS).escape_debug(),
-                self.what,
-                known.join(", ")
-            ))),
+    fn deserialize_option<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, WireError> {
+        match self.0 {
+            Value::Null => visitor.visit_none(),
+            _ => visitor.visit_some(self),
         }
     }
+
+    serde::forward_to_deserialize_any! {
+        bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf
+        unit unit_struct newtype_struct seq tuple tuple_struct map struct enum identifier
+        ignored_any
+    }
+}
+
+impl<'de> IntoDeserializer<'de, WireError> for Input<'de> {
+    type Deserializer = Self;
+
+    fn into_deserializer(self) -> Self {
+        self
+    }
+}
+
+/// Where a declared object sits, for the messages about its fields.
+struct Place<'a> {
+    /// What the object is called in messages ("a request", "options").
+    what: &'a str,
+    /// Its fields read before serde, listed first among the known ones.
+    read_first: &'a [&'a str],
+    /// Declared fields it may not carry here (not listed among the known ones).
+    excluded: &'a [&'a str],
+    /// The request's op, for the messages that name it.
+    op: Option<&'a str>,
+}
+
+impl<'a> Place<'a> {
+    /// An object inside a request.
+    fn nested(what: &'a str) -> Self {
+        Place {
+            what,
+            read_first: &[],
+            excluded: &[],
+            op: None,
+        }
+    }
+
+    fn explain(&self, error: WireError) -> ProtocolError {
+        match error {
+            WireError::UnknownField { field, declared } => {
+                let known: Vec<&str> = (self.read_first.iter().copied())
+                    .chain(declared.iter().copied())
+                    .filter(|f| !self.excluded.contains(f))
+                    .collect();
+                bad(format!(
+                    "unknown field \"{}\" in {} (known: {})",
+                    truncate(&field, MAX_NAME_CHARS).escape_debug(),
+                    self.what,
+                    known.join(", ")
+                ))
+            }
+            WireError::UnknownVariant { variant, declared } => ProtocolError {
+                id: RequestId::none(),
+                code: code::UNKNOWN_OP,
+                message: format!(
+                    "unknown op \"{}\" (known: {})",
+                    truncate(&variant, MAX_NAME_CHARS).escape_debug(),
+                    declared.join(", ")
+                ),
+            },
+            WireError::MissingField(field) => bad(match (self.op, field) {
+                (Some(op @ "wait"), "frame") => {
+                    format!("{op} needs \"frame\" (a frame number or \"+N\")")
+                }
+                _ => format!("missing \"{field}\""),
+            }),
+            WireError::Invalid(message) => bad(message),
+        }
+    }
+}
+
+/// The declared `T` of a JSON object, with messages naming `place`.
+fn decode<'de, T: Deserialize<'de>>(value: &'de Value, place: &Place) -> Result<T, ProtocolError> {
+    if !value.is_object() {
+        return Err(bad(format!(
+            "{} must be a JSON object, got {}",
+            place.what,
+            kind(value)
+        )));
+    }
+    T::deserialize(Input(value)).map_err(|e| place.explain(e))
+}
+
+/// The fields serde declares for `T`, in declaration order: what its unknown-field error lists.
+fn declared_fields<T: DeserializeOwned>() -> &'static [&'static str] {
+    // No field is named "": the probe's one field is unknown.
+    let probe = Value::Object(Map::from_iter([(String::new(), Value::Null)]));
+    match T::deserialize(Input(&probe)) {
+        Err(WireError::UnknownField { declared, .. }) => declared,
+        _ => &[],
+    }
+}
+
+/// A field's value through one of the checks below.
+fn checked<'de, D: Deserializer<'de>, T>(
+    deserializer: D,
+    check: impl FnOnce(&Value) -> Result<T, ProtocolError>,
+) -> Result<T, D::Error> {
+    let value = Value::deserialize(deserializer)?;
+    check(&value).map_err(|e| de::Error::custom(e.message))
+}
+
+/// Declares `deserialize_with` functions, each a field's type and the check that reads it.
+macro_rules! field_checks {
+    ($($name:ident -> $type:ty = $check:expr;)*) => {$(
+        fn $name<'de, D: Deserializer<'de>>(deserializer: D) -> Result<$type, D::Error> {
+            checked(deserializer, $check)
+        }
+    )*};
+}
+
+field_checks! {
+    port_field -> usize = port;
+    some_port -> Option<usize> = |v| port(v).map(Some);
+    some_port_list -> Option<Vec<usize>> = |v| port_list(v).map(Some);
+    set_frame -> FrameSpec = |v| match frame_spec(v)? {
+        FrameSpec::Behind(_) | FrameSpec::Now => Err(bad(
+            "set: frame must be a frame number, \"+N\" or \"asap\" (past and current frames cannot change)",
+        )),
+        frame => Ok(frame),
+    };
+    get_frame -> FrameSpec = |v| match frame_spec(v)? {
+        FrameSpec::Asap => Err(bad("get: frame \"asap\" only applies to set")),
+        frame => Ok(frame),
+    };
+    wait_frame -> FrameSpec = |v| match frame_spec(v)? {
+        frame @ (FrameSpec::Absolute(_) | FrameSpec::Ahead(_)) => Ok(frame),
+        _ => Err(bad("wait: frame must be a frame number or \"+N\"")),
+    };
+    names -> Vec<String> = name_list;
+    some_timeout -> Option<u64> = |v| unsigned(v, "timeout_ms", MAX_TIMEOUT_MS).map(Some);
+    some_params -> Option<Vec<(String, ParamValue)>> = |v| params_object(v).map(Some);
+    set_options -> SetOptions = |v| decode(v, &Place::nested("options"));
+    force_new_flag -> bool = |v| boolean(v, "force_new");
+    just_this_frame_flag -> bool = |v| boolean(v, "just_this_frame");
+    all_flag -> bool = |v| boolean(v, "all");
+    event_kinds -> (bool, bool) = events;
+    // Any value, kept for a later check (`null` included: it is not a missing field).
+    some_value -> Option<Value> = |v| Ok(Some(v.clone()));
+    bit_start -> Option<u8> = |v| unsigned(v, "start", 31).map(|s| Some(s as u8));
+    bit_width -> Option<u8> = |v| unsigned(v, "width", 32).map(|w| Some(w as u8));
+}
+
+fn asap() -> FrameSpec {
+    FrameSpec::Asap
+}
+
+fn now() -> FrameSpec {
+    FrameSpec::Now
+}
+
+fn every_event() -> (bool, bool) {
+    (true, true)
 }
 
 fn kind(value: &Value) -> &'static str {
@@ -364,6 +672,21 @@ fn port_list(value: &Value) -> Result<Vec<usize>, ProtocolError> {
     Ok(ports.into_iter().collect())
 }
 
+/// Either `port` or `ports` (exactly one, or neither if not `required`).
+fn either_port(
+    port: Option<usize>,
+    ports: Option<Vec<usize>>,
+    required: bool,
+) -> Result<Vec<usize>, String> {
+    match (port, ports) {
+        (Some(p), None) => Ok(vec![p]),
+        (None, Some(list)) => Ok(list),
+        (Some(_), Some(_)) => Err("give either \"port\" or \"ports\", not both".into()),
+        (None, None) if required => Err("missing \"port\"".into()),
+        (None, None) => Ok(Vec::new()),
+    }
+}
+
 /// A frame: an absolute number, `"+N"`, `"-N"`, `"now"` or `"asap"`.
 pub fn frame_spec(value: &Value) -> Result<FrameSpec, ProtocolError> {
     match value {
@@ -417,11 +740,18 @@ pub fn parse_frame_text(text: &str) -> Result<FrameSpec, ProtocolError> {
 
 fn name(value: &Value, what: &str) -> Result<String, ProtocolError> {
     match value {
-        Value::String(s) if !s.is_empty() && s.chars().count() <= MAX_NAME_CHARS => Ok(s.clone()),
-        Value::String(_) => Err(bad(format!(
-            "{what} must be 1..={MAX_NAME_CHARS} characters"
-        ))),
+        Value::String(s) => name_text(s, what),
         other => Err(bad(format!("{what} must be a string, got {}", kind(other)))),
+    }
+}
+
+fn name_text(text: &str, what: &str) -> Result<String, ProtocolError> {
+    if !text.is_empty() && text.chars().count() <= MAX_NAME_CHARS {
+        Ok(text.to_owned())
+    } else {
+        Err(bad(format!(
+            "{what} must be 1..={MAX_NAME_CHARS} characters"
+        )))
     }
 }
 
@@ -444,37 +774,30 @@ fn name_list(value: &Value) -> Result<Vec<String>, ProtocolError> {
         .collect()
 }
 
+/// One entry of `params`: a number, or a [`BitFieldForm`] object.
 fn param_value(key: &str, value: &Value) -> Result<ParamValue, ProtocolError> {
     let what = format!("value of {}", truncate(key, MAX_NAME_CHARS).escape_debug());
-    match value {
-        Value::Object(_) => {
-            let mut fields = Fields::new("a parameter value", value.clone())?;
-            let v = fields
-                .take("value")
-                .ok_or_else(|| bad(format!("{what}: missing \"value\"")))?;
-            let v = unsigned(&v, &what, u32::MAX as u64)? as u32;
-            let start = fields.take("start");
-            let width = fields.take("width");
-            fields.finish(&["value", "start", "width"])?;
-            let bits = match (start, width) {
-                (None, None) => None,
-                (Some(start), Some(width)) => Some((
-                    unsigned(&start, "start", 31)? as u8,
-                    unsigned(&width, "width", 32)? as u8,
-                )),
-                _ => {
-                    return Err(bad(format!(
-                        "{what}: a bit field needs both \"start\" and \"width\""
-                    )));
-                }
-            };
-            Ok(ParamValue { value: v, bits })
-        }
-        _ => Ok(ParamValue {
+    if !value.is_object() {
+        return Ok(ParamValue {
             value: unsigned(value, &what, u32::MAX as u64)? as u32,
             bits: None,
-        }),
+        });
     }
+    let form: BitFieldForm = decode(value, &Place::nested("a parameter value"))?;
+    let v = form
+        .value
+        .ok_or_else(|| bad(format!("{what}: missing \"value\"")))?;
+    let v = unsigned(&v, &what, u32::MAX as u64)? as u32;
+    let bits = match (form.start, form.width) {
+        (None, None) => None,
+        (Some(start), Some(width)) => Some((start, width)),
+        _ => {
+            return Err(bad(format!(
+                "{what}: a bit field needs both \"start\" and \"width\""
+            )));
+        }
+    };
+    Ok(ParamValue { value: v, bits })
 }
 
 fn params_object(value: &Value) -> Result<Vec<(String, ParamValue)>, ProtocolError> {
@@ -495,72 +818,34 @@ fn params_object(value: &Value) -> Result<Vec<(String, ParamValue)>, ProtocolErr
     }
     map.iter()
         .map(|(key, v)| {
-            let key = name(&Value::String(key.clone()), "a parameter name")?;
+            let key = name_text(key, "a parameter name")?;
             let value = param_value(&key, v)?;
             Ok((key, value))
         })
         .collect()
 }
 
-fn options(value: &Value) -> Result<(bool, bool), ProtocolError> {
-    let mut fields = Fields::new("options", value.clone())?;
-    let force_new = fields
-        .take("force_new")
-        .map(|v| boolean(&v, "force_new"))
-        .transpose()?
-        .unwrap_or(false);
-    let just_this = fields
-        .take("just_this_frame")
-        .map(|v| boolean(&v, "just_this_frame"))
-        .transpose()?
-        .unwrap_or(false);
-    fields.finish(&["force_new", "just_this_frame"])?;
-    Ok((force_new, just_this))
-}
-
-/// The body of a `set` (shared with `POST /api/v1/ports/{p}/params`): `frame`, `params`,
-/// `options`; the ports come from `port`/`ports` (socket) or the URL (HTTP).
-fn set_fields(fields: &mut Fields, ports: Vec<usize>) -> Result<SetRequest, ProtocolError> {
-    let frame = match fields.take("frame") {
-        Some(v) => frame_spec(&v)?,
-        None => FrameSpec::Asap,
+/// `events`: (frame events, image events), at least one of them.
+fn events(value: &Value) -> Result<(bool, bool), ProtocolError> {
+    let Value::Array(items) = value else {
+        return Err(bad(format!(
+            "events must be an array of \"frame\" and/or \"image\", got {}",
+            kind(value)
+        )));
     };
-    if matches!(frame, FrameSpec::Behind(_) | FrameSpec::Now) {
-        return Err(bad(
-            "set: frame must be a frame number, \"+N\" or \"asap\" (past and current frames cannot change)",
-        ));
+    let (mut frames, mut images) = (false, false);
+    for item in items {
+        match item.as_str() {
+            Some("frame") if !frames => frames = true,
+            Some("image") if !images => images = true,
+            Some("frame") | Some("image") => return Err(bad("events lists an event twice")),
+            _ => return Err(bad("events may only list \"frame\" and \"image\"")),
+        }
     }
-    let params = fields
-        .take("params")
-        .ok_or_else(|| bad("set needs \"params\""))
-        .and_then(|v| params_object(&v))?;
-    let (force_new, just_this_frame) = match fields.take("options") {
-        Some(v) => options(&v)?,
-        None => (false, false),
-    };
-    Ok(SetRequest {
-        ports,
-        frame,
-        params,
-        force_new,
-        just_this_frame,
-    })
-}
-
-/// Either `port` or `ports` (exactly one).
-fn ports_field(fields: &mut Fields, required: bool) -> Result<Vec<usize>, ProtocolError> {
-    match (fields.take("port"), fields.take("ports")) {
-        (Some(p), None) => Ok(vec![port(&p)?]),
-        (None, Some(list)) => port_list(&list),
-        (Some(_), Some(_)) => Err(bad("give either \"port\" or \"ports\", not both")),
-        (None, None) if required => Err(bad("missing \"port\"")),
-        (None, None) => Ok(Vec::new()),
+    if !(frames || images) {
+        return Err(bad("events must list \"frame\" and/or \"image\""));
     }
-}
-
-fn single_port(fields: &mut Fields) -> Result<usize, ProtocolError> {
-    let p = fields.take("port").ok_or_else(|| bad("missing \"port\""))?;
-    port(&p)
+    Ok((frames, images))
 }
 
 fn parse_id(value: Option<Value>) -> Result<RequestId, ProtocolError> {
@@ -577,6 +862,17 @@ fn parse_id(value: Option<Value>) -> Result<RequestId, ProtocolError> {
             "id must be an integer or a string, got {}",
             kind(&other)
         ))),
+    }
+}
+
+fn parse_token(value: Option<Value>) -> Result<Option<String>, ProtocolError> {
+    match value {
+        None => Ok(None),
+        Some(Value::String(t)) if t.len() <= MAX_TOKEN_CHARS => Ok(Some(t)),
+        Some(Value::String(_)) => Err(bad(format!(
+            "token must be at most {MAX_TOKEN_CHARS} bytes"
+        ))),
+        Some(other) => Err(bad(format!("token must be a string, got {}", kind(&other)))),
     }
 }
 
@@ -600,13 +896,40 @@ pub fn parse_request(line: &[u8]) -> Result<Request, ProtocolError> {
         }
         e
     })?;
-    let mut fields = Fields::new("a request", value)?;
-    let id = parse_id(fields.take("id"))?;
-    let with_id = |mut e: ProtocolError| {
-        e.id = id.clone();
-        e
+    let Value::Object(mut fields) = value else {
+        return Err(bad(format!(
+            "a request must be a JSON object, got {}",
+            kind(&value)
+        )));
     };
-    parse_body(&mut fields, id.clone()).map_err(with_id)
+    let id = parse_id(fields.remove("id"))?;
+    match token_and_op(fields) {
+        Ok((token, op)) => Ok(Request { id, token, op }),
+        Err(mut e) => {
+            e.id = id;
+            Err(e)
+        }
+    }
+}
+
+/// A request's fields but its `id`: the `token`, then the op with its own fields.
+fn token_and_op(mut fields: Map<String, Value>) -> Result<(Option<String>, Op), ProtocolError> {
+    let token = parse_token(fields.remove("token"))?;
+    match fields.get("op") {
+        None => return Err(bad(format!("missing \"op\" (one of {})", OPS.join(", ")))),
+        // Checked here: serde would also take a variant's index for its name.
+        Some(Value::String(_)) => {}
+        Some(other) => return Err(bad(format!("op must be a string, got {}", kind(other)))),
+    }
+    let request = Value::Object(fields);
+    let place = Place {
+        what: "a request",
+        read_first: &["id", "op", "token"],
+        excluded: &[],
+        op: request["op"].as_str(),
+    };
+    let op = decode(&request, &place)?;
+    Ok((token, op))
 }
 
 /// JSON text to a value with distinct keys (`invalid_json` otherwise).
@@ -625,159 +948,6 @@ fn parse_strict(bytes: &[u8]) -> Result<Value, ProtocolError> {
         })
 }
 
-fn parse_body(fields: &mut Fields, id: RequestId) -> Result<Request, ProtocolError> {
-    let token = match fields.take("token") {
-        None => None,
-        Some(Value::String(t)) if t.len() <= MAX_TOKEN_CHARS => Some(t),
-        Some(Value::String(_)) => {
-            return Err(bad(format!(
-                "token must be at most {MAX_TOKEN_CHARS} bytes"
-            )));
-        }
-        Some(other) => {
-            return Err(bad(format!("token must be a string, got {}", kind(&other))));
-        }
-    };
-    let op_value = fields
-        .take("op")
-        .ok_or_else(|| bad(format!("missing \"op\" (one of {})", OPS.join(", "))))?;
-    let Value::String(op_name) = op_value else {
-        return Err(bad(format!("op must be a string, got {}", kind(&op_value))));
-    };
-    let op = match op_name.as_str() {
-        "set" => {
-            let ports = ports_field(fields, true)?;
-            let set = set_fields(fields, ports)?;
-            fields_done(
-                fields,
-                &[
-                    "id", "op", "token", "port", "ports", "frame", "params", "options",
-                ],
-            )?;
-            Op::Set(set)
-        }
-        "get" => {
-            let port = single_port(fields)?;
-            let frame = match fields.take("frame") {
-                Some(v) => frame_spec(&v)?,
-                None => FrameSpec::Now,
-            };
-            if frame == FrameSpec::Asap {
-                return Err(bad("get: frame \"asap\" only applies to set"));
-            }
-            let names = match fields.take("names") {
-                Some(v) => name_list(&v)?,
-                None => Vec::new(),
-            };
-            fields_done(fields, &["id", "op", "token", "port", "frame", "names"])?;
-            Op::Get(GetRequest { port, frame, names })
-        }
-        "wait" => {
-            let port = single_port(fields)?;
-            let frame = fields
-                .take("frame")
-                .ok_or_else(|| bad("wait needs \"frame\" (a frame number or \"+N\")"))
-                .and_then(|v| frame_spec(&v))?;
-            if !matches!(frame, FrameSpec::Absolute(_) | FrameSpec::Ahead(_)) {
-                return Err(bad("wait: frame must be a frame number or \"+N\""));
-            }
-            let timeout_ms = fields
-                .take("timeout_ms")
-                .map(|v| unsigned(&v, "timeout_ms", MAX_TIMEOUT_MS))
-                .transpose()?;
-            fields_done(
-                fields,
-                &["id", "op", "token", "port", "frame", "timeout_ms"],
-            )?;
-            Op::Wait(WaitRequest {
-                port,
-                frame,
-                timeout_ms,
-            })
-        }
-        "subscribe" => {
-            let ports = ports_field(fields, false)?;
-            let (frames, images) = match fields.take("events") {
-                None => (true, true),
-                Some(v) => event_kinds(&v)?,
-            };
-            let names = match fields.take("names") {
-                Some(v) => name_list(&v)?,
-                None => Vec::new(),
-            };
-            fields_done(
-                fields,
-                &["id", "op", "token", "port", "ports", "events", "names"],
-            )?;
-            Op::Subscribe(SubscribeRequest {
-                ports,
-                frames,
-                images,
-                names,
-            })
-        }
-        "unsubscribe" => {
-            fields_done(fields, &["id", "op", "token"])?;
-            Op::Unsubscribe
-        }
-        "status" => {
-            fields_done(fields, &["id", "op", "token"])?;
-            Op::Status
-        }
-        "params" => {
-            let all = fields
-                .take("all")
-                .map(|v| boolean(&v, "all"))
-                .transpose()?
-                .unwrap_or(false);
-            fields_done(fields, &["id", "op", "token", "all"])?;
-            Op::Params { all }
-        }
-        other => {
-            return Err(ProtocolError {
-                id: RequestId::none(),
-                code: code::UNKNOWN_OP,
-                message: format!(
-                    "unknown op \"{}\" (known: {})",
-                    truncate(other, MAX_NAME_CHARS).escape_debug(),
-                    OPS.join(", ")
-                ),
-            });
-        }
-    };
-    Ok(Request { id, token, op })
-}
-
-fn fields_done(fields: &mut Fields, known: &[&str]) -> Result<(), ProtocolError> {
-    let rest = Fields {
-        what: fields.what,
-        map: std::mem::take(&mut fields.map),
-    };
-    rest.finish(known)
-}
-
-fn event_kinds(value: &Value) -> Result<(bool, bool), ProtocolError> {
-    let Value::Array(items) = value else {
-        return Err(bad(format!(
-            "events must be an array of \"frame\" and/or \"image\", got {}",
-            kind(value)
-        )));
-    };
-    let (mut frames, mut images) = (false, false);
-    for item in items {
-        match item.as_str() {
-            Some("frame") if !frames => frames = true,
-            Some("image") if !images => images = true,
-            Some("frame") | Some("image") => return Err(bad("events lists an event twice")),
-            _ => return Err(bad("events may only list \"frame\" and \"image\"")),
-        }
-    }
-    if !(frames || images) {
-        return Err(bad("events must list \"frame\" and/or \"image\""));
-    }
-    Ok((frames, images))
-}
-
 /// The body of `POST /api/v1/ports/{port}/params`: `{"frame": ..., "params": {...},
 /// "options": {...}}`, with the same checks as a `set` request.
 pub fn parse_set_body(port: usize, body: &[u8]) -> Result<SetRequest, ProtocolError> {
@@ -788,10 +958,28 @@ pub fn parse_set_body(port: usize, body: &[u8]) -> Result<SetRequest, ProtocolEr
             message: format!("request bodies are at most {MAX_LINE_BYTES} bytes"),
         });
     }
-    let mut fields = Fields::new("the request body", parse_strict(body)?)?;
-    let set = set_fields(&mut fields, vec![port])?;
-    fields_done(&mut fields, &["frame", "params", "options"])?;
-    Ok(set)
+    let body = parse_strict(body)?;
+    let place = Place {
+        what: "the request body",
+        read_first: &[],
+        excluded: &URL_FIELDS,
+        op: None,
+    };
+    let from_url = body
+        .as_object()
+        .and_then(|map| URL_FIELDS.into_iter().find(|f| map.contains_key(*f)));
+    if let Some(field) = from_url {
+        return Err(place.explain(WireError::UnknownField {
+            field: field.to_owned(),
+            declared: declared_fields::<SetFields>(),
+        }));
+    }
+    let fields: SetFields = decode(&body, &place)?;
+    SetRequest::try_from(SetFields {
+        port: Some(port),
+        ..fields
+    })
+    .map_err(bad)
 }
 
 #[cfg(test)]
@@ -901,10 +1089,142 @@ mod tests {
         }
     }
 
+    /// The smallest valid request of each op.
+    fn minimal(op: &str) -> Value {
+        let mut request = match op {
+            "set" => serde_json::json!({"port": 0, "params": {"EXPOS": 1}}),
+            "get" => serde_json::json!({"port": 0}),
+            "wait" => serde_json::json!({"port": 0, "frame": "+1"}),
+            _ => serde_json::json!({}),
+        };
+        request["id"] = Value::from(1);
+        request["op"] = Value::from(op);
+        request
+    }
+
+    #[test]
+    fn ops_are_the_enum_s_variants() {
+        let probe = serde_json::json!({"op": ""});
+        match Op::deserialize(Input(&probe)) {
+            Err(WireError::UnknownVariant { declared, .. }) => assert_eq!(declared, OPS),
+            other => panic!("{other:?}"),
+        }
+        for op in OPS {
+            let request = parse(&minimal(op).to_string()).unwrap();
+            assert_eq!(request.op.name(), op);
+        }
+    }
+
+    #[test]
+    fn every_op_refuses_unknown_fields() {
+        for op in OPS {
+            let mut request = minimal(op);
+            request["extra"] = Value::Bool(true);
+            let e = parse(&request.to_string()).unwrap_err();
+            assert_eq!(
+                (e.code, &e.id),
+                (code::BAD_REQUEST, &RequestId(Value::from(1)))
+            );
+            assert!(
+                e.message
+                    .starts_with("unknown field \"extra\" in a request (known: id, op, token"),
+                "{op}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn messages_name_the_field_and_what_it_takes() {
+        let cases = [
+            (
+                r#"{"id":1,"op":"frob"}"#,
+                "unknown op \"frob\" (known: set, get, wait, subscribe, unsubscribe, status, params)",
+            ),
+            (
+                r#"{"id":1}"#,
+                "missing \"op\" (one of set, get, wait, subscribe, unsubscribe, status, params)",
+            ),
+            (r#"{"id":1,"op":0}"#, "op must be a string, got a number"),
+            (
+                r#"{"id":1,"op":"status","extra":true}"#,
+                "unknown field \"extra\" in a request (known: id, op, token)",
+            ),
+            (
+                r#"{"id":1,"op":"set","port":0,"params":{"EXPOS":1.5}}"#,
+                "value of EXPOS must be an integer 0..=4294967295, got 1.5",
+            ),
+            (
+                r#"{"id":1,"op":"set","port":0,"params":{"TRIG":{"value":1,"mask":3}}}"#,
+                "unknown field \"mask\" in a parameter value (known: value, start, width)",
+            ),
+            (
+                r#"{"id":1,"op":"set","port":0,"params":{"TRIG":{"start":1,"width":1}}}"#,
+                "value of TRIG: missing \"value\"",
+            ),
+            (
+                r#"{"id":1,"op":"set","port":0,"params":{"TRIG":{"value":1,"width":1}}}"#,
+                "value of TRIG: a bit field needs both \"start\" and \"width\"",
+            ),
+            (
+                r#"{"id":1,"op":"set","port":0,"params":{"EXPOS":1},"options":{"later":1}}"#,
+                "unknown field \"later\" in options (known: force_new, just_this_frame)",
+            ),
+            (
+                r#"{"id":1,"op":"set","port":0,"params":{"EXPOS":1},"options":[]}"#,
+                "options must be a JSON object, got an array",
+            ),
+            (
+                r#"{"id":1,"op":"set","params":{"EXPOS":1}}"#,
+                "missing \"port\"",
+            ),
+            (r#"{"id":1,"op":"set","port":0}"#, "set needs \"params\""),
+            (
+                r#"{"id":1,"op":"set","port":0,"ports":[1],"params":{"EXPOS":1}}"#,
+                "give either \"port\" or \"ports\", not both",
+            ),
+            (r#"{"id":1,"op":"get"}"#, "missing \"port\""),
+            (
+                r#"{"id":1,"op":"wait","port":0}"#,
+                "wait needs \"frame\" (a frame number or \"+N\")",
+            ),
+            (
+                r#"{"id":1,"op":"wait","port":0,"frame":"now"}"#,
+                "wait: frame must be a frame number or \"+N\"",
+            ),
+            (
+                r#"{"id":1,"op":"params","all":null}"#,
+                "all must be true or false, got null",
+            ),
+            (
+                r#"{"id":1,"op":"subscribe","events":[]}"#,
+                "events must list \"frame\" and/or \"image\"",
+            ),
+        ];
+        for (text, message) in cases {
+            assert_eq!(parse(text).unwrap_err().message, message, "{text}");
+        }
+    }
+
     #[test]
     fn http_bodies_reuse_the_set_checks() {
         let set = parse_set_body(2, br#"{"frame":100,"params":{"EXPOS":5}}"#).unwrap();
         assert_eq!((set.ports, set.frame), (vec![2], FrameSpec::Absolute(100)));
-        assert!(parse_set_body(0, br#"{"params":{"EXPOS":5},"id":1}"#).is_err());
+        for (body, message) in [
+            (
+                &br#"{"params":{"EXPOS":5},"id":1}"#[..],
+                "unknown field \"id\" in the request body (known: frame, params, options)",
+            ),
+            (
+                br#"{"params":{"EXPOS":5},"port":1}"#,
+                "unknown field \"port\" in the request body (known: frame, params, options)",
+            ),
+            (br#"{"frame":"+1"}"#, "set needs \"params\""),
+            (
+                br#"[]"#,
+                "the request body must be a JSON object, got an array",
+            ),
+        ] {
+            assert_eq!(parse_set_body(0, body).unwrap_err().message, message);
+        }
     }
 }

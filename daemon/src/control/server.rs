@@ -263,13 +263,13 @@ impl Session {
             Op::Set(set) => self.reply(&id, ops::set(params, &set)).await,
             Op::Get(get) => self.reply(&id, ops::get(params, &get)).await,
             Op::Params { all } => self.reply(&id, Ok(ops::param_table(all))).await,
-            Op::Status => self.reply(&id, Ok(self.status())).await,
+            Op::Status {} => self.reply(&id, Ok(self.status())).await,
             Op::Wait(wait) => match self.start_wait(&id, &wait) {
                 Ok(()) => true,
                 Err(e) => self.send(error_message(&id, &e)).await,
             },
             Op::Subscribe(sub) => self.subscribe(id, &sub).await,
-            Op::Unsubscribe => {
+            Op::Unsubscribe {} => {
                 let was = self.subscription.take().is_some();
                 self.reply(&id, Ok(json!({ "unsubscribed": was }))).await
             }
