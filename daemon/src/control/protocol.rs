@@ -551,10 +551,10 @@ fn declared_fields<T: DeserializeOwned>() -> &'static [&'static str] {
 /// A field's value through one of the checks below.
 fn checked<'de, D: Deserializer<'de>, T>(
     deserializer: D,
-    check: impl FnOnce(&Value) -> Result<T, ProtocolError>,
+    check: impl FnOnce(Value) -> Result<T, ProtocolError>,
 ) -> Result<T, D::Error> {
     let value = Value::deserialize(deserializer)?;
-    check(&value).map_err(|e| de::Error::custom(e.message))
+    check(value).map_err(|e| de::Error::custom(e.message))
 }
 
 /// Declares `deserialize_with` functions, each a field's type and the check that reads it.
@@ -567,35 +567,35 @@ macro_rules! field_checks {
 }
 
 field_checks! {
-    port_field -> usize = port;
-    some_port -> Option<usize> = |v| port(v).map(Some);
-    some_port_list -> Option<Vec<usize>> = |v| port_list(v).map(Some);
-    set_frame -> FrameSpec = |v| match frame_spec(v)? {
+    port_field -> usize = |v| port(&v);
+    some_port -> Option<usize> = |v| port(&v).map(Some);
+    some_port_list -> Option<Vec<usize>> = |v| port_list(&v).map(Some);
+    set_frame -> FrameSpec = |v| match frame_spec(&v)? {
         FrameSpec::Behind(_) | FrameSpec::Now => Err(bad(
             "set: frame must be a frame number, \"+N\" or \"asap\" (past and current frames cannot change)",
         )),
         frame => Ok(frame),
     };
-    get_frame -> FrameSpec = |v| match frame_spec(v)? {
+    get_frame -> FrameSpec = |v| match frame_spec(&v)? {
         FrameSpec::Asap => Err(bad("get: frame \"asap\" only applies to set")),
         frame => Ok(frame),
     };
-    wait_frame -> FrameSpec = |v| match frame_spec(v)? {
+    wait_frame -> FrameSpec = |v| match frame_spec(&v)? {
         frame @ (FrameSpec::Absolute(_) | FrameSpec::Ahead(_)) => Ok(frame),
         _ => Err(bad("wait: frame must be a frame number or \"+N\"")),
     };
     names -> Vec<String> = name_list;
-    some_timeout -> Option<u64> = |v| unsigned(v, "timeout_ms", MAX_TIMEOUT_MS).map(Some);
+    some_timeout -> Option<u64> = |v| unsigned(&v, "timeout_ms", MAX_TIMEOUT_MS).map(Some);
     some_params -> Option<Vec<(String, ParamValue)>> = |v| params_object(v).map(Some);
-    set_options -> SetOptions = |v| decode(v, &Place::nested("options"));
-    force_new_flag -> bool = |v| boolean(v, "force_new");
-    just_this_frame_flag -> bool = |v| boolean(v, "just_this_frame");
-    all_flag -> bool = |v| boolean(v, "all");
-    event_kinds -> (bool, bool) = events;
+    set_options -> SetOptions = |v| decode(&v, &Place::nested("options"));
+    force_new_flag -> bool = |v| boolean(&v, "force_new");
+    just_this_frame_flag -> bool = |v| boolean(&v, "just_this_frame");
+    all_flag -> bool = |v| boolean(&v, "all");
+    event_kinds -> (bool, bool) = |v| events(&v);
     // Any value, kept for a later check (`null` included: it is not a missing field).
-    some_value -> Option<Value> = |v| Ok(Some(v.clone()));
-    bit_start -> Option<u8> = |v| unsigned(v, "start", 31).map(|s| Some(s as u8));
-    bit_width -> Option<u8> = |v| unsigned(v, "width", 32).map(|w| Some(w as u8));
+    some_value -> Option<Value> = |v| Ok(Some(v));
+    bit_start -> Option<u8> = |v| unsigned(&v, "start", 31).map(|s| Some(s as u8));
+    bit_width -> Option<u8> = |v| unsigned(&v, "width", 32).map(|w| Some(w as u8));
 }
 
 fn asap() -> FrameSpec {
@@ -629,7 +629,7 @@ fn truncate(text: &str, max_chars: usize) -> &str {
 }
 
 /// A non-negative integer no larger than `max`.
-fn unsigned(value: &Value, what: &str, max: u64) -> Result<u64, ProtocolError> {
+fn unsigned(value: &Value, what: impl fmt::Display, max: u64) -> Result<u64, ProtocolError> {
     let range = || format!("{what} must be an integer 0..={max}");
     match value {
         Value::Number(n) => match n.as_u64() {
@@ -738,16 +738,9 @@ pub fn parse_frame_text(text: &str) -> Result<FrameSpec, ProtocolError> {
     }
 }
 
-fn name(value: &Value, what: &str) -> Result<String, ProtocolError> {
-    match value {
-        Value::String(s) => name_text(s, what),
-        other => Err(bad(format!("{what} must be a string, got {}", kind(other)))),
-    }
-}
-
-fn name_text(text: &str, what: &str) -> Result<String, ProtocolError> {
+fn name(text: String, what: &str) -> Result<String, ProtocolError> {
     if !text.is_empty() && text.chars().count() <= MAX_NAME_CHARS {
-        Ok(text.to_owned())
+        Ok(text)
     } else {
         Err(bad(format!(
             "{what} must be 1..={MAX_NAME_CHARS} characters"
@@ -755,11 +748,11 @@ fn name_text(text: &str, what: &str) -> Result<String, ProtocolError> {
     }
 }
 
-fn name_list(value: &Value) -> Result<Vec<String>, ProtocolError> {
+fn name_list(value: Value) -> Result<Vec<String>, ProtocolError> {
     let Value::Array(items) = value else {
         return Err(bad(format!(
             "names must be an array of parameter names, got {}",
-            kind(value)
+            kind(&value)
         )));
     };
     if items.len() > MAX_NAMES {
@@ -768,18 +761,39 @@ fn name_list(value: &Value) -> Result<Vec<String>, ProtocolError> {
             items.len()
         )));
     }
+    let what = "a parameter name";
     items
-        .iter()
-        .map(|item| name(item, "a parameter name"))
+        .into_iter()
+        .map(|item| match item {
+            Value::String(text) => name(text, what),
+            other => Err(bad(format!(
+                "{what} must be a string, got {}",
+                kind(&other)
+            ))),
+        })
         .collect()
+}
+
+/// "value of NAME", for messages about a parameter's value: written only for an error.
+#[derive(Clone, Copy)]
+struct ValueOf<'a>(&'a str);
+
+impl fmt::Display for ValueOf<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        write!(
+            f,
+            "value of {}",
+            truncate(self.0, MAX_NAME_CHARS).escape_debug()
+        )
+    }
 }
 
 /// One entry of `params`: a number, or a [`BitFieldForm`] object.
 fn param_value(key: &str, value: &Value) -> Result<ParamValue, ProtocolError> {
-    let what = format!("value of {}", truncate(key, MAX_NAME_CHARS).escape_debug());
+    let what = ValueOf(key);
     if !value.is_object() {
         return Ok(ParamValue {
-            value: unsigned(value, &what, u32::MAX as u64)? as u32,
+            value: unsigned(value, what, u32::MAX as u64)? as u32,
             bits: None,
         });
     }
@@ -787,7 +801,7 @@ fn param_value(key: &str, value: &Value) -> Result<ParamValue, ProtocolError> {
     let v = form
         .value
         .ok_or_else(|| bad(format!("{what}: missing \"value\"")))?;
-    let v = unsigned(&v, &what, u32::MAX as u64)? as u32;
+    let v = unsigned(&v, what, u32::MAX as u64)? as u32;
     let bits = match (form.start, form.width) {
         (None, None) => None,
         (Some(start), Some(width)) => Some((start, width)),
@@ -800,11 +814,11 @@ fn param_value(key: &str, value: &Value) -> Result<ParamValue, ProtocolError> {
     Ok(ParamValue { value: v, bits })
 }
 
-fn params_object(value: &Value) -> Result<Vec<(String, ParamValue)>, ProtocolError> {
+fn params_object(value: Value) -> Result<Vec<(String, ParamValue)>, ProtocolError> {
     let Value::Object(map) = value else {
         return Err(bad(format!(
             "params must be an object of parameter names and values, got {}",
-            kind(value)
+            kind(&value)
         )));
     };
     if map.is_empty() {
@@ -816,10 +830,10 @@ fn params_object(value: &Value) -> Result<Vec<(String, ParamValue)>, ProtocolErr
             map.len()
         )));
     }
-    map.iter()
+    map.into_iter()
         .map(|(key, v)| {
-            let key = name_text(key, "a parameter name")?;
-            let value = param_value(&key, v)?;
+            let key = name(key, "a parameter name")?;
+            let value = param_value(&key, &v)?;
             Ok((key, value))
         })
         .collect()
