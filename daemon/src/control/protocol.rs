@@ -979,6 +979,7 @@ pub fn parse_set_body(port: usize, body: &[u8]) -> Result<SetRequest, ProtocolEr
         excluded: &URL_FIELDS,
         op: None,
     };
+    // The URL names the port: a body naming one as well is refused as an unknown field.
     let from_url = body
         .as_object()
         .and_then(|map| URL_FIELDS.into_iter().find(|f| map.contains_key(*f)));
