@@ -3,7 +3,7 @@
 //! must respect the protocol's bounds.
 #![no_main]
 
-use camd::control::protocol::{MAX_LINE_BYTES, Op, parse_request, parse_set_body};
+use camd::api::protocol::{MAX_LINE_BYTES, Op, parse_request, parse_set_body};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

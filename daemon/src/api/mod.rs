@@ -1,7 +1,13 @@
-//! What every server shares below it: the operations of the camera's API in transport-free
-//! form — the async link to the frame thread ([`link`]) — so the control socket, HTTP and the
-//! coming subsystems (RTSP, Zenoh, recording) are siblings over one set of operations.
+//! What every server shares below it, so the control socket, HTTP and the coming subsystems
+//! (RTSP, Zenoh, recording) are siblings over one set of operations:
+//!
+//! - [`protocol`]: the request types and their pure parser, the stable error codes;
+//! - [`ops`]: what each operation does (names to parameters, frame specs to frames, typed
+//!   errors to codes), returning JSON the servers send as they are;
+//! - [`link`]: the async link to the frame thread the operations post to.
 
 pub mod link;
+pub mod ops;
+pub mod protocol;
 
 pub use link::CameraLink;

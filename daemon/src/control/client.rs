@@ -11,7 +11,7 @@ use std::time::Duration;
 use serde_json::{Map, Value};
 use thiserror::Error;
 
-use super::protocol::{MAX_LINE_BYTES, code};
+use crate::api::protocol::{MAX_LINE_BYTES, code};
 
 /// Exit codes of `camctl`, one per error class (docs/control-protocol.md lists them).
 pub mod exit {

@@ -1,18 +1,15 @@
 //! The control socket: frame-accurate scripting of the camera over newline-delimited JSON.
 //!
-//! - [`protocol`]: the request format and its pure parser ([`protocol::parse_request`]);
-//! - [`ops`]: what each operation does (shared with the HTTP parameter routes);
 //! - [`server`]: connections — line framing, pipelining, waits, subscriptions, back-pressure;
 //! - [`client`]: a small blocking client (used by `camctl`, the tests and the benchmark).
 //!
 //! The server listens on a Unix-domain socket (created with mode 0660; on the camera in the
 //! service's runtime directory `/run/camd`) and, if configured, on TCP, where every request
-//! must carry the configured token. It holds no camera logic: requests go to framepars through
-//! [`ops`]. docs/control-protocol.md specifies the protocol.
+//! must carry the configured token. It holds no camera logic: requests are parsed by
+//! [`crate::api::protocol`] and executed by [`crate::api::ops`], which the HTTP parameter
+//! routes share. docs/control-protocol.md specifies the protocol.
 
 pub mod client;
-pub mod ops;
-pub mod protocol;
 pub mod server;
 
 use std::net::SocketAddr;
@@ -309,11 +306,11 @@ async fn accept(listener: &Listener) -> std::io::Result<Connection> {
 }
 
 async fn refuse(connection: Connection, max: usize) {
-    let error = ops::OpError::new(
-        protocol::code::TOO_MANY_CLIENTS,
+    let error = crate::api::ops::OpError::new(
+        crate::api::protocol::code::TOO_MANY_CLIENTS,
         format!("the control server serves at most {max} clients at once; try again later"),
     );
-    let line = server::error_message(&protocol::RequestId::none(), &error);
+    let line = server::error_message(&crate::api::protocol::RequestId::none(), &error);
     let write = async {
         match connection {
             Connection::Unix(mut s) => {

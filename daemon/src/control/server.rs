@@ -7,7 +7,7 @@
 //! waits are cancelled (their `FrameWait`s deregister), subscriptions stop.
 //!
 //! Nothing here can hold up the frame thread or another client: framepars calls are short
-//! (see [`super::ops`]); answers wait for queue space — a client that does not read its
+//! (see [`crate::api::ops`]); answers wait for queue space — a client that does not read its
 //! answers only stops its own requests being read —, events never wait: when the queue is
 //! full they are counted and the client later gets one `lagged` event with the count.
 
@@ -21,8 +21,8 @@ use tokio::sync::mpsc::{self, error::TrySendError};
 use tokio::task::JoinSet;
 
 use super::Shared;
-use super::ops::{self, OpError};
-use super::protocol::{
+use crate::api::ops::{self, OpError};
+use crate::api::protocol::{
     MAX_LINE_BYTES, Op, RequestId, SubscribeRequest, WaitRequest, code, parse_request,
 };
 use crate::camera::Camera;

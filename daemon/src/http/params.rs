@@ -20,8 +20,8 @@ use hyper::{Method, Request, StatusCode};
 use serde_json::{Map, Value};
 
 use super::{HttpResponse, HttpState, json_response, method_not_allowed};
-use crate::control::ops::{self, OpError};
-use crate::control::protocol::{
+use crate::api::ops::{self, OpError};
+use crate::api::protocol::{
     self, FrameSpec, GetRequest, MAX_LINE_BYTES, MAX_NAMES, code, parse_frame_text,
 };
 use crate::sim::Simulator;

@@ -463,7 +463,7 @@ pub fn param_table(all: bool) -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::protocol::ParamValue;
+    use crate::api::protocol::ParamValue;
 
     #[test]
     fn names_resolve_once_each() {
