@@ -120,12 +120,14 @@ impl CmdSeq {
         }
     }
 
-    /// Frame sync of `frame`: hand out the page's commands in order (empty if stopped).
-    pub fn take_page(&mut self, frame: FrameNo) -> Vec<Command> {
-        if !self.running {
-            return Vec::new();
+    /// Frame sync of `frame`: hands out the page's commands in order (none if stopped) by
+    /// swapping the page with `out` (cleared first), so the page keeps a buffer with room and
+    /// a write into it does not allocate.
+    pub fn take_page(&mut self, frame: FrameNo, out: &mut Vec<Command>) {
+        out.clear();
+        if self.running {
+            std::mem::swap(&mut self.pages[frame.slot(SEQ_PAGES)], out);
         }
-        std::mem::take(&mut self.pages[frame.slot(SEQ_PAGES)])
     }
 
     pub fn page_len(&self, page: u32) -> usize {

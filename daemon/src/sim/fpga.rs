@@ -2,7 +2,6 @@
 //! sequencers, the sensors on their I²C buses, and a discrete-event loop that advances it all
 //! in simulated time. It sees only register accesses — never camd's drivers.
 
-use crate::frameno::FrameNo;
 use std::collections::VecDeque;
 use std::sync::Arc;
 
@@ -13,6 +12,7 @@ use super::compressor::{CompressorRegs, ImagePath};
 use super::i2cseq::I2cSeq;
 use super::irq::SimIrqLines;
 use super::sensor::Mt9p006;
+use crate::frameno::FrameNo;
 use crate::hw::irq::IrqKind;
 use crate::hw::regmap::{
     self, CmdSeqMuxStatus, PORTS, SEQ_PAGES, cmdseq, cmprs, ext, global, sensor, status,
@@ -89,6 +89,8 @@ pub struct Fpga {
     pub now_ns: u64,
     pub ports: Vec<PortState>,
     regfile: Vec<u32>,
+    /// The buffer a frame sync's command page is taken into (swapped with the page's).
+    page_buffer: Vec<super::cmdseq::Command>,
     /// Register writes and I²C deliveries kept for inspection (0: none).
     pub history_len: usize,
     pub history: VecDeque<RegWrite>,
@@ -117,6 +119,7 @@ impl Fpga {
                 .collect(),
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
+            page_buffer: Vec::new(),
             history_len: HISTORY_LEN,
             i2c_log: VecDeque::new(),
             epoch_us,
@@ -189,9 +192,12 @@ impl Fpga {
         };
         let frame = p.frame;
         p.sensor.start_frame(frame, t);
-        for command in p.cmdseq.take_page(frame) {
+        let mut page = std::mem::take(&mut self.page_buffer);
+        p.cmdseq.take_page(frame, &mut page);
+        for command in &page {
             self.write_word(command.target, command.data, WriteVia::Page { port, frame });
         }
+        self.page_buffer = page;
         // The compressor acts on its registers as the page for this frame left them.
         if let Some(settings) = self.ports[port].sensor.latest().cloned() {
             let base = cmprs::base(port);
