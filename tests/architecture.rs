@@ -14,7 +14,8 @@ fn repo() -> PathBuf {
 
 /// The layer table: module → modules it may use.
 fn layer_table() -> BTreeMap<String, BTreeSet<String>> {
-    let doc = fs::read_to_string(repo().join("docs/architecture.md")).expect("docs/architecture.md");
+    let doc =
+        fs::read_to_string(repo().join("docs/architecture.md")).expect("docs/architecture.md");
     let section = doc
         .split("\n## ")
         .find(|s| s.starts_with("Layers"))
@@ -50,8 +51,8 @@ fn code_of(source: &str) -> String {
             i += rest.find("*/").map_or(rest.len(), |e| e + 2);
         } else if rest.starts_with("'\"'") {
             i += 3;
-        } else if rest.starts_with("r#\"") {
-            i += rest[3..].find("\"#").map_or(rest.len(), |e| e + 5);
+        } else if let Some(raw) = rest.strip_prefix("r#\"") {
+            i += raw.find("\"#").map_or(rest.len(), |e| e + 5);
         } else if rest.starts_with('"') {
             let mut j = 1;
             while j < rest.len() {
@@ -203,7 +204,9 @@ fn every_import_is_an_arrow_the_layer_table_allows_and_nothing_is_circular() {
             let folder = parts[..parts.len() - 1].join("/");
             let name = parts.last().unwrap().clone();
             let here = src.join(&folder);
-            let sibling = |t: &str| t != name && (here.join(format!("{t}.rs")).exists() || here.join(t).is_dir());
+            let sibling = |t: &str| {
+                t != name && (here.join(format!("{t}.rs")).exists() || here.join(t).is_dir())
+            };
             let own = format!("crate::{}::", folder.replace('/', "::"));
             let graph = files_in.entry(folder).or_default();
             let uses = graph.entry(name.clone()).or_default();
@@ -227,7 +230,10 @@ fn every_import_is_an_arrow_the_layer_table_allows_and_nothing_is_circular() {
         "modules missing from the layer table: {unplaced:?}"
     );
     if let Some(cycle) = find_cycle(&modules) {
-        panic!("the modules import each other in a circle: {}", cycle.join(" -> "));
+        panic!(
+            "the modules import each other in a circle: {}",
+            cycle.join(" -> ")
+        );
     }
     for (folder, graph) in &files_in {
         if let Some(cycle) = find_cycle(graph) {

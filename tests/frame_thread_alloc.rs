@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use camd::camera::{
-    Camera, CameraSetup, FrameAt, FrameThread, GetQuery, GetFailure, NoHooks, PortWrites, Request,
+    Camera, CameraSetup, FrameAt, FrameThread, GetFailure, GetQuery, NoHooks, PortWrites, Request,
     SetTxn,
 };
 use camd::framepars::params::p;
@@ -70,11 +70,20 @@ fn thread_id(name: &str) -> Option<i32> {
 
 /// One round of what clients do: a transaction inside the ring and one beyond it (both
 /// through the blocking path), a read, an inspection, and the same through the async link.
-fn client_round(camera: &Camera, link: &camd::api::CameraLink, runtime: &tokio::runtime::Runtime, n: u32) {
+fn client_round(
+    camera: &Camera,
+    link: &camd::api::CameraLink,
+    runtime: &tokio::runtime::Runtime,
+    n: u32,
+) {
     let value = 1000 + n % 2 * 500;
     for ahead in [4, 40] {
         let applied = camera
-            .set_blocking(0, TargetFrame::Relative(ahead), &[ParamWrite::new(p::EXPOS, value)])
+            .set_blocking(
+                0,
+                TargetFrame::Relative(ahead),
+                &[ParamWrite::new(p::EXPOS, value)],
+            )
             .expect("answered");
         assert!(applied.is_ok(), "{applied:?}");
     }
@@ -180,7 +189,10 @@ fn the_frame_thread_allocates_and_frees_nothing_in_steady_state() {
     stop.store(true, Ordering::Release);
     clock.join().unwrap();
     frame_thread.stop().unwrap();
-    let (allocations, frees) = (ALLOCATIONS.load(Ordering::SeqCst), FREES.load(Ordering::SeqCst));
+    let (allocations, frees) = (
+        ALLOCATIONS.load(Ordering::SeqCst),
+        FREES.load(Ordering::SeqCst),
+    );
     eprintln!(
         "frame thread over {frames} frames and {rounds} client rounds: {allocations} allocations, {frees} frees"
     );

@@ -5,9 +5,9 @@
 
 use std::collections::BTreeMap;
 
+use camd::frameno::FrameNo;
 use camd::framepars::params::{self, GAIN_ONE, ParamId, TRIG_GRR, TRIG_SNAPSHOT, p};
 use camd::framepars::sensor::{Mt9p006, Sensor};
-use camd::frameno::FrameNo;
 use camd::framepars::{ParamWrite, PortParams, TargetFrame, TxnError};
 use camd::hw::mt9p006::{self, TriggerMode};
 use camd::hw::regmap::ext;

@@ -16,8 +16,8 @@ use camd::camera::{CameraSetup, FrameParamsMeta, FrameThread, NoHooks};
 use camd::circbuf::store::MetaSlot;
 use camd::framepars::params::p;
 use camd::http::HttpState;
-use camd::images::ImageService;
 use camd::hw::cmprs::ColorMode;
+use camd::images::ImageService;
 use camd::sim::{ClockMode, SimConfig, Simulator};
 
 fn psnr(a: &[u8], b: &[u8]) -> f64 {

@@ -114,8 +114,14 @@ impl Model {
             self.frame[port] += 1;
             let frame = self.frame[port];
             for (register, data) in self.pages.remove(&(port, frame)).unwrap_or_default() {
-                self.history
-                    .push((register, data, WriteVia::Page { port, frame: FrameNo(frame) }));
+                self.history.push((
+                    register,
+                    data,
+                    WriteVia::Page {
+                        port,
+                        frame: FrameNo(frame),
+                    },
+                ));
             }
         }
     }

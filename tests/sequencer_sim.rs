@@ -201,7 +201,10 @@ fn pages_wrap_modulo_16_over_many_frames() {
         .map(|&f| (f.get(), WriteVia::Page { port: 0, frame: f }))
         .collect();
     assert_eq!(executed, want);
-    assert!(last.get() >= 50, "crossed several wraps of the 4-bit counter");
+    assert!(
+        last.get() >= 50,
+        "crossed several wraps of the 4-bit counter"
+    );
 }
 
 #[test]

@@ -24,7 +24,8 @@ fn median(mut values: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    let quick = std::env::args().any(|a| a == "--quick") || std::env::var_os("CAMD_BENCH_QUICK").is_some();
+    let quick =
+        std::env::args().any(|a| a == "--quick") || std::env::var_os("CAMD_BENCH_QUICK").is_some();
     let (rounds, frames) = if quick { (1, 2000) } else { (5, 10_000) };
     let setup = |pace, http_clients| LoadSetup {
         fps: 1000.0,
@@ -66,12 +67,19 @@ fn main() {
             }
         }
     }
-    let figure = |reports: &[LoadReport], f: fn(&LoadReport) -> f64| {
-        median(reports.iter().map(f).collect())
-    };
-    let (qp, qm) = (figure(&quiet, |r| r.work_p99_us), figure(&quiet, |r| r.work_max_us));
-    let (lp, lm) = (figure(&loaded, |r| r.work_p99_us), figure(&loaded, |r| r.work_max_us));
-    println!("median work per sync: quiet p99 {qp:.1} µs max {qm:.1} µs; loaded p99 {lp:.1} µs max {lm:.1} µs");
+    let figure =
+        |reports: &[LoadReport], f: fn(&LoadReport) -> f64| median(reports.iter().map(f).collect());
+    let (qp, qm) = (
+        figure(&quiet, |r| r.work_p99_us),
+        figure(&quiet, |r| r.work_max_us),
+    );
+    let (lp, lm) = (
+        figure(&loaded, |r| r.work_p99_us),
+        figure(&loaded, |r| r.work_max_us),
+    );
+    println!(
+        "median work per sync: quiet p99 {qp:.1} µs max {qm:.1} µs; loaded p99 {lp:.1} µs max {lm:.1} µs"
+    );
     println!("ratio loaded/quiet: p99 {:.2}, max {:.2}", lp / qp, lm / qm);
     let wrong: usize = quiet.iter().chain(&loaded).map(|r| r.wrong.len()).sum();
     let late: u64 = quiet.iter().chain(&loaded).map(|r| r.late_commands).sum();

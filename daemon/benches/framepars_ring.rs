@@ -72,9 +72,11 @@ impl NaiveRing {
                     self.functions_run += 1;
                     let value = self.values[page][i] as u16;
                     let payload = [i as u8, (value >> 8) as u8, value as u8];
-                    let _ = self
-                        .seq
-                        .i2c(FrameTarget::Absolute(FrameNo(self.this + ahead)), 0, &payload);
+                    let _ = self.seq.i2c(
+                        FrameTarget::Absolute(FrameNo(self.this + ahead)),
+                        0,
+                        &payload,
+                    );
                 }
             }
         }

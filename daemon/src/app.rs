@@ -169,7 +169,8 @@ impl App {
             .build()
             .map_err(AppError::Runtime)?;
         let service = ServiceManager::from_env();
-        let fault = crate::service::fault::for_backend(settings.backend).map_err(AppError::Fault)?;
+        let fault =
+            crate::service::fault::for_backend(settings.backend).map_err(AppError::Fault)?;
         crate::service::lock_memory_if_requested(&settings.realtime);
         crate::service::raise_descriptor_limit(DESCRIPTORS_NEEDED);
         let _entered = runtime.enter();
@@ -181,8 +182,8 @@ impl App {
         let hooks =
             FrameThreadSetup::for_backend(settings.backend, settings.realtime.frame_thread, fault)
                 .into_hooks();
-        let (frame_thread, camera) = FrameThread::start_with(hardware.clone(), &setup, hooks)
-            .map_err(AppError::Camera)?;
+        let (frame_thread, camera) =
+            FrameThread::start_with(hardware.clone(), &setup, hooks).map_err(AppError::Camera)?;
         tracing::info!(ports = settings.ports, "frame thread started");
         let link = CameraLink::start(camera.clone()).map_err(AppError::Link)?;
         // Frame metadata (exposure, gains, window) comes from the frame parameters' past ring.

@@ -749,8 +749,8 @@ mod tests {
 
     #[test]
     fn control_settings_are_checked() {
-        let ok =
-            resolve_text("[control]\ntcp = \"127.0.0.1:0\"\ntoken = \"0123456789abcdef\"\n").unwrap();
+        let ok = resolve_text("[control]\ntcp = \"127.0.0.1:0\"\ntoken = \"0123456789abcdef\"\n")
+            .unwrap();
         assert_eq!(ok.control_server.token.as_deref(), Some("0123456789abcdef"));
         assert!(
             resolve_text("[control]\ntcp = \"127.0.0.1:0\"\n")
@@ -762,7 +762,9 @@ mod tests {
                 .unwrap_err()
                 .contains("token")
         );
-        assert!(resolve_text("[control]\ntcp = \"nowhere\"\ntoken = \"0123456789abcdef\"\n").is_err());
+        assert!(
+            resolve_text("[control]\ntcp = \"nowhere\"\ntoken = \"0123456789abcdef\"\n").is_err()
+        );
         assert!(
             resolve_text("[control]\nmax_clients = 0\n")
                 .unwrap_err()

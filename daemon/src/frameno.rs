@@ -228,9 +228,18 @@ mod tests {
     #[test]
     fn low_bits_extend_to_the_nearest_frame() {
         // 60 ≡ 12 (mod 16) is the nearest to 58; 79 ≡ 15 the nearest to 81.
-        assert_eq!(FrameNo::nearest_with_low_bits(12, 16, FrameNo(58)), FrameNo(60));
-        assert_eq!(FrameNo::nearest_with_low_bits(15, 16, FrameNo(81)), FrameNo(79));
-        assert_eq!(FrameNo::nearest_with_low_bits(0, 16, FrameNo(1)), FrameNo(0));
+        assert_eq!(
+            FrameNo::nearest_with_low_bits(12, 16, FrameNo(58)),
+            FrameNo(60)
+        );
+        assert_eq!(
+            FrameNo::nearest_with_low_bits(15, 16, FrameNo(81)),
+            FrameNo(79)
+        );
+        assert_eq!(
+            FrameNo::nearest_with_low_bits(0, 16, FrameNo(1)),
+            FrameNo(0)
+        );
         assert_eq!(
             FrameNo::nearest_with_low_bits(15, 16, FrameNo(1)),
             FrameNo(u32::MAX)
@@ -250,7 +259,10 @@ mod tests {
     fn counts_extend_across_the_wrap() {
         let count = FrameCount(u32::MAX as u64);
         assert_eq!(count.extend(FrameNo(2)), FrameCount(u32::MAX as u64 + 3));
-        assert_eq!(count.extend(FrameNo(u32::MAX - 4)), FrameCount(u32::MAX as u64 - 4));
+        assert_eq!(
+            count.extend(FrameNo(u32::MAX - 4)),
+            FrameCount(u32::MAX as u64 - 4)
+        );
         assert_eq!((count + 1).frame(), FrameNo(0));
         // Before the first frame there is nothing to count: it saturates at 0.
         assert_eq!(FrameCount(3).extend(FrameNo(u32::MAX)), FrameCount(0));

@@ -106,7 +106,9 @@ fn serve(mut cli: Cli) -> Result<(), String> {
     };
     let settings = Settings::resolve(file, cli.overrides()).map_err(|e| e.to_string())?;
     camd::app::init_logging(&settings);
-    App::new(settings).and_then(App::run).map_err(|e| e.to_string())
+    App::new(settings)
+        .and_then(App::run)
+        .map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {

@@ -243,7 +243,10 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         let socket = socket.clone();
         let stop = stop.clone();
         let counters = counters.clone();
-        let (port, param) = (index % setup.ports, ["GAINR", "GAINB"][(index / setup.ports) % 2]);
+        let (port, param) = (
+            index % setup.ports,
+            ["GAINR", "GAINB"][(index / setup.ports) % 2],
+        );
         let pace = setup.pace;
         scripts.push(std::thread::spawn(move || {
             script(&socket, port, param, pace, &stop, &counters)
@@ -261,7 +264,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
 
     let (captured, elapsed) = clock.join().map_err(|_| "the clock thread panicked")?;
     stop.store(true, Ordering::Release);
-    let writes: Vec<(usize, usize, Vec<(u32, u16)>)> = scripts
+    let writes: Vec<ScriptWrites> = scripts
         .into_iter()
         .map(|s| s.join().expect("script"))
         .collect();
@@ -277,7 +280,12 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         ..LoadReport::default()
     };
     // Every captured frame from the script's first write on against its writes.
-    for (port, gain_index, writes) in &writes {
+    for ScriptWrites {
+        port,
+        gain_index,
+        writes,
+    } in &writes
+    {
         let mut by_frame: BTreeMap<u32, u16> = BTreeMap::new();
         for &(frame, code) in writes {
             by_frame.insert(frame, code);
@@ -322,6 +330,14 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
     Ok(report)
 }
 
+/// What one script wrote: its port, the index of its gain in the captured codes, and
+/// (frame, gain code) for every transaction answered.
+struct ScriptWrites {
+    port: usize,
+    gain_index: usize,
+    writes: Vec<(u32, u16)>,
+}
+
 #[derive(Default)]
 struct Counters {
     transactions: AtomicU64,
@@ -329,7 +345,7 @@ struct Counters {
     http: AtomicU64,
 }
 
-/// One scripting client: returns its (port, gain index, writes as (frame, gain code)).
+/// One scripting client, until `stop`.
 fn script(
     socket: &std::path::Path,
     port: usize,
@@ -337,7 +353,7 @@ fn script(
     pace: Pace,
     stop: &AtomicBool,
     counters: &Counters,
-) -> (usize, usize, Vec<(u32, u16)>) {
+) -> ScriptWrites {
     let gain_index = if param == "GAINR" { 0 } else { 2 };
     let mut writes = Vec::new();
     let mut client = Client::connect_unix(socket).expect("control socket");
@@ -370,13 +386,20 @@ fn script(
             }
         }
         if n % 8 == 0 {
-            let _ = client.call("get", json!({"port": port, "frame": "now", "names": [param]}));
+            let _ = client.call(
+                "get",
+                json!({"port": port, "frame": "now", "names": [param]}),
+            );
         }
         if n % 32 == 0 && pace == Pace::FlatOut {
             let _ = client.call("wait", json!({"port": port, "frame": "+1"}));
         }
     }
-    (port, gain_index, writes)
+    ScriptWrites {
+        port,
+        gain_index,
+        writes,
+    }
 }
 
 /// One HTTP client of kind `kind` on `port`: 0 reads a past and the current frame's
@@ -388,12 +411,18 @@ fn http_client(addr: SocketAddr, kind: usize, port: usize, stop: &AtomicBool, co
         let (method, path, body) = match kind {
             0 => (
                 "GET",
-                format!("/api/v1/ports/{port}/params?names=EXPOS,GAINR&frame=-{}", n % 8),
+                format!(
+                    "/api/v1/ports/{port}/params?names=EXPOS,GAINR&frame=-{}",
+                    n % 8
+                ),
                 None,
             ),
             1 => (
                 "GET",
-                format!("/api/v1/ports/{port}/params?names=GAINB&frame=%2B{}", 3 + n % 30),
+                format!(
+                    "/api/v1/ports/{port}/params?names=GAINB&frame=%2B{}",
+                    3 + n % 30
+                ),
                 None,
             ),
             2 => ("GET", "/api/v1/status".to_string(), None),

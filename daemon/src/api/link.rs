@@ -73,9 +73,7 @@ impl CameraLink {
 
     /// Posts `request` to the frame thread and returns its answer.
     pub async fn call(&self, request: Request) -> Result<Request, LinkError> {
-        let ticket = self
-            .camera
-            .post(request, Notify::Pump(self.pump.clone()))?;
+        let ticket = self.camera.post(request, Notify::Pump(self.pump.clone()))?;
         if ticket.spin(SPIN) {
             if let Some(answer) = ticket.try_take() {
                 return Ok(answer);

@@ -17,7 +17,9 @@ use crate::frameno::FrameNo;
 use crate::framepars::params::{FUNCTIONS, ParamDef, ParamTable, Valid, p};
 use crate::framepars::past::{PAST_PARAMS, PastError};
 use crate::framepars::waiters::FrameClock;
-use crate::framepars::{Applied, BitField, GetError, MAX_FUTURE_FRAMES, ParamWrite, TargetFrame, TxnError};
+use crate::framepars::{
+    Applied, BitField, GetError, MAX_FUTURE_FRAMES, ParamWrite, TargetFrame, TxnError,
+};
 
 /// A failed operation: a stable code, a message for people, and details for programs
 /// (`earliest` of `too_late`, the parameter `name`, ...).
@@ -155,7 +157,9 @@ pub fn port_view(camera: &Camera, port: usize) -> Result<&PortView, OpError> {
 /// The frame thread could not take or answer the request.
 fn link_error(e: LinkError) -> OpError {
     match e {
-        LinkError::Busy(busy) => OpError::new(code::QUEUE_FULL, busy.to_string()).with("max", busy.max),
+        LinkError::Busy(busy) => {
+            OpError::new(code::QUEUE_FULL, busy.to_string()).with("max", busy.max)
+        }
         LinkError::NoAnswer => OpError::new(code::TIMEOUT, e.to_string()),
     }
 }
@@ -262,7 +266,10 @@ pub async fn set(link: &CameraLink, set: &SetRequest) -> Result<Value, OpError> 
         result: Ok(()),
     };
     let Request::Set(txn) = link.call(Request::Set(txn)).await.map_err(link_error)? else {
-        return Err(OpError::new(code::INTERNAL, "the frame thread answered another request"));
+        return Err(OpError::new(
+            code::INTERNAL,
+            "the frame thread answered another request",
+        ));
     };
     match txn.result {
         Ok(()) => {}
@@ -306,7 +313,10 @@ pub async fn get(link: &CameraLink, get: &GetRequest) -> Result<Value, OpError> 
         result: Err(GetFailure::NoSuchPort(get.port)),
     };
     let Request::Get(query) = link.call(Request::Get(query)).await.map_err(link_error)? else {
-        return Err(OpError::new(code::INTERNAL, "the frame thread answered another request"));
+        return Err(OpError::new(
+            code::INTERNAL,
+            "the frame thread answered another request",
+        ));
     };
     let got = match query.result {
         Ok(got) => got,
@@ -568,12 +578,22 @@ mod tests {
     async fn sets_land_on_their_frame_or_fail_whole() {
         let bench = ports();
         let link = &*bench.link;
-        let done = set(link, &expos(2500, FrameSpec::Ahead(5), &[0])).await.unwrap();
+        let done = set(link, &expos(2500, FrameSpec::Ahead(5), &[0]))
+            .await
+            .unwrap();
         assert_eq!(done["frame"], json!(105));
-        assert_eq!(value_at(link, 0, FrameSpec::Absolute(105)).await, json!(2500));
-        assert_ne!(value_at(link, 0, FrameSpec::Absolute(104)).await, json!(2500));
+        assert_eq!(
+            value_at(link, 0, FrameSpec::Absolute(105)).await,
+            json!(2500)
+        );
+        assert_ne!(
+            value_at(link, 0, FrameSpec::Absolute(104)).await,
+            json!(2500)
+        );
         // "asap" moves to the earliest frame the exposure's latency allows.
-        let asap = set(link, &expos(2600, FrameSpec::Asap, &[1])).await.unwrap();
+        let asap = set(link, &expos(2600, FrameSpec::Asap, &[1]))
+            .await
+            .unwrap();
         let frame = asap["frame"].as_u64().unwrap() as u32;
         assert!(frame > 101, "{asap}");
         let late = set(link, &expos(1, FrameSpec::Absolute(frame - 1), &[1]))
@@ -590,7 +610,9 @@ mod tests {
             value_at(link, 0, FrameSpec::Absolute(frame - 1)).await,
             json!(2700)
         );
-        let both = set(link, &expos(2700, FrameSpec::Ahead(8), &[0, 1])).await.unwrap();
+        let both = set(link, &expos(2700, FrameSpec::Ahead(8), &[0, 1]))
+            .await
+            .unwrap();
         assert_eq!(both["ports"].as_array().unwrap().len(), 2);
         assert_eq!(value_at(link, 1, FrameSpec::Ahead(8)).await, json!(2700));
         assert_eq!(

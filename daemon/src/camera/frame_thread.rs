@@ -24,8 +24,8 @@ use std::time::{Duration, Instant};
 use crossbeam::queue::ArrayQueue;
 
 use super::requests::{
-    Deferred, FrameAt, GetFailure, GetQuery, DEFERRED_CAPACITY, GotFrame, PortInspection,
-    Posted, Request, RequestQueue, SetError, SetTxn,
+    DEFERRED_CAPACITY, Deferred, FrameAt, GetFailure, GetQuery, GotFrame, PortInspection, Posted,
+    Request, RequestQueue, SetError, SetTxn,
 };
 use super::status::{CameraStatus, FpsMeter};
 use super::{CameraError, FrameThreadHooks};
@@ -87,9 +87,7 @@ impl FrameLoop {
                     let started = Instant::now();
                     let woke_us = unix_time_us();
                     self.on_interrupt(port, event.missed, woke_us)?;
-                    self.status
-                        .work
-                        .record(started.elapsed().as_nanos() as u64);
+                    self.status.work.record(started.elapsed().as_nanos() as u64);
                 }
             }
             for _ in 0..BATCH {

@@ -251,7 +251,11 @@ pub struct FrameThread {
 impl FrameThread {
     /// Initialises the sequencers and frame parameters of `ports` ports (start-up values for
     /// the backend), programs them and starts the frame thread.
-    pub fn start(hardware: Hardware, ports: usize, fps: f64) -> Result<(Self, Camera), CameraError> {
+    pub fn start(
+        hardware: Hardware,
+        ports: usize,
+        fps: f64,
+    ) -> Result<(Self, Camera), CameraError> {
         let setup = CameraSetup::for_backend(hardware.kind, ports, fps);
         Self::start_with(hardware, &setup, Box::new(NoHooks))
     }
@@ -320,9 +324,7 @@ impl FrameThread {
             events: events.thread().clone(),
         };
         let stop_flag = stop.clone();
-        let frame = frame_thread::spawn("frame", move || {
-            frame_loop.run(irq, hooks, &stop_flag)
-        });
+        let frame = frame_thread::spawn("frame", move || frame_loop.run(irq, hooks, &stop_flag));
         let frame = match frame {
             Ok(frame) => frame,
             Err(e) => {

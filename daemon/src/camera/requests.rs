@@ -182,11 +182,7 @@ impl Reply {
 
     /// Wakes the requester's task (not on the frame thread: this takes the waker's lock).
     fn wake(&self) {
-        let waker = self
-            .waker
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .take();
+        let waker = self.waker.lock().unwrap_or_else(|e| e.into_inner()).take();
         if let Some(waker) = waker {
             waker.wake();
         }

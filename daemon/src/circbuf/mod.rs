@@ -29,6 +29,7 @@ use std::sync::atomic::{Ordering, fence};
 
 use thiserror::Error;
 
+use crate::frameno::FrameNo;
 use crate::hw::buffer::BufferError;
 use crate::hw::bus::{BusError, Region};
 use crate::hw::cmprs::{
@@ -330,7 +331,7 @@ impl CircbufReader {
             let Ok(info) = self.frame_before(end) else {
                 return;
             };
-            if newer.is_some_and(|n| (n.wrapping_sub(info.frame()) as i32) <= 0) {
+            if newer.is_some_and(|n| !FrameNo(n).is_after(FrameNo(info.frame()))) {
                 return;
             }
             covered += info.record_bytes();

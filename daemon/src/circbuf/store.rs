@@ -30,6 +30,7 @@ use super::jpeg::{self, EOI, ExifFields, HeaderKey};
 use super::meta::{FrameMetaProvider, FrameSettings};
 use super::sendable::SpareFile;
 use super::{CircbufReader, FrameError, FrameInfo, Pointers};
+use crate::frameno::FrameNo;
 use crate::hw::regmap::cmprs;
 use crate::hw::{Hardware, IrqError, IrqEvent, IrqKind};
 
@@ -333,14 +334,16 @@ impl PortStore {
         let mut found = Vec::with_capacity(8);
         self.reader
             .walk_back(pointers.write_pointer, WALK_FRAMES, &mut found);
-        found.retain(|f| newest_known.is_none_or(|n| (f.frame().wrapping_sub(n) as i32) > 0));
+        found.retain(|f| newest_known.is_none_or(|n| FrameNo(f.frame()).is_after(FrameNo(n))));
         let mut fresh = Vec::with_capacity(found.len());
         let mut overrun = 0;
         let mut missed = 0u64;
         let mut previous = newest_known;
         for info in found.iter().rev() {
             if let Some(p) = previous {
-                missed += info.frame().wrapping_sub(p).saturating_sub(1) as u64;
+                missed += (FrameNo(info.frame()) - FrameNo(p))
+                    .saturating_sub(1)
+                    .max(0) as u64;
             }
             previous = Some(info.frame());
             let histogram = self.reader.histograms(info.frame()).map(Arc::new);
@@ -350,6 +353,7 @@ impl PortStore {
                     let still = self
                         .reader
                         .pointers()
+                        // Counts of compressed frames (not frame numbers).
                         .map(|p| p.frames.wrapping_sub(pointers.frames) < 8);
                     let histogram = histogram.filter(|_| still.unwrap_or(false));
                     fresh.push(Arc::new(self.make_snapshot(info, data, histogram, meta)));

@@ -522,11 +522,7 @@ async fn frame_events(
 }
 
 /// Image-ready events of one port: each frame the image thread has stored.
-async fn image_events(
-    sink: Arc<EventSink>,
-    images: Arc<crate::images::ImageService>,
-    port: usize,
-) {
+async fn image_events(sink: Arc<EventSink>, images: Arc<crate::images::ImageService>, port: usize) {
     let (Some(mut newest), Some(store)) = (images.hub.subscribe(port), images.store(port).cloned())
     else {
         return;
@@ -536,7 +532,11 @@ async fn image_events(
         .as_ref()
         .map(|s| FrameNo(s.frame()));
     while newest.changed().await.is_ok() {
-        let Some(frame) = newest.borrow_and_update().as_ref().map(|s| FrameNo(s.frame())) else {
+        let Some(frame) = newest
+            .borrow_and_update()
+            .as_ref()
+            .map(|s| FrameNo(s.frame()))
+        else {
             continue;
         };
         let first = match last {

@@ -59,7 +59,9 @@ impl<S: Sequencers> Ctx<'_, S> {
         let writes = std::mem::take(&mut self.prog.scratch);
         for &(register, new) in &writes {
             let shadow = p::sensor_reg(register).index();
-            if force || self.prog.force_sensor_writes || self.ring.value(frame, shadow) != new as u32
+            if force
+                || self.prog.force_sensor_writes
+                || self.ring.value(frame, shadow) != new as u32
             {
                 self.emit(
                     frame - lead,
@@ -80,7 +82,10 @@ impl<S: Sequencers> Ctx<'_, S> {
     }
 
     /// Fills the scratch list through `fill` (a sensor's register computation).
-    fn registers(&mut self, fill: impl FnOnce(&dyn super::sensor::Sensor, &mut Vec<super::sensor::RegisterWrite>)) {
+    fn registers(
+        &mut self,
+        fill: impl FnOnce(&dyn super::sensor::Sensor, &mut Vec<super::sensor::RegisterWrite>),
+    ) {
         let mut writes = std::mem::take(&mut self.prog.scratch);
         fill(&*self.prog.sensor, &mut writes);
         self.prog.scratch = writes;
@@ -230,11 +235,7 @@ pub(super) fn run<S: Sequencers>(ctx: &mut Ctx<S>, function: Function, frame: Fr
                 bayer_shift: ctx.value(frame, p::BAYER) as u8,
                 quality: ctx.value(frame, p::QUALITY) as u8,
             };
-            ctx.command(
-                frame,
-                cmprs::base(port) + cmprs::FORMAT,
-                format.encode(),
-            );
+            ctx.command(frame, cmprs::base(port) + cmprs::FORMAT, format.encode());
         }
         Function::LimitFps => {
             let period = match ctx.value(frame, p::TRIG_PERIOD) {

@@ -14,6 +14,7 @@ use std::sync::Arc;
 
 use crossbeam::queue::ArrayQueue;
 
+use super::params::{self, FRAME_PARAMS, GLOBAL_PARAMS, ParamDef, ParamId, ParamTable, g, p};
 use super::past::{PastError, PastFrame, PastReader, PastRing};
 use super::pending::{PendingQueue, PendingWrites};
 use super::programmer::Programmer;
@@ -24,7 +25,6 @@ use super::{
     Applied, BitField, GetError, MAX_FUTURE_FRAMES, MAX_PENDING, MAX_WRITES, PENDING_SLACK,
     ParamWrite, Sequencers, Stats, TargetFrame, TxnError, Validity, merge,
 };
-use super::params::{self, FRAME_PARAMS, GLOBAL_PARAMS, ParamDef, ParamId, ParamTable, g, p};
 use crate::frameno::{FrameCount, FrameNo};
 use crate::sequencer::{PortSequencers, SeqError};
 
@@ -220,7 +220,11 @@ impl<S: Sequencers> PortParams<S> {
     }
 
     /// Applies a transaction: all writes, atomically, to one frame — or none of them.
-    pub fn apply(&mut self, target: TargetFrame, writes: &[ParamWrite]) -> Result<Applied, TxnError> {
+    pub fn apply(
+        &mut self,
+        target: TargetFrame,
+        writes: &[ParamWrite],
+    ) -> Result<Applied, TxnError> {
         let checked = self.resolve(target, writes)?;
         Ok(self.commit(checked, WriteList::Borrowed(writes)))
     }
@@ -408,7 +412,14 @@ impl<S: Sequencers> PortParams<S> {
     }
 
     /// A write for `frame` only: the frame after it gets back what it would have had.
-    fn write_just_this(&mut self, frame: FrameNo, write: &ParamWrite, old: u32, new: u32, functions: u32) {
+    fn write_just_this(
+        &mut self,
+        frame: FrameNo,
+        write: &ParamWrite,
+        old: u32,
+        new: u32,
+        functions: u32,
+    ) {
         let index = write.id.index();
         let next = frame + 1;
         let restore = if self.ring.in_ring(next) {
@@ -434,7 +445,10 @@ impl<S: Sequencers> PortParams<S> {
     /// Reconciles the ring with the hardware: reads the hardware's frame (about `expected`;
     /// by default the frame after the current one) and, if the hardware is ahead, processes
     /// the syncs the ring has not seen. Returns the new tick when the ring advanced.
-    pub fn sync_to_hardware(&mut self, expected: Option<FrameNo>) -> Result<Option<FrameTick>, SeqError> {
+    pub fn sync_to_hardware(
+        &mut self,
+        expected: Option<FrameNo>,
+    ) -> Result<Option<FrameTick>, SeqError> {
         let expected = expected.unwrap_or(self.ring.this() + 1);
         let (frame, timestamp_us) = self.prog.seq.read_sync(expected)?;
         Ok(frame
@@ -476,8 +490,13 @@ impl<S: Sequencers> PortParams<S> {
         let leftover = self.ring.functions(finished);
         if leftover != 0 {
             self.ring.take_functions(finished, leftover);
-            self.prog
-                .run_functions(&mut self.ring, &mut self.pending, self.now, finished, leftover);
+            self.prog.run_functions(
+                &mut self.ring,
+                &mut self.pending,
+                self.now,
+                finished,
+                leftover,
+            );
         }
         self.ring.advance();
         self.now = self.now + 1;
@@ -525,7 +544,12 @@ impl<S: Sequencers> PortParams<S> {
     }
 
     /// [`Self::get`] into the caller's buffer (cleared first; no allocation if it has room).
-    pub fn get_into(&self, frame: FrameNo, ids: &[ParamId], values: &mut Vec<u32>) -> Result<(), GetError> {
+    pub fn get_into(
+        &self,
+        frame: FrameNo,
+        ids: &[ParamId],
+        values: &mut Vec<u32>,
+    ) -> Result<(), GetError> {
         let table = ParamTable::get();
         values.clear();
         for id in ids {

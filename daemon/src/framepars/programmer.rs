@@ -87,7 +87,13 @@ impl<S: Sequencers> Programmer<S> {
     }
 
     /// Runs the pending functions that are due (see the module documentation).
-    pub fn run_due(&mut self, ring: &mut Ring, pending: &mut PendingQueue, now: FrameCount, maxahead: u32) {
+    pub fn run_due(
+        &mut self,
+        ring: &mut Ring,
+        pending: &mut PendingQueue,
+        now: FrameCount,
+        maxahead: u32,
+    ) {
         if !ring.has_pending_functions() {
             return;
         }

@@ -168,7 +168,14 @@ impl Ring {
     /// `functions` to the frame's pending set. With `propagate`, later frames without their
     /// own write of the parameter take the value too; the first frame with its own write gets
     /// `functions` as well if its value differs.
-    pub fn write(&mut self, frame: FrameNo, index: usize, value: u32, functions: u32, propagate: bool) {
+    pub fn write(
+        &mut self,
+        frame: FrameNo,
+        index: usize,
+        value: u32,
+        functions: u32,
+        propagate: bool,
+    ) {
         let this = self.this;
         let ahead = self.ahead(frame) as u32;
         debug_assert!(ahead < PAGES);

@@ -315,9 +315,13 @@ mod tests {
     #[test]
     fn blocking_wait_times_out_or_returns() {
         let clock = Arc::new(FrameClock::new());
-        assert_eq!(clock.wait_blocking(FrameNo(1), Duration::from_millis(1)), None);
+        assert_eq!(
+            clock.wait_blocking(FrameNo(1), Duration::from_millis(1)),
+            None
+        );
         let other = clock.clone();
-        let thread = std::thread::spawn(move || other.wait_blocking(FrameNo(3), Duration::from_secs(30)));
+        let thread =
+            std::thread::spawn(move || other.wait_blocking(FrameNo(3), Duration::from_secs(30)));
         for frame in 1..=3 {
             clock.advance(tick(frame), 0);
         }

@@ -29,8 +29,9 @@ use crate::circbuf::jpeg::EOI;
 use crate::circbuf::meta::{FrameMetaProvider, FrameSettings};
 use crate::circbuf::store::FrameSnapshot;
 use crate::circbuf::{CircbufReader, FrameInfo};
-use crate::images::{ImageService, LocateError, Located, NewestFrame, locate};
+use crate::frameno::FrameNo;
 use crate::hw::cmprs::{FLAG_FLIP_H, FLAG_FLIP_V, HIST_COLOR_NAMES, HIST_COLORS};
+use crate::images::{ImageService, LocateError, Located, NewestFrame, locate};
 
 /// Multipart boundary of MJPEG streams (a macro, so the pieces below are built from it).
 macro_rules! boundary {
@@ -383,7 +384,7 @@ struct MjpegBody {
     /// The part being sent: headers and the file's head; its data; the delimiter that ends
     /// it.
     pending: VecDeque<Bytes>,
-    next_due: Option<u32>,
+    next_due: Option<FrameNo>,
     every: u32,
     exif: bool,
 }
@@ -432,11 +433,11 @@ impl Body for MjpegBody {
             let Some(snap) = snap else { continue };
             if this
                 .next_due
-                .is_some_and(|due| (snap.frame().wrapping_sub(due) as i32) < 0)
+                .is_some_and(|due| FrameNo(snap.frame()).is_before(due))
             {
                 continue;
             }
-            this.next_due = Some(snap.frame().wrapping_add(this.every));
+            this.next_due = Some(FrameNo(snap.frame()) + this.every);
             // The small pieces (part headers, SOI, Exif, tables: ≈ 1 KB) go as one copy: three
             // body chunks per frame fit one vectored write with chunked encoding's framing.
             let [soi, exif, tables, data] = snap.parts(this.exif);

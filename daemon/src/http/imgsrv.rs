@@ -22,10 +22,10 @@ use hyper::{Response, StatusCode};
 use tokio::net::TcpListener;
 
 use super::images;
-use crate::images::{ImageService, Located};
 use super::{HttpResponse, full_body};
 use crate::circbuf::FrameInfo;
 use crate::circbuf::store::PortStore;
+use crate::images::{ImageService, Located};
 
 /// Connections per imgsrv listener.
 pub const MAX_CONNECTIONS: usize = 128;

@@ -311,12 +311,14 @@ fn captured(api: Option<&ParamsApi>, ports: usize, query: Option<&str>) -> Resul
             format!("port {port} does not exist"),
         ));
     }
-    let settings = sim.captured(port, crate::frameno::FrameNo(frame)).ok_or_else(|| {
-        OpError::new(
-            "not_captured",
-            format!("the simulated sensor of port {port} has no record of frame {frame}"),
-        )
-    })?;
+    let settings = sim
+        .captured(port, crate::frameno::FrameNo(frame))
+        .ok_or_else(|| {
+            OpError::new(
+                "not_captured",
+                format!("the simulated sensor of port {port} has no record of frame {frame}"),
+            )
+        })?;
     serde_json::to_value(settings).map_err(|e| OpError::new(code::INTERNAL, e.to_string()))
 }
 

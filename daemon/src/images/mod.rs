@@ -10,8 +10,8 @@ use std::time::Duration;
 use thiserror::Error;
 use tokio::sync::watch;
 
-use crate::circbuf::store::{FrameListener, FrameSnapshot, ImageThread, MetaSlot, PortStore};
 use crate::circbuf::FrameInfo;
+use crate::circbuf::store::{FrameListener, FrameSnapshot, ImageThread, MetaSlot, PortStore};
 use crate::frameno::FrameNo;
 use crate::hw::Hardware;
 
@@ -150,10 +150,7 @@ pub async fn locate(
         let mut rx = service.hub.subscribe(port).ok_or(lost(port, None))?;
         let first = tokio::time::timeout(MAX_WAIT, rx.wait_for(Option::is_some)).await;
         return match first {
-            Ok(Ok(snap)) => snap
-                .clone()
-                .map(Located::Snapshot)
-                .ok_or(lost(port, None)),
+            Ok(Ok(snap)) => snap.clone().map(Located::Snapshot).ok_or(lost(port, None)),
             _ => Err(LocateError::NoFrameYet { port }),
         };
     };
@@ -180,7 +177,10 @@ pub async fn locate(
             .max(Duration::from_millis(200));
         let waited = tokio::time::timeout(
             limit,
-            rx.wait_for(|s| s.as_ref().is_some_and(|s| FrameNo(s.frame()).reached(wanted))),
+            rx.wait_for(|s| {
+                s.as_ref()
+                    .is_some_and(|s| FrameNo(s.frame()).reached(wanted))
+            }),
         )
         .await;
         if waited.is_err() {
@@ -192,7 +192,10 @@ pub async fn locate(
         if let Some(snap) = store.snapshot(frame) {
             return Ok(Located::Snapshot(snap));
         }
-        return Err(LocateError::Skipped { frame: wanted, port });
+        return Err(LocateError::Skipped {
+            frame: wanted,
+            port,
+        });
     }
     match store.info(frame) {
         Some(info) if store.reader().validate(&info).is_ok() => Ok(Located::Ring(info)),
@@ -200,9 +203,13 @@ pub async fn locate(
         // Not indexed: before the first frame compressed since start-up, or a gap in the
         // index (a frame the compressor skipped) — never compressed, not overwritten.
         None => {
-            let is_before = |other: Option<u32>| other.is_some_and(|o| wanted.is_before(FrameNo(o)));
+            let is_before =
+                |other: Option<u32>| other.is_some_and(|o| wanted.is_before(FrameNo(o)));
             if is_before(store.first_frame()) || !is_before(store.oldest_frame()) {
-                Err(LocateError::NotCompressed { frame: wanted, port })
+                Err(LocateError::NotCompressed {
+                    frame: wanted,
+                    port,
+                })
             } else {
                 Err(lost(port, Some(wanted)))
             }

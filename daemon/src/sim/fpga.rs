@@ -230,13 +230,13 @@ impl Fpga {
             }
             if self.history_len > 0 {
                 self.i2c_log.push_back(I2cDelivery {
-                time_ns: t,
-                port,
-                port_frame: p.frame,
-                i2c_frame: p.i2c.frame,
-                slave: tx.slave,
-                payload: tx.payload,
-            });
+                    time_ns: t,
+                    port,
+                    port_frame: p.frame,
+                    i2c_frame: p.i2c.frame,
+                    slave: tx.slave,
+                    payload: tx.payload,
+                });
             }
         }
         let p = &mut self.ports[port];
@@ -381,7 +381,13 @@ impl Fpga {
         }
         if let Some(port) = (0..PORTS).find(|&p| status::i2c(p) == word) {
             let i2c = &self.ports[port].i2c;
-            return regmap::i2c::Status::encode(i2c.frame.get(), i2c.busy(), i2c.waiting, i2c.running).0;
+            return regmap::i2c::Status::encode(
+                i2c.frame.get(),
+                i2c.busy(),
+                i2c.waiting,
+                i2c.running,
+            )
+            .0;
         }
         if super::tileproc::TileProcessor::decodes(word) {
             return self.tileproc.as_ref().map_or(0, |tp| tp.read(word));
