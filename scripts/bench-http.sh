@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# HTTP image benchmark (docs/images.md, "Figures"): requests/s of camd's /ports/0/img with 1, 16
+# HTTP image benchmark (figures in docs/benchmarks.md): requests/s of camd's /ports/0/img with 1, 16
 # and 64 concurrent keep-alive clients and 16 clients that open a connection per request (wrk),
 # beside nginx serving the same JPEG as a static file in the same run: ROUNDS alternating runs
 # of each per client count, medians and the median of the per-round ratios; one client both with

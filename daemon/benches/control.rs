@@ -1,4 +1,4 @@
-//! Benchmark (issue 5): control-socket transactions — a one-parameter `set` a few frames ahead
+//! Benchmark: control-socket transactions — a one-parameter `set` a few frames ahead
 //! — over the Unix socket, beside a bare echo server on the same socket type in the same run.
 //!
 //! Both servers run on one tokio runtime shaped like the daemon's (multi-threaded, two

@@ -1,4 +1,4 @@
-//! Stress benchmark (issue 3): the free-running simulator at 5,000 frames per second with a
+//! Stress benchmark: the free-running simulator at 5,000 frames per second with a
 //! parameter change on every frame for 60,000 frames, through the real frame thread. Counts
 //! changes that landed on a wrong frame (from the simulated sensor's captured settings and the
 //! FPGA's register history) and late sequencer commands; missed frame syncs (a loaded machine
