@@ -1,7 +1,8 @@
 //! Disparity accuracy of the whole tile processor (sweep + refine) on rendered scenes with ground
 //! truth: crops of the default scene (fronto-parallel planes at 0.75…29.3 px, a slanted plane,
 //! an untextured patch) through the default quad rig (distortion, residual tables and
-//! misalignment) with sensor noise on Bayer mosaics; binocular mode on a horizontal pair.
+//! misalignment) with sensor noise on Bayer mosaics; binocular mode on a horizontal pair; every
+//! kernel table against the detected one.
 //! The figures are printed (`--nocapture`) and recorded in docs/tileproc.md.
 
 #![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
@@ -12,6 +13,7 @@ use camd::tileproc::backend::{ProcessorConfig, SoftwareBackend};
 use camd::tileproc::dsi::Dsi;
 use camd::tileproc::geometry::{Rig, tile_centre};
 use camd::tileproc::image::Frame;
+use camd::tileproc::kernels::table::{KernelSet, Kernels};
 use camd::tileproc::planner::{self, PlanConfig};
 
 /// Deterministic Gaussian noise.
@@ -239,4 +241,71 @@ fn binocular_rig_on_a_horizontal_pair() {
         "binocular: {:.1} % within 0.1 px",
         100.0 * within
     );
+}
+
+#[test]
+fn every_kernel_table_measures_what_the_detected_one_measures() {
+    // The backend's per-task body runs on the table's lanes; the fixed-point table is the armv7
+    // path, checked here natively as well.
+    let rig = Rig::default_quad();
+    let scene = Scene::default_scene();
+    let mut noise = Noise(0x7ab1e);
+    // The slanted wall: disparities vary within the crop, so the refine steps are exercised.
+    let (x0, y0, w, h) = (150u32, 1200u32, 192u32, 128u32);
+    let f = frames(&scene, &rig, x0, y0, w, h, &mut noise);
+    let tiles = grid_of(x0, y0, w, h);
+    let plan = PlanConfig {
+        tiles: Some(tiles.clone()),
+        ..PlanConfig::default()
+    };
+    let dsi_on = |kernels: &'static Kernels| {
+        let backend = SoftwareBackend::new(rig.clone(), ProcessorConfig::default())
+            .with_kernel_table(kernels);
+        planner::sweep_and_refine(&backend, &f, &plan)
+            .expect("plan")
+            .0
+    };
+    let detected = Kernels::detect();
+    let reference = dsi_on(detected);
+    for kernels in Kernels::available().skip(1) {
+        let dsi = dsi_on(kernels);
+        // f32 tables differ by rounding only (FMA or not); fixed point by ≈ 1e-3 of each
+        // block's peak in every transform.
+        let limit = if [kernels, detected]
+            .iter()
+            .any(|k| k.set() == KernelSet::FixedPoint)
+        {
+            0.03
+        } else {
+            1e-3
+        };
+        let (mut confident, mut agree, mut worst) = (0usize, 0usize, 0.0f32);
+        for ty in tiles.1.clone() {
+            for tx in tiles.0.clone() {
+                let (a, b) = (
+                    reference.at(tx as usize, ty as usize),
+                    dsi.at(tx as usize, ty as usize),
+                );
+                if a.strength < plan.min_strength || b.strength < plan.min_strength {
+                    continue;
+                }
+                confident += 1;
+                let d = (a.disparity - b.disparity).abs();
+                worst = worst.max(d);
+                if d <= limit {
+                    agree += 1;
+                }
+            }
+        }
+        eprintln!(
+            "{kernels:?} vs {detected:?}: {agree} of {confident} confident tiles within {limit} px \
+             (worst {worst:.4} px)"
+        );
+        assert!(confident > 200, "{kernels:?}: {confident} confident tiles");
+        assert!(
+            agree * 100 >= confident * 99,
+            "{kernels:?}: only {agree} of {confident} confident tiles within {limit} px of \
+             {detected:?}"
+        );
+    }
 }

@@ -1,16 +1,19 @@
 //! Kernel tests of the tile processor against f64 definitions by formula: DCT-IV/DST-IV and their
 //! relation, the MCLT fold, the Bayer symmetry identities, perfect reconstruction, fractional
-//! shifts by the phase rotator, transform-domain convolution and the correlation tile.
+//! shifts by the phase rotator, transform-domain convolution and the correlation tile — each on
+//! every kernel table this machine can run (`Kernels::available`: AVX2+FMA where detected,
+//! portable f32, and the fixed-point armv7 path), and the tables against each other.
 
 #![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
 
 use std::f64::consts::PI;
 
 use camd::tileproc::BayerPattern;
-use camd::tileproc::kernels::corr::{self, Spectrum};
-use camd::tileproc::kernels::dtt::{self, Block8};
-use camd::tileproc::kernels::fixed;
-use camd::tileproc::kernels::mclt::{self, Clt, Tile16};
+use camd::tileproc::kernels::corr;
+use camd::tileproc::kernels::dtt;
+use camd::tileproc::kernels::mclt::{self, Tile16};
+use camd::tileproc::kernels::table::{KernelSet, Kernels};
+use camd::tileproc::kernels::types::{Block8, Clt, Spectrum};
 
 /// Deterministic pseudo-random numbers in [-1, 1).
 struct Rng(u64);
@@ -100,18 +103,36 @@ fn dct4_and_dst4_match_their_definitions() {
     }
 }
 
-/// Tolerance of the dispatched (production) transforms: f32 on x86_64; on armv7 they are the
-/// fixed-point NEON kernel by design (docs/tileproc.md), accurate to about 1e-3 of full scale.
-fn dispatched_tolerance(f32_tolerance: f64) -> f64 {
-    if cfg!(target_arch = "arm") {
-        2e-2
+/// Tolerance of a kernel table: `f32_tolerance` for the f32 tables; the fixed-point table (the
+/// armv7 NEON path, docs/tileproc.md) is accurate to about 1e-3 of full scale by design.
+fn tolerance(kernels: &Kernels, f32_tolerance: f64, fixed_tolerance: f64) -> f64 {
+    if kernels.set() == KernelSet::FixedPoint {
+        fixed_tolerance
     } else {
         f32_tolerance
     }
 }
 
 #[test]
-fn two_dimensional_transforms_match_definition_on_all_paths() {
+fn the_tables_are_the_detected_one_and_every_other_once() {
+    let sets: Vec<KernelSet> = Kernels::available().map(Kernels::set).collect();
+    assert_eq!(sets[0], Kernels::detect().set());
+    assert!(sets.contains(&KernelSet::Portable) && sets.contains(&KernelSet::FixedPoint));
+    for (i, s) in sets.iter().enumerate() {
+        assert!(!sets[i + 1..].contains(s), "{s:?} twice in {sets:?}");
+    }
+    let expected = if cfg!(target_arch = "arm") {
+        KernelSet::FixedPoint
+    } else if let Some(avx2) = Kernels::avx2_fma() {
+        avx2.set()
+    } else {
+        KernelSet::Portable
+    };
+    assert_eq!(Kernels::detect().set(), expected);
+}
+
+#[test]
+fn two_dimensional_transforms_match_definition_on_every_table() {
     let mut rng = Rng(2);
     let mut b = Block8::ZERO;
     let mut bd = [[0.0f64; 8]; 8];
@@ -122,25 +143,18 @@ fn two_dimensional_transforms_match_definition_on_all_paths() {
             bd[y][x] = v;
         }
     }
-    for (hs, vs) in [(false, false), (true, false), (false, true), (true, true)] {
-        let want = dtt2_def(&bd, hs, vs);
-        let mut fast = b;
-        dtt::dtt_2d(&mut fast, hs, vs);
-        let mut portable = b;
-        dtt::dtt_2d_portable(&mut portable, hs, vs);
-        let mut fx = b;
-        fixed::dtt_2d_via_fixed(&mut fx, hs, vs);
-        for y in 0..8 {
-            for x in 0..8 {
-                assert!(
-                    (fast.0[y][x] as f64 - want[y][x]).abs() < dispatched_tolerance(5e-6),
-                    "dispatched {hs} {vs}"
-                );
-                assert!(
-                    (portable.0[y][x] as f64 - want[y][x]).abs() < 5e-6,
-                    "portable"
-                );
-                assert!((fx.0[y][x] as f64 - want[y][x]).abs() < 3e-3, "fixed point");
+    for kernels in Kernels::available() {
+        for (hs, vs) in [(false, false), (true, false), (false, true), (true, true)] {
+            let want = dtt2_def(&bd, hs, vs);
+            let mut got = b;
+            kernels.dtt_2d(&mut got, hs, vs);
+            for y in 0..8 {
+                for x in 0..8 {
+                    assert!(
+                        (got.0[y][x] as f64 - want[y][x]).abs() < tolerance(kernels, 5e-6, 3e-3),
+                        "{kernels:?} h_sine {hs} v_sine {vs} ({y},{x})"
+                    );
+                }
             }
         }
     }
@@ -201,15 +215,18 @@ fn random_tile(seed: u64) -> (Tile16, [[f64; 16]; 16]) {
 #[test]
 fn mclt_without_shift_matches_definition() {
     let (t, td) = random_tile(3);
-    let clt = mclt::mclt_mono(&t, [0.0, 0.0]);
     let want = mclt_def(&td, [0.0, 0.0]);
-    for (c, block) in components(&clt).iter().enumerate() {
-        for ky in 0..8 {
-            for kx in 0..8 {
-                assert!(
-                    (block.0[ky][kx] as f64 - want[c][ky][kx]).abs() < dispatched_tolerance(1e-5),
-                    "component {c} ({ky},{kx})"
-                );
+    for kernels in Kernels::available() {
+        let clt = kernels.mclt_mono(&t, [0.0, 0.0]);
+        for (c, block) in components(&clt).iter().enumerate() {
+            for ky in 0..8 {
+                for kx in 0..8 {
+                    assert!(
+                        (block.0[ky][kx] as f64 - want[c][ky][kx]).abs()
+                            < tolerance(kernels, 1e-5, 5e-3),
+                        "{kernels:?} component {c} ({ky},{kx})"
+                    );
+                }
             }
         }
     }
@@ -221,8 +238,10 @@ fn phase_rotator_matches_definition_of_shifted_transform() {
     // Σ x(n) w(n-f) e^{-jω(n + n0 - f)}: rotate the definition's complex quadrants by e^{+jωf}.
     let (t, td) = random_tile(4);
     let frac = [0.31f32, -0.42f32];
-    let clt = mclt::mclt_mono(&t, frac);
     let raw = mclt_def(&td, [frac[0] as f64, frac[1] as f64]);
+    let clts: Vec<(&Kernels, Clt)> = Kernels::available()
+        .map(|k| (k, k.mclt_mono(&t, frac)))
+        .collect();
     for ky in 0..8 {
         for kx in 0..8 {
             let (cc, sc, cs, ss) = (
@@ -244,11 +263,13 @@ fn phase_rotator_matches_definition_of_shifted_transform() {
                 cc1 * svy + cs1 * cvy,
                 sc1 * svy + ss1 * cvy,
             ];
-            for (c, block) in components(&clt).iter().enumerate() {
-                assert!(
-                    (block.0[ky][kx] as f64 - want[c]).abs() < dispatched_tolerance(2e-5),
-                    "component {c} ({ky},{kx})"
-                );
+            for (kernels, clt) in &clts {
+                for (c, block) in components(clt).iter().enumerate() {
+                    assert!(
+                        (block.0[ky][kx] as f64 - want[c]).abs() < tolerance(kernels, 2e-5, 5e-3),
+                        "{kernels:?} component {c} ({ky},{kx})"
+                    );
+                }
             }
         }
     }
@@ -258,16 +279,25 @@ fn phase_rotator_matches_definition_of_shifted_transform() {
 fn bayer_mclt_equals_monochrome_mclt_of_each_colour_plane() {
     // Four 2-D DCT-IVs for three colours must give the same components as twelve.
     let (t, _) = random_tile(5);
-    for pattern in [
-        BayerPattern::Rggb,
-        BayerPattern::Grbg,
-        BayerPattern::Gbrg,
-        BayerPattern::Bggr,
-    ] {
+    for (kernels, pattern) in Kernels::available().flat_map(|k| {
+        [
+            BayerPattern::Rggb,
+            BayerPattern::Grbg,
+            BayerPattern::Gbrg,
+            BayerPattern::Bggr,
+        ]
+        .map(|p| (k, p))
+    }) {
+        bayer_equals_monochrome(kernels, pattern, &t);
+    }
+}
+
+fn bayer_equals_monochrome(kernels: &Kernels, pattern: BayerPattern, t: &Tile16) {
+    {
         for (x0, y0) in [(10i64, 20i64), (11, 20), (10, 21), (-3, 7)] {
             let frac = [0.27f32, -0.13f32];
-            let lat = mclt::lattices_of(&t);
-            let bayer = mclt::mclt_bayer(&lat, pattern, x0, y0, frac);
+            let lat = mclt::lattices_of(t);
+            let bayer = kernels.mclt_bayer(&lat, pattern, x0, y0, frac);
             for colour in 0..3 {
                 let mut masked = [[0.0f32; 16]; 16];
                 for y in 0..16 {
@@ -281,13 +311,14 @@ fn bayer_mclt_equals_monochrome_mclt_of_each_colour_plane() {
                         }
                     }
                 }
-                let mono = mclt::mclt_mono(&masked, frac);
+                let mono = kernels.mclt_mono(&masked, frac);
                 for (a, b) in components(&bayer[colour]).iter().zip(components(&mono)) {
                     for ky in 0..8 {
                         for kx in 0..8 {
                             assert!(
-                                (a.0[ky][kx] - b.0[ky][kx]).abs() < 2e-5,
-                                "{pattern:?} origin ({x0},{y0}) colour {colour}"
+                                ((a.0[ky][kx] - b.0[ky][kx]).abs() as f64)
+                                    < tolerance(kernels, 2e-5, 5e-3),
+                                "{kernels:?} {pattern:?} origin ({x0},{y0}) colour {colour}"
                             );
                         }
                     }
@@ -298,7 +329,13 @@ fn bayer_mclt_equals_monochrome_mclt_of_each_colour_plane() {
 }
 
 /// Overlap-add reconstruction of an image through tiles at stride 8.
-fn reconstruct(img: &[f32], w: usize, h: usize, kernel: Option<&Clt>) -> Vec<f32> {
+fn reconstruct(
+    kernels: &Kernels,
+    img: &[f32],
+    w: usize,
+    h: usize,
+    kernel: Option<&Clt>,
+) -> Vec<f32> {
     let mut out = vec![0.0f32; w * h];
     let mut ty = 0;
     while ty + 16 <= h {
@@ -310,11 +347,11 @@ fn reconstruct(img: &[f32], w: usize, h: usize, kernel: Option<&Clt>) -> Vec<f32
                     t[y][x] = img[(ty + y) * w + tx + x];
                 }
             }
-            let mut clt = mclt::mclt_mono(&t, [0.0, 0.0]);
+            let mut clt = kernels.mclt_mono(&t, [0.0, 0.0]);
             if let Some(k) = kernel {
                 mclt::apply_kernel(&mut clt, k);
             }
-            let back = mclt::imclt(&clt);
+            let back = kernels.imclt(&clt);
             for y in 0..16 {
                 for x in 0..16 {
                     out[(ty + y) * w + tx + x] += back[y][x];
@@ -332,19 +369,21 @@ fn imclt_of_mclt_reconstructs_the_interior() {
     let (w, h) = (64, 48);
     let mut rng = Rng(6);
     let img: Vec<f32> = (0..w * h).map(|_| 0.5 + 0.5 * rng.next() as f32).collect();
-    let out = reconstruct(&img, w, h, None);
     // Relative to the image's full scale (peak magnitude): f32 arithmetic gives a few 1e-7.
     let peak = img.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let mut worst = 0.0f32;
-    for y in 8..h - 8 {
-        for x in 8..w - 8 {
-            worst = worst.max((img[y * w + x] - out[y * w + x]).abs() / peak);
+    for kernels in Kernels::available() {
+        let out = reconstruct(kernels, &img, w, h, None);
+        let mut worst = 0.0f32;
+        for y in 8..h - 8 {
+            for x in 8..w - 8 {
+                worst = worst.max((img[y * w + x] - out[y * w + x]).abs() / peak);
+            }
         }
+        assert!(
+            (worst as f64) < tolerance(kernels, 1e-5, 5e-3),
+            "{kernels:?}: worst reconstruction error relative to full scale {worst}"
+        );
     }
-    assert!(
-        (worst as f64) < dispatched_tolerance(1e-5),
-        "worst reconstruction error relative to full scale {worst}"
-    );
 }
 
 /// Band-limited test image: a few sinusoids well below Nyquist.
@@ -361,6 +400,12 @@ fn fractional_shift_by_rotator_equals_exact_shift_of_band_limited_image() {
     // the image sampled exactly around the true centre. Stated tolerance: 1 % of the tile's
     // coefficient RMS for every component (the residual is the windowed product's spectrum
     // beyond Nyquist, ~0.3 % here).
+    for kernels in Kernels::available() {
+        fractional_shift_by_rotator(kernels);
+    }
+}
+
+fn fractional_shift_by_rotator(kernels: &Kernels) {
     let mut worst = 0.0f64;
     for &frac in &[[0.5f32, 0.0], [-0.37, 0.21], [0.13, -0.5], [0.45, 0.45]] {
         let (x0, y0) = (20.0, 30.0);
@@ -375,8 +420,8 @@ fn fractional_shift_by_rotator_equals_exact_shift_of_band_limited_image() {
                 ) as f32;
             }
         }
-        let shifted = mclt::mclt_mono(&integer, frac);
-        let reference = mclt::mclt_mono(&exact, [0.0, 0.0]);
+        let shifted = kernels.mclt_mono(&integer, frac);
+        let reference = kernels.mclt_mono(&exact, [0.0, 0.0]);
         let (mut err, mut energy) = (0.0f64, 0.0f64);
         for (a, b) in components(&shifted).iter().zip(components(&reference)) {
             for (u, v) in a.0.iter().flatten().zip(b.0.iter().flatten()) {
@@ -388,7 +433,7 @@ fn fractional_shift_by_rotator_equals_exact_shift_of_band_limited_image() {
     }
     assert!(
         worst < 0.01,
-        "relative RMS error of the shifted transform {worst}"
+        "{kernels:?}: relative RMS error of the shifted transform {worst}"
     );
 }
 
@@ -413,7 +458,29 @@ fn symmetric_kernel_in_transform_domain_equals_pixel_convolution() {
     let img: Vec<f32> = (0..w * hh)
         .map(|i| band_limited((i % w) as f64 * 1.7, (i / w) as f64 * 1.7) as f32)
         .collect();
-    let filtered = reconstruct(&img, w, hh, Some(&kernel));
+    for kernels in Kernels::available() {
+        let rel = convolution_error(kernels, &img, w, hh, &h, &kernel);
+        // Stated tolerance 1 %: what remains (0.6 % for σ = 1 px) is data wrapped by the
+        // anti-periodic extension of each tile where the kernel reaches past the tile's support.
+        eprintln!("{kernels:?}: symmetric kernel: relative RMS error {rel:e}");
+        assert!(
+            rel < 0.01,
+            "{kernels:?}: transform-domain convolution vs pixel convolution: relative RMS {rel}"
+        );
+    }
+}
+
+/// Relative RMS difference of the transform-domain filtering of `img` by `kernel` (the
+/// transform of the pixel kernel `h`) from the pixel-domain convolution, in the interior.
+fn convolution_error(
+    kernels: &Kernels,
+    img: &[f32],
+    w: usize,
+    hh: usize,
+    h: &[[f32; 8]; 8],
+    kernel: &Clt,
+) -> f64 {
+    let filtered = reconstruct(kernels, img, w, hh, Some(kernel));
     let (mut err, mut energy) = (0.0f64, 0.0f64);
     for y in 16..hh - 16 {
         for x in 16..w - 16 {
@@ -428,18 +495,18 @@ fn symmetric_kernel_in_transform_domain_equals_pixel_convolution() {
             energy += (conv - 0.5).powi(2);
         }
     }
-    let rel = (err / energy).sqrt();
-    // Stated tolerance 1 %: what remains (0.6 % for σ = 1 px) is data wrapped by the
-    // anti-periodic extension of each tile where the kernel reaches past the tile's support.
-    eprintln!("symmetric kernel: relative RMS error {rel:e}");
-    assert!(
-        rel < 0.01,
-        "transform-domain convolution vs pixel convolution: relative RMS {rel}"
-    );
+    (err / energy).sqrt()
 }
 
 #[test]
 fn correlation_tile_matches_direct_form_and_peaks_at_the_shift() {
+    for kernels in Kernels::available() {
+        correlation_tile_matches_direct_form(kernels);
+        correlation_peaks_at_the_shift(kernels);
+    }
+}
+
+fn correlation_tile_matches_direct_form(kernels: &Kernels) {
     let mut rng = Rng(7);
     let mut s = Spectrum::default();
     for b in [&mut s.q1re, &mut s.q1im, &mut s.q2re, &mut s.q2im] {
@@ -447,7 +514,7 @@ fn correlation_tile_matches_direct_form_and_peaks_at_the_shift() {
             *v = rng.next() as f32;
         }
     }
-    let tile = corr::correlation_tile(&s);
+    let tile = kernels.correlation_tile(&s);
     for y in -7i32..=7 {
         for x in -7i32..=7 {
             let mut want = 0.0f64;
@@ -463,10 +530,13 @@ fn correlation_tile_matches_direct_form_and_peaks_at_the_shift() {
             let got = tile[(y + 7) as usize][(x + 7) as usize] as f64;
             assert!(
                 (got - want).abs() < 1e-4 * (1.0 + want.abs()),
-                "({y},{x}): {got} vs {want}"
+                "{kernels:?} ({y},{x}): {got} vs {want}"
             );
         }
     }
+}
+
+fn correlation_peaks_at_the_shift(kernels: &Kernels) {
     // A against B with A(x) = B(x - 2.3): the normalised correlation peaks at x = +2.3.
     let (mut a, mut b) = ([[0.0f32; 16]; 16], [[0.0f32; 16]; 16]);
     for y in 0..16 {
@@ -476,30 +546,111 @@ fn correlation_tile_matches_direct_form_and_peaks_at_the_shift() {
         }
     }
     let (ca, cb) = (
-        mclt::mclt_mono(&a, [0.0, 0.0]),
-        mclt::mclt_mono(&b, [0.0, 0.0]),
+        kernels.mclt_mono(&a, [0.0, 0.0]),
+        kernels.mclt_mono(&b, [0.0, 0.0]),
     );
     let mut spec = Spectrum::default();
     corr::accumulate_pair(&mut spec, &ca, &cb, 1.0);
     let fz = 0.05 * corr::mean_amplitude(&spec);
     corr::normalise(&mut spec, fz, &corr::lowpass(0.7));
     let peak = corr::find_peak(
-        &corr::correlation_tile(&spec),
+        &kernels.correlation_tile(&spec),
         4,
         2,
         corr::PeakFit::Quadratic,
     );
-    assert!((peak.x - 2.3).abs() < 0.4 && peak.y.abs() < 0.2, "{peak:?}");
+    assert!(
+        (peak.x - 2.3).abs() < 0.4 && peak.y.abs() < 0.2,
+        "{kernels:?} {peak:?}"
+    );
     // Transposed spectrum: the peak moves to y (the fit along x uses three-row sums, along y
     // one column, so the two agree to a few hundredths).
     let t = corr::find_peak(
-        &corr::correlation_tile(&corr::transposed(&spec)),
+        &kernels.correlation_tile(&corr::transposed(&spec)),
         2,
         4,
         corr::PeakFit::Quadratic,
     );
     assert!(
         (t.y - peak.x).abs() < 0.03 && (t.x - peak.y).abs() < 0.03,
-        "{t:?} vs {peak:?}"
+        "{kernels:?} {t:?} vs {peak:?}"
     );
+}
+
+/// Largest |a − b| over two component sets, relative to the largest |b|.
+fn relative_difference(a: &[Clt], b: &[Clt]) -> f64 {
+    let (mut diff, mut peak) = (0.0f64, 0.0f64);
+    for (a, b) in a.iter().zip(b) {
+        for (x, y) in components(a).iter().zip(components(b)) {
+            for (u, v) in x.0.iter().flatten().zip(y.0.iter().flatten()) {
+                diff = diff.max((u - v).abs() as f64);
+                peak = peak.max(v.abs() as f64);
+            }
+        }
+    }
+    diff / peak
+}
+
+#[test]
+fn every_table_computes_what_the_portable_table_computes() {
+    let portable = Kernels::portable();
+    let settings = corr::PairSettings {
+        weights: [1.0, 2.0, 1.0],
+        fat_zero: 0.05,
+        lowpass: corr::lowpass_2d(&corr::lowpass(1.15)),
+        max_x: 4,
+        max_y: 2,
+        fit: corr::PeakFit::Quadratic,
+    };
+    for seed in 10..14 {
+        let (t, _) = random_tile(seed);
+        // The same texture one and a bit pixels to the right.
+        let mut moved = [[0.0f32; 16]; 16];
+        for y in 0..16 {
+            for x in 0..16 {
+                moved[y][x] = t[y][x.saturating_sub(1)];
+            }
+        }
+        let (lat, lat_moved) = (mclt::lattices_of(&t), mclt::lattices_of(&moved));
+        let frac = [0.21f32, -0.34f32];
+        let want_a = portable.mclt_bayer(&lat, BayerPattern::Gbrg, 4, 6, frac);
+        let want_b = portable.mclt_bayer(&lat_moved, BayerPattern::Gbrg, 4, 6, [0.1, -0.34]);
+        let want_peak = portable.pair_peak(&want_a, &want_b, &settings);
+        let want_inverse = portable.imclt(&want_a[1]);
+        for kernels in Kernels::available() {
+            let a = kernels.mclt_bayer(&lat, BayerPattern::Gbrg, 4, 6, frac);
+            let b = kernels.mclt_bayer(&lat_moved, BayerPattern::Gbrg, 4, 6, [0.1, -0.34]);
+            let difference = relative_difference(&a, &want_a);
+            assert!(
+                difference < tolerance(kernels, 1e-5, 2e-3),
+                "{kernels:?} seed {seed}: Bayer MCLT differs by {difference:e} of the peak"
+            );
+            // The same inputs, so that only the correlation's own arithmetic differs.
+            let peak = kernels.pair_peak(&want_a, &want_b, &settings);
+            assert!(
+                (peak.x - want_peak.x).abs() < 1e-3
+                    && (peak.y - want_peak.y).abs() < 1e-3
+                    && (peak.strength - want_peak.strength).abs()
+                        < 1e-4 * want_peak.strength.abs().max(1.0),
+                "{kernels:?} seed {seed}: {peak:?} vs {want_peak:?}"
+            );
+            let inverse = kernels.imclt(&want_a[1]);
+            let scale = want_inverse
+                .iter()
+                .flatten()
+                .fold(0.0f32, |m, v| m.max(v.abs()));
+            for (u, v) in inverse.iter().flatten().zip(want_inverse.iter().flatten()) {
+                assert!(
+                    (((u - v) / scale).abs() as f64) < tolerance(kernels, 1e-5, 2e-3),
+                    "{kernels:?} seed {seed}: inverse {u} vs {v}"
+                );
+            }
+            // The Bayer MCLT of the fixed-point table must still find the shift.
+            let own = kernels.pair_peak(&a, &b, &settings);
+            assert!(
+                ((own.x - want_peak.x).abs() as f64) < tolerance(kernels, 1e-3, 0.05),
+                "{kernels:?} seed {seed}: {own:?} vs {want_peak:?}"
+            );
+        }
+    }
 }

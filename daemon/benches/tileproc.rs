@@ -3,7 +3,8 @@
 //! (three colours → normalised spectrum → 15×15 tile → peak). Criterion measures each; an
 //! interleaved timing loop (alternating rounds of ours and the peer's, medians) then prints ns
 //! per operation and the ratio. The peers live in `tileproc_peer.rs`.
-//! `cargo bench --bench tileproc`.
+//! `cargo bench --bench tileproc`; ours run on the detected kernel table, or on the one named by
+//! `TILEPROC_KERNELS` (`Avx2Fma`, `Portable`, `FixedPoint`).
 
 #![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
 
@@ -16,8 +17,9 @@ use criterion::{Criterion, criterion_group, criterion_main};
 
 use camd::tileproc::BayerPattern;
 use camd::tileproc::kernels::corr::{self, PeakFit};
-use camd::tileproc::kernels::dtt::{self, Block8};
-use camd::tileproc::kernels::mclt::{self, Clt, Lattices, Tile16};
+use camd::tileproc::kernels::mclt::{self, Lattices, Tile16};
+use camd::tileproc::kernels::table::{KernelSet, Kernels};
+use camd::tileproc::kernels::types::{Block8, Clt};
 use tileproc_peer::Peer;
 
 fn test_block() -> Block8 {
@@ -38,9 +40,30 @@ fn test_tile() -> Tile16 {
     t
 }
 
+/// The kernel table ours run on: `TILEPROC_KERNELS` if set (one of the tables this machine
+/// can run), else the detected one.
+fn kernel_table() -> &'static Kernels {
+    let Ok(name) = std::env::var("TILEPROC_KERNELS") else {
+        return Kernels::detect();
+    };
+    Kernels::available()
+        .find(|k| format!("{:?}", k.set()).eq_ignore_ascii_case(&name))
+        .unwrap_or_else(|| {
+            let names: Vec<_> = Kernels::available()
+                .map(|k| format!("{:?}", k.set()))
+                .collect();
+            panic!("TILEPROC_KERNELS={name}: this machine runs {names:?}")
+        })
+}
+
 /// Ours: one tile-pair correlation over three colours (the same settings as the peer's).
-fn ours_correlate(a: &[Clt; 3], b: &[Clt; 3], settings: &corr::PairSettings) -> corr::Peak {
-    corr::pair_peak(a, b, settings)
+fn ours_correlate(
+    k: &Kernels,
+    a: &[Clt; 3],
+    b: &[Clt; 3],
+    settings: &corr::PairSettings,
+) -> corr::Peak {
+    k.pair_peak(a, b, settings)
 }
 
 /// Interleaved timing of ours and the peer: `ROUNDS` alternating rounds of `iterations`
@@ -75,17 +98,24 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn benches(c: &mut Criterion) {
+    let k = kernel_table();
     let mut peer = Peer::new();
     let block = test_block();
     let tile = test_tile();
     let lattices: Lattices = mclt::lattices_of(&tile);
     let frac = [0.31f32, -0.22f32];
-    let a = mclt::mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, frac);
-    let b = mclt::mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, [0.1, 0.05]);
+    let a = k.mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, frac);
+    let b = k.mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, [0.1, 0.05]);
 
-    // The peers compute the same thing.
+    // The peers compute the same thing (the fixed-point table to its precision, ≈ 1e-3 of a
+    // block's peak).
+    let tolerance = if k.set() == KernelSet::FixedPoint {
+        1e-2
+    } else {
+        1e-4
+    };
     let (mine, theirs) = (
-        mclt::mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, frac),
+        k.mclt_bayer(&lattices, BayerPattern::Rggb, 0, 0, frac),
         peer.mclt_bayer(&tile, BayerPattern::Rggb, frac),
     );
     for (m, t) in mine.iter().zip(theirs.iter()) {
@@ -97,7 +127,7 @@ fn benches(c: &mut Criterion) {
         ] {
             for (u, v) in x.0.iter().flatten().zip(y.0.iter().flatten()) {
                 assert!(
-                    (u - v).abs() < 1e-4,
+                    (u - v).abs() < tolerance,
                     "rustdct peer MCLT differs: {u} vs {v}"
                 );
             }
@@ -113,7 +143,7 @@ fn benches(c: &mut Criterion) {
         fit: PeakFit::Quadratic,
     };
     let (p1, p2) = (
-        ours_correlate(&a, &b, &settings),
+        ours_correlate(k, &a, &b, &settings),
         peer.correlate(&a, &b, &lowpass),
     );
     assert!(
@@ -124,7 +154,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("dct4_2d/camd", |bn| {
         bn.iter(|| {
             let mut x = black_box(block);
-            dtt::dct4_2d(&mut x);
+            k.dtt_2d(&mut x, false, false);
             x
         })
     });
@@ -137,7 +167,7 @@ fn benches(c: &mut Criterion) {
     });
     c.bench_function("bayer_mclt_tile/camd", |bn| {
         bn.iter(|| {
-            mclt::mclt_bayer(
+            k.mclt_bayer(
                 black_box(&lattices),
                 BayerPattern::Rggb,
                 0,
@@ -150,7 +180,7 @@ fn benches(c: &mut Criterion) {
         bn.iter(|| peer.mclt_bayer(black_box(&tile), BayerPattern::Rggb, black_box(frac)))
     });
     c.bench_function("pair_correlation/camd", |bn| {
-        bn.iter(|| ours_correlate(black_box(&a), black_box(&b), &settings))
+        bn.iter(|| ours_correlate(k, black_box(&a), black_box(&b), &settings))
     });
     c.bench_function("pair_correlation/rustdct", |bn| {
         bn.iter(|| peer.correlate(black_box(&a), black_box(&b), &lowpass))
@@ -161,7 +191,7 @@ fn benches(c: &mut Criterion) {
     let (ours, theirs, ratio) = side_by_side(
         || {
             let mut x = black_box(block);
-            dtt::dct4_2d(&mut x);
+            k.dtt_2d(&mut x, false, false);
             black_box(x);
         },
         || {
@@ -173,17 +203,11 @@ fn benches(c: &mut Criterion) {
     );
     println!(
         "ratio 2-D 8×8 DCT-IV: camd {ours:.1} ns, rustdct {theirs:.1} ns, {ratio:.1}× ({:?})",
-        dtt::simd()
+        k.set()
     );
     let (ours, theirs, ratio) = side_by_side(
         || {
-            black_box(mclt::mclt_bayer(
-                black_box(&lattices),
-                BayerPattern::Rggb,
-                0,
-                0,
-                frac,
-            ));
+            black_box(k.mclt_bayer(black_box(&lattices), BayerPattern::Rggb, 0, 0, frac));
         },
         || {
             black_box(peer.mclt_bayer(black_box(&tile), BayerPattern::Rggb, frac));
@@ -193,7 +217,7 @@ fn benches(c: &mut Criterion) {
     println!("ratio 16×16 Bayer MCLT tile: camd {ours:.1} ns, rustdct {theirs:.1} ns, {ratio:.1}×");
     let (ours, theirs, ratio) = side_by_side(
         || {
-            black_box(ours_correlate(black_box(&a), black_box(&b), &settings));
+            black_box(ours_correlate(k, black_box(&a), black_box(&b), &settings));
         },
         || {
             black_box(peer.correlate(black_box(&a), black_box(&b), &lowpass));

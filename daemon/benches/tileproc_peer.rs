@@ -13,9 +13,9 @@ use camd::tileproc::BayerPattern;
 use camd::tileproc::correlation::{self, Prepared};
 use camd::tileproc::geometry::{CameraPair, Mat3, PairDirection, Rig};
 use camd::tileproc::image::{Frame, FrameKind};
-use camd::tileproc::kernels::corr::{self, Corr15, PeakFit, Spectrum};
-use camd::tileproc::kernels::dtt::Block8;
-use camd::tileproc::kernels::mclt::{self, Clt, Tile16};
+use camd::tileproc::kernels::corr::{self, Corr15, PeakFit};
+use camd::tileproc::kernels::mclt::{self, Tile16};
+use camd::tileproc::kernels::types::{Block8, Clt, Spectrum};
 use camd::tileproc::tasks::Task;
 
 /// The rustdct peers.

@@ -14,8 +14,8 @@
 
 use std::path::Path;
 
-use super::kernels::dtt::Block8;
-use super::kernels::mclt::{self, Clt};
+use super::kernels::mclt;
+use super::kernels::types::{Block8, Clt};
 
 const MAGIC: &[u8; 8] = b"CAMDKERN";
 const HEADER_BYTES: usize = 28;

@@ -7,10 +7,10 @@
 //! from a channel; each worker owns its scratch (no per-tile allocation). Each camera is
 //! transformed once per tile, straight into the quadrant form the pair products use, with the
 //! colour weights folded in as gains; only the correlation-tile rows the peak search reads are
-//! evaluated unless the task keeps the tile. On x86_64 with AVX2+FMA the per-task body is
-//! compiled a second time with those features ([`Simd8`] on `M256`) and chosen at run time;
-//! elsewhere it runs on portable `F8` lanes (SSE on x86_64; on armv7 the 2-D transforms run the
-//! fixed-point NEON kernels).
+//! evaluated unless the task keeps the tile. The per-task body is written over the lane type
+//! ([`Simd8`]) and run through the backend's kernel table ([`Kernels`], chosen once:
+//! AVX2+FMA when detected on x86_64, the fixed-point NEON transforms on armv7, portable f32
+//! otherwise), one dispatch per chunk of tasks.
 
 use std::time::Instant;
 
@@ -19,14 +19,11 @@ use super::correlation::{self, CorrelationConfig, Prepared};
 use super::dsi::{Dsi, DsiEntry};
 use super::geometry::{Mat3, Rig, TileCentre, tile_grid};
 use super::image::{Frame, FrameKind};
-use super::kernels::corr::{Corr15, Peak, Spectrum};
-#[cfg(target_arch = "x86_64")]
-use super::kernels::dtt::{Simd, simd};
-use super::kernels::lanes::F8;
-#[cfg(target_arch = "x86_64")]
-use super::kernels::lanes::M256;
-use super::kernels::mclt::{self, Clt};
+use super::kernels::corr::{Corr15, Peak};
+use super::kernels::mclt;
 use super::kernels::simd8::Simd8;
+use super::kernels::table::{Kernels, LaneProgram};
+use super::kernels::types::{Clt, Spectrum};
 use super::tasks::{Task, TaskError, TaskList, ops};
 use super::texture::{self, TextureConfig, TextureTile};
 
@@ -120,6 +117,8 @@ pub struct SoftwareBackend {
     config: ProcessorConfig,
     prepared: Prepared,
     kernels: Option<AberrationKernels>,
+    /// The implementation of the pixel kernels.
+    kernel_table: &'static Kernels,
 }
 
 /// Per-worker scratch, reused for every tile (no per-tile allocation).
@@ -143,7 +142,20 @@ impl SoftwareBackend {
             rig,
             config,
             kernels: None,
+            kernel_table: Kernels::detect(),
         }
+    }
+
+    /// The same backend on another implementation of the pixel kernels (the default is
+    /// [`Kernels::detect`]).
+    pub fn with_kernel_table(mut self, kernel_table: &'static Kernels) -> SoftwareBackend {
+        self.kernel_table = kernel_table;
+        self
+    }
+
+    /// The implementation of the pixel kernels this backend runs.
+    pub fn kernel_table(&self) -> &'static Kernels {
+        self.kernel_table
     }
 
     /// Adds per-tile aberration kernels (identity when none).
@@ -229,9 +241,13 @@ impl SoftwareBackend {
         const CHUNK: usize = 64;
         if threads <= 1 || tasks.tasks.len() <= CHUNK {
             let mut scratch = self.scratch();
-            for (task, out) in tasks.tasks.iter().zip(results.iter_mut()) {
-                *out = self.process(task, frames, &mut scratch);
-            }
+            self.kernel_table.run(TaskRun {
+                backend: self,
+                tasks: &tasks.tasks,
+                frames,
+                scratch: &mut scratch,
+                out: &mut results,
+            });
         } else {
             let (tx, rx) = crossbeam::channel::unbounded();
             for item in tasks.tasks.chunks(CHUNK).zip(results.chunks_mut(CHUNK)) {
@@ -245,9 +261,13 @@ impl SoftwareBackend {
                     scope.spawn(move |_| {
                         let mut scratch = self.scratch();
                         while let Ok((chunk, out)) = rx.recv() {
-                            for (task, slot) in chunk.iter().zip(out.iter_mut()) {
-                                *slot = self.process(task, frames, &mut scratch);
-                            }
+                            self.kernel_table.run(TaskRun {
+                                backend: self,
+                                tasks: chunk,
+                                frames,
+                                scratch: &mut scratch,
+                                out,
+                            });
                         }
                     });
                 }
@@ -270,22 +290,7 @@ impl SoftwareBackend {
         }
     }
 
-    /// One task (run-time dispatch to the AVX2 build of the body).
-    fn process(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
-        #[cfg(target_arch = "x86_64")]
-        if simd() == Simd::Avx2Fma {
-            // SAFETY: AVX2 and FMA were detected at run time.
-            return unsafe { self.process_avx2(task, frames, scratch) };
-        }
-        self.process_body::<F8>(task, frames, scratch)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    fn process_avx2(&self, task: &Task, frames: &[Frame], scratch: &mut Scratch) -> TileResult {
-        self.process_body::<M256>(task, frames, scratch)
-    }
-
+    /// One task on lanes `V`.
     #[inline(always)]
     fn process_body<V: Simd8>(
         &self,
@@ -358,6 +363,7 @@ impl SoftwareBackend {
                 *v = &c[..colours];
             }
             result.texture = Some(Box::new(texture::texture_tile(
+                self.kernel_table,
                 &self.config.texture,
                 frames[0].kind,
                 &views[..cameras],
@@ -400,7 +406,7 @@ impl SoftwareBackend {
                     let (wx, wy) = (mclt::sine_window(frac[0]), mclt::sine_window(frac[1]));
                     let mut t = frame.tile(0, x0, y0);
                     means[0] = remove_tile_mean(&mut t, &wx, &wy);
-                    let clt = mclt::mclt_mono_inline::<V>(&t, frac);
+                    let clt = mclt::mclt_mono_lanes::<V>(&t, frac);
                     out[0] = mclt::quadrants_of::<V>(&clt, 1.0);
                     1
                 }
@@ -410,7 +416,7 @@ impl SoftwareBackend {
                     for (c, o) in out.iter_mut().enumerate() {
                         let mut t = frame.tile(c, x0, y0);
                         means[c] = remove_tile_mean(&mut t, &wx, &wy);
-                        let clt = mclt::mclt_mono_inline::<V>(&t, frac);
+                        let clt = mclt::mclt_mono_lanes::<V>(&t, frac);
                         *o = mclt::quadrants_of::<V>(&clt, gains[c]);
                     }
                     3
@@ -426,6 +432,29 @@ impl SoftwareBackend {
             }
         }
         colours
+    }
+}
+
+/// Tasks with their result slots and a worker's scratch: what one dispatch on the kernel
+/// table's lanes processes (a chunk, or the whole list on one thread).
+struct TaskRun<'a> {
+    backend: &'a SoftwareBackend,
+    tasks: &'a [Task],
+    frames: &'a [Frame],
+    scratch: &'a mut Scratch,
+    out: &'a mut [TileResult],
+}
+
+impl LaneProgram for TaskRun<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<V: Simd8>(self) {
+        for (task, slot) in self.tasks.iter().zip(self.out.iter_mut()) {
+            *slot = self
+                .backend
+                .process_body::<V>(task, self.frames, self.scratch);
+        }
     }
 }
 

@@ -429,7 +429,7 @@ pub fn run(args: &ProcessArgs) -> Result<String, ProcessError> {
         process_seconds,
         write_seconds,
         passes: &report,
-        simd: format!("{:?}", super::kernels::dtt::simd()),
+        simd: format!("{:?}", super::kernels::table::Kernels::detect().set()),
     };
     let json =
         serde_json::to_string_pretty(&summary).map_err(|e| ProcessError::Invalid(e.to_string()))?;

@@ -9,15 +9,11 @@
 use serde::{Deserialize, Serialize};
 
 use super::geometry::{CameraPair, PairDirection, TileCentre};
-use super::kernels::corr::{self, Corr15, Peak, PeakFit, Spectrum};
-use super::kernels::dtt::Block8;
-#[cfg(target_arch = "x86_64")]
-use super::kernels::dtt::{Simd, simd};
-use super::kernels::lanes::F8;
-#[cfg(target_arch = "x86_64")]
-use super::kernels::lanes::M256;
-use super::kernels::mclt::{Clt, quadrants_of};
+use super::kernels::corr::{self, Corr15, Peak, PeakFit};
+use super::kernels::mclt::quadrants_of;
 use super::kernels::simd8::Simd8;
+use super::kernels::table::{Kernels, LaneProgram};
+use super::kernels::types::{Block8, Clt, Spectrum};
 
 /// Correlation settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -167,9 +163,10 @@ pub fn pair_scale(pair: &CameraPair, centres: &[TileCentre]) -> f32 {
     if s.abs() < 1e-6 { 1.0 } else { s as f32 }
 }
 
-/// Correlates the pairs of one tile. `clts[camera]` holds the camera's colour components;
-/// `scales[pair]` the pairs' disparity scales ([`pair_scale`]).
+/// Correlates the pairs of one tile on `kernels`. `clts[camera]` holds the camera's colour
+/// components; `scales[pair]` the pairs' disparity scales ([`pair_scale`]).
 pub fn correlate(
+    kernels: &Kernels,
     p: &Prepared,
     pairs: &[CameraPair],
     clts: &[&[Clt]],
@@ -177,47 +174,51 @@ pub fn correlate(
     per_pair: bool,
     keep_tile: bool,
 ) -> TileCorrelation {
-    #[cfg(target_arch = "x86_64")]
-    if simd() == Simd::Avx2Fma {
-        // SAFETY: AVX2 and FMA were detected at run time.
-        return unsafe { correlate_avx2(p, pairs, clts, scales, per_pair, keep_tile) };
-    }
-    correlate_clts::<F8>(p, pairs, clts, scales, per_pair, keep_tile)
+    kernels.run(ComponentCorrelation {
+        p,
+        pairs,
+        clts,
+        scales,
+        per_pair,
+        keep_tile,
+    })
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn correlate_avx2(
-    p: &Prepared,
-    pairs: &[CameraPair],
-    clts: &[&[Clt]],
-    scales: &[f32],
+/// The arguments of [`correlate`], run on the kernel table's lanes.
+struct ComponentCorrelation<'a> {
+    p: &'a Prepared,
+    pairs: &'a [CameraPair],
+    clts: &'a [&'a [Clt]],
+    scales: &'a [f32],
     per_pair: bool,
     keep_tile: bool,
-) -> TileCorrelation {
-    correlate_clts::<M256>(p, pairs, clts, scales, per_pair, keep_tile)
 }
 
-#[inline(always)]
-fn correlate_clts<V: Simd8>(
-    p: &Prepared,
-    pairs: &[CameraPair],
-    clts: &[&[Clt]],
-    scales: &[f32],
-    per_pair: bool,
-    keep_tile: bool,
-) -> TileCorrelation {
-    let mut spectra: Vec<Vec<Spectrum>> = Vec::with_capacity(clts.len());
-    for c in clts {
-        let gains = p.gains(c.len());
-        let mut q = Vec::with_capacity(c.len());
-        for (t, g) in c.iter().zip(gains) {
-            q.push(quadrants_of::<V>(t, g));
+impl LaneProgram for ComponentCorrelation<'_> {
+    type Output = TileCorrelation;
+
+    #[inline(always)]
+    fn run<V: Simd8>(self) -> TileCorrelation {
+        let p = self.p;
+        let mut spectra: Vec<Vec<Spectrum>> = Vec::with_capacity(self.clts.len());
+        for c in self.clts {
+            let gains = p.gains(c.len());
+            let mut q = Vec::with_capacity(c.len());
+            for (t, g) in c.iter().zip(gains) {
+                q.push(quadrants_of::<V>(t, g));
+            }
+            spectra.push(q);
         }
-        spectra.push(q);
+        let views: Vec<&[Spectrum]> = spectra.iter().map(Vec::as_slice).collect();
+        correlate_spectra::<V>(
+            p,
+            self.pairs,
+            &views,
+            self.scales,
+            self.per_pair,
+            self.keep_tile,
+        )
     }
-    let views: Vec<&[Spectrum]> = spectra.iter().map(Vec::as_slice).collect();
-    correlate_spectra::<V>(p, pairs, &views, scales, per_pair, keep_tile)
 }
 
 /// Adds the computed rows of `tile` into `acc`.

@@ -8,8 +8,8 @@
 //! colour for Bayer).
 
 use super::BayerPattern;
-use super::kernels::dtt::Block8;
 use super::kernels::mclt::{Lattices, Tile16};
+use super::kernels::types::Block8;
 
 /// Errors building a frame.
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -10,7 +10,9 @@
 //! so overlap-add is a plain sum.
 
 use super::image::FrameKind;
-use super::kernels::mclt::{self, Clt, sine_window};
+use super::kernels::mclt::sine_window;
+use super::kernels::table::Kernels;
+use super::kernels::types::Clt;
 
 /// A 16×16 RGBA tile, `[y][x][channel]`, windowed for overlap-add.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,7 +65,9 @@ fn add_scaled(acc: &mut Clt, c: &Clt, s: f32) {
 
 /// The combined texture tile of one task. `clts[camera]` are the camera's colour components
 /// with `means[camera]` (per colour) removed before the transform; they are added back here.
+/// The inverse transforms run on `kernels`.
 pub fn texture_tile(
+    kernels: &Kernels,
     config: &TextureConfig,
     kind: FrameKind,
     clts: &[&[Clt]],
@@ -94,7 +98,7 @@ pub fn texture_tile(
             };
             add_scaled(&mut lum[cam], &filtered, w);
         }
-        let px = mclt::imclt(&avg);
+        let px = kernels.imclt(&avg);
         // The mean comes back as a constant times the doubled window (what the inverse of a
         // constant tile is); R and B lattices' means are their colour's level already.
         let mean = means.iter().take(cameras).map(|m| m[c]).sum::<f32>() / cameras as f32;
@@ -113,7 +117,7 @@ pub fn texture_tile(
         }
     }
     // Alpha from the cameras' disagreement, on un-windowed values.
-    let per_camera: Vec<_> = lum.iter().map(mclt::imclt).collect();
+    let per_camera: Vec<_> = lum.iter().map(|c| kernels.imclt(c)).collect();
     let w = sine_window(0.0);
     for y in 0..16 {
         for x in 0..16 {

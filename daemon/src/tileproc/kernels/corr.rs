@@ -15,23 +15,10 @@
 //! Transposing the pixel domain (vertical pairs into the horizontal frame) is
 //! `Q₁′ = Q₁ᵀ`, `Q₂′ = conj(Q₂ᵀ)` in the transform domain.
 
-use super::dtt::Block8;
-#[cfg(target_arch = "x86_64")]
-use super::dtt::{Simd, simd};
 use super::lanes::F8;
-#[cfg(target_arch = "x86_64")]
-use super::lanes::M256;
-use super::mclt::{Clt, quadrants_of};
+use super::mclt::quadrants_of;
 use super::simd8::Simd8;
-
-/// A correlation spectrum: the two quadrants as (re, im) blocks, `[k_y][k_x]`.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Spectrum {
-    pub q1re: Block8,
-    pub q1im: Block8,
-    pub q2re: Block8,
-    pub q2im: Block8,
-}
+use super::types::{Block8, Clt, Spectrum};
 
 /// A 15×15 pixel-domain correlation tile, `[y + 7][x + 7]`.
 pub type Corr15 = [[f32; 15]; 15];
@@ -328,30 +315,16 @@ fn store_row<V: Simd8>(row: &mut [f32; 15], right: V, left: V) {
     right.store(r);
 }
 
+/// The pixel-domain correlation tile of a (normalised) spectrum on lanes `V` (the kernel
+/// table's `correlation_tile`).
 #[inline(always)]
-fn correlation_tile_body<V: Simd8>(s: &Spectrum) -> Corr15 {
+pub fn correlation_tile_lanes<V: Simd8>(s: &Spectrum) -> Corr15 {
     let mut out = [[0.0f32; 15]; 15];
     tile_rows::<V, false>(s, 8, &mut out);
     out
 }
 
-/// The pixel-domain correlation tile of a (normalised) spectrum.
-pub fn correlation_tile(s: &Spectrum) -> Corr15 {
-    #[cfg(target_arch = "x86_64")]
-    if simd() == Simd::Avx2Fma {
-        // SAFETY: AVX2 and FMA were detected at run time.
-        return unsafe { correlation_tile_avx2(s) };
-    }
-    correlation_tile_body::<F8>(s)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn correlation_tile_avx2(s: &Spectrum) -> Corr15 {
-    correlation_tile_body::<M256>(s)
-}
-
-/// Settings of [`pair_peak`].
+/// Settings of [`pair_peak_lanes`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairSettings {
     /// Colour weights (one per colour of the tiles).
@@ -365,8 +338,11 @@ pub struct PairSettings {
     pub fit: PeakFit,
 }
 
+/// One tile-pair correlation on lanes `V` (the kernel table's `pair_peak`): the colours'
+/// weighted products, phase normalisation with a relative fat zero and the low-pass, the rows
+/// of the 15×15 tile the peak search needs, and the sub-pixel peak (unscaled strength).
 #[inline(always)]
-fn pair_peak_body<V: Simd8>(a: &[Clt], b: &[Clt], p: &PairSettings) -> Peak {
+pub fn pair_peak_lanes<V: Simd8>(a: &[Clt], b: &[Clt], p: &PairSettings) -> Peak {
     let n = a.len().min(b.len()).min(3);
     let (mut qa, mut qb) = ([Spectrum::default(); 3], [Spectrum::default(); 3]);
     for c in 0..n {
@@ -379,24 +355,6 @@ fn pair_peak_body<V: Simd8>(a: &[Clt], b: &[Clt], p: &PairSettings) -> Peak {
     let mut tile = [[0.0f32; 15]; 15];
     tile_rows::<V, false>(&s, p.max_y.min(6) + 2, &mut tile);
     find_peak(&tile, p.max_x, p.max_y, p.fit)
-}
-
-/// One tile-pair correlation: the colours' weighted products, phase normalisation with a
-/// relative fat zero and the low-pass, the rows of the 15×15 tile the peak search needs, and
-/// the sub-pixel peak (unscaled strength).
-pub fn pair_peak(a: &[Clt], b: &[Clt], settings: &PairSettings) -> Peak {
-    #[cfg(target_arch = "x86_64")]
-    if simd() == Simd::Avx2Fma {
-        // SAFETY: AVX2 and FMA were detected at run time.
-        return unsafe { pair_peak_avx2(a, b, settings) };
-    }
-    pair_peak_body::<F8>(a, b, settings)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn pair_peak_avx2(a: &[Clt], b: &[Clt], settings: &PairSettings) -> Peak {
-    pair_peak_body::<M256>(a, b, settings)
 }
 
 /// A located correlation maximum.

@@ -1,4 +1,4 @@
-//! 8-point DCT-IV / DST-IV by a fast factorisation, and the separable 2-D 8×8 transforms.
+//! 8-point DCT-IV / DST-IV by a fast factorisation, written once over any lane type ([`Lane`]).
 //!
 //! Definitions (orthonormal, so each transform is its own inverse):
 //! `DCT-IV(x)_k = √(2/N) Σₙ xₙ cos(π/N (n+½)(k+½))`, `DST-IV(x)_k = √(2/N) Σₙ xₙ sin(π/N (n+½)(k+½))`.
@@ -12,69 +12,12 @@
 //! DST-IV is DCT-IV of the reversed input with the odd outputs negated:
 //! `DST-IV(x)_k = (−1)^k DCT-IV(x̃)_k`.
 //!
-//! 2-D layout: a [`Block8`] is `[row][column]` (`[y][x]` in pixels, `[k_y][k_x]` in frequency).
-//! The vertical pass treats the 8 rows as the 8 variables (each row a lane vector), then the
-//! block is transposed and the pass repeated, then transposed back.
+//! 2-D: the vertical pass treats the 8 rows of a block as the 8 variables (each row a lane
+//! vector), then the block is transposed and the pass repeated, then transposed back. The f32
+//! 2-D transforms are [`super::simd8::Simd8::dtt_2d`] (per lane type); [`dtt_2d_q`] is the
+//! eight-lane fixed-point form, the reference of [`super::fixed`].
 
-use super::lanes::{F8, Lane, Q8};
-
-/// An 8×8 block, `[row][column]`, aligned for 256-bit loads.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-#[repr(C, align(32))]
-pub struct Block8(pub [[f32; 8]; 8]);
-
-impl Block8 {
-    pub const ZERO: Block8 = Block8([[0.0; 8]; 8]);
-
-    #[inline(always)]
-    pub fn rows(&self) -> [F8; 8] {
-        let b = &self.0;
-        [
-            F8(b[0]),
-            F8(b[1]),
-            F8(b[2]),
-            F8(b[3]),
-            F8(b[4]),
-            F8(b[5]),
-            F8(b[6]),
-            F8(b[7]),
-        ]
-    }
-
-    #[inline(always)]
-    pub fn from_rows(r: [F8; 8]) -> Block8 {
-        Block8([
-            r[0].0, r[1].0, r[2].0, r[3].0, r[4].0, r[5].0, r[6].0, r[7].0,
-        ])
-    }
-
-    /// Transposed copy.
-    pub fn transposed(&self) -> Block8 {
-        Block8::from_rows(transpose(self.rows()))
-    }
-}
-
-impl Lane for f32 {
-    #[inline(always)]
-    fn lin2(a: f32, ca: f64, b: f32, cb: f64) -> f32 {
-        a * ca as f32 + b * cb as f32
-    }
-    #[inline(always)]
-    fn mulc(self, c: f64) -> f32 {
-        self * c as f32
-    }
-}
-
-impl Lane for f64 {
-    #[inline(always)]
-    fn lin2(a: f64, ca: f64, b: f64, cb: f64) -> f64 {
-        a * ca + b * cb
-    }
-    #[inline(always)]
-    fn mulc(self, c: f64) -> f64 {
-        self * c
-    }
-}
+use super::lanes::{Lane, Q8};
 
 /// Pre-twiddles `½·e^{−iπ(4n+1)/32}` (the orthonormal scale √(2/8) = ½ is folded in).
 const PRE: [(f64, f64); 4] = [
@@ -132,123 +75,6 @@ pub fn dst4_8<V: Lane>(x: [V; 8]) -> [V; 8] {
 #[inline(always)]
 pub fn dtt4_8<V: Lane>(x: [V; 8], sine: bool) -> [V; 8] {
     if sine { dst4_8(x) } else { dct4_8(x) }
-}
-
-/// Transpose of eight f32 lane vectors (an 8×8 block).
-#[inline(always)]
-pub fn transpose(r: [F8; 8]) -> [F8; 8] {
-    let mut t = [F8::default(); 8];
-    for (i, ti) in t.iter_mut().enumerate() {
-        for (j, rj) in r.iter().enumerate() {
-            ti.0[j] = rj.0[i];
-        }
-    }
-    t
-}
-
-/// 2-D transform of lane rows: `h_sine`/`v_sine` choose DST-IV horizontally/vertically.
-#[inline(always)]
-pub fn dtt_2d_rows(rows: [F8; 8], h_sine: bool, v_sine: bool) -> [F8; 8] {
-    let v = dtt4_8(rows, v_sine);
-    let h = dtt4_8(transpose(v), h_sine);
-    transpose(h)
-}
-
-/// Which SIMD instruction set the x86_64 kernels run with (detected once).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Simd {
-    /// Baseline (SSE2 on x86_64, NEON-by-integer kernels on armv7, scalar elsewhere).
-    Portable,
-    /// AVX2 + FMA.
-    Avx2Fma,
-}
-
-/// The instruction set available on this machine.
-pub fn simd() -> Simd {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::sync::OnceLock;
-        static LEVEL: OnceLock<Simd> = OnceLock::new();
-        *LEVEL.get_or_init(|| {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                Simd::Avx2Fma
-            } else {
-                Simd::Portable
-            }
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        Simd::Portable
-    }
-}
-
-#[inline(always)]
-fn dtt_2d_body(b: &mut Block8, h_sine: bool, v_sine: bool) {
-    *b = Block8::from_rows(dtt_2d_rows(b.rows(), h_sine, v_sine));
-}
-
-/// 2-D transform on AVX registers; only call from AVX2+FMA code (after detection).
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-pub fn dtt_2d_m256(b: &mut Block8, h_sine: bool, v_sine: bool) {
-    use super::lanes::M256;
-    let rows = M256::load_rows(&b.0);
-    let v = dtt4_8(rows, v_sine);
-    let h = dtt4_8(M256::transpose(v), h_sine);
-    M256::store_rows(&M256::transpose(h), &mut b.0);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn dtt_2d_avx2(b: &mut Block8, h_sine: bool, v_sine: bool) {
-    dtt_2d_m256(b, h_sine, v_sine)
-}
-
-/// 2-D transform for bodies compiled twice (`AVX` = inside an AVX2+FMA function).
-#[inline(always)]
-pub fn dtt_2d_in<const AVX: bool>(b: &mut Block8, h_sine: bool, v_sine: bool) {
-    #[cfg(target_arch = "x86_64")]
-    if AVX {
-        dtt_2d_m256(b, h_sine, v_sine);
-        return;
-    }
-    #[cfg(target_arch = "arm")]
-    {
-        super::fixed::dtt_2d_via_fixed(b, h_sine, v_sine);
-    }
-    #[cfg(not(target_arch = "arm"))]
-    dtt_2d_body(b, h_sine, v_sine)
-}
-
-/// In-place 2-D 8×8 DCT-IV/DST-IV (orthonormal) with the best instruction set available.
-#[inline(never)]
-pub fn dtt_2d(b: &mut Block8, h_sine: bool, v_sine: bool) {
-    #[cfg(target_arch = "x86_64")]
-    if simd() == Simd::Avx2Fma {
-        // SAFETY: AVX2 and FMA were detected at run time.
-        unsafe { dtt_2d_avx2(b, h_sine, v_sine) };
-        return;
-    }
-    #[cfg(target_arch = "arm")]
-    {
-        super::fixed::dtt_2d_via_fixed(b, h_sine, v_sine);
-    }
-    #[cfg(not(target_arch = "arm"))]
-    dtt_2d_body(b, h_sine, v_sine)
-}
-
-/// In-place 2-D 8×8 DCT-IV.
-#[inline]
-pub fn dct4_2d(b: &mut Block8) {
-    dtt_2d(b, false, false)
-}
-
-/// Portable (no run-time dispatch) 2-D transform, for tests of the dispatch itself.
-pub fn dtt_2d_portable(b: &mut Block8, h_sine: bool, v_sine: bool) {
-    dtt_2d_body(b, h_sine, v_sine)
 }
 
 /// Scalar 1-D DCT-IV of eight samples.

@@ -17,9 +17,17 @@
 //! that its largest input is below 2¹³. The orthonormal transform grows values by at most 4× per
 //! pass, so pass-2 values stay below 2¹⁷ and a two-term Q12 product sum below 2³⁰ — no overflow.
 //! Precision ≈ 2⁻¹³ of the block's peak (≈ 80 dB), far below sensor noise.
+//!
+//! [`F8Fixed`] is the lane type of the fixed-point kernel table: [`F8`] in every operation
+//! except the 2-D transforms, which go through [`dtt_2d_via_fixed`]. It is the default table on
+//! armv7 and can be forced anywhere (tests run the armv7 arithmetic natively).
 
-use super::dtt::{Block8, dtt4_8};
-use super::lanes::Q1;
+use std::ops::{Add, Neg, Sub};
+
+use super::dtt::dtt4_8;
+use super::lanes::{F8, Lane, Q1};
+use super::simd8::Simd8;
+use super::types::Block8;
 
 /// Peak input magnitude after block scaling (2¹³).
 const PEAK: f32 = 8192.0;
@@ -95,10 +103,146 @@ pub fn dtt_2d_via_fixed(b: &mut Block8, h_sine: bool, v_sine: bool) {
     }
 }
 
+/// Eight f32 lanes whose 2-D transforms run in fixed point ([`dtt_2d_via_fixed`]); every other
+/// operation is [`F8`]'s.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(transparent)]
+pub struct F8Fixed(pub F8);
+
+impl Add for F8Fixed {
+    type Output = F8Fixed;
+    #[inline(always)]
+    fn add(self, o: F8Fixed) -> F8Fixed {
+        F8Fixed(self.0 + o.0)
+    }
+}
+
+impl Sub for F8Fixed {
+    type Output = F8Fixed;
+    #[inline(always)]
+    fn sub(self, o: F8Fixed) -> F8Fixed {
+        F8Fixed(self.0 - o.0)
+    }
+}
+
+impl Neg for F8Fixed {
+    type Output = F8Fixed;
+    #[inline(always)]
+    fn neg(self) -> F8Fixed {
+        F8Fixed(-self.0)
+    }
+}
+
+impl Lane for F8Fixed {
+    #[inline(always)]
+    fn lin2(a: F8Fixed, ca: f64, b: F8Fixed, cb: f64) -> F8Fixed {
+        F8Fixed(F8::lin2(a.0, ca, b.0, cb))
+    }
+    #[inline(always)]
+    fn mulc(self, c: f64) -> F8Fixed {
+        F8Fixed(self.0.mulc(c))
+    }
+}
+
+impl Simd8 for F8Fixed {
+    #[inline(always)]
+    fn splat(v: f32) -> F8Fixed {
+        F8Fixed(F8::splat(v))
+    }
+    #[inline(always)]
+    fn load(p: &[f32; 8]) -> F8Fixed {
+        F8Fixed(<F8 as Simd8>::load(p))
+    }
+    #[inline(always)]
+    fn store(self, p: &mut [f32; 8]) {
+        self.0.store(p)
+    }
+    #[inline(always)]
+    fn prod(a: F8Fixed, b: F8Fixed) -> F8Fixed {
+        F8Fixed(F8::prod(a.0, b.0))
+    }
+    #[inline(always)]
+    fn fma(a: F8Fixed, b: F8Fixed, c: F8Fixed) -> F8Fixed {
+        F8Fixed(F8::fma(a.0, b.0, c.0))
+    }
+    #[inline(always)]
+    fn fms(a: F8Fixed, b: F8Fixed, c: F8Fixed) -> F8Fixed {
+        F8Fixed(F8::fms(a.0, b.0, c.0))
+    }
+    #[inline(always)]
+    fn fnma(a: F8Fixed, b: F8Fixed, c: F8Fixed) -> F8Fixed {
+        F8Fixed(F8::fnma(a.0, b.0, c.0))
+    }
+    #[inline(always)]
+    fn quot(a: F8Fixed, b: F8Fixed) -> F8Fixed {
+        F8Fixed(F8::quot(a.0, b.0))
+    }
+    #[inline(always)]
+    fn sqrt(self) -> F8Fixed {
+        F8Fixed(self.0.sqrt())
+    }
+    #[inline(always)]
+    fn abs(self) -> F8Fixed {
+        F8Fixed(self.0.abs())
+    }
+    #[inline(always)]
+    fn rev(self) -> F8Fixed {
+        F8Fixed(self.0.rev())
+    }
+    #[inline(always)]
+    fn permute(self, idx: &[i32; 8]) -> F8Fixed {
+        F8Fixed(self.0.permute(idx))
+    }
+    #[inline(always)]
+    fn hsum(self) -> f32 {
+        self.0.hsum()
+    }
+    #[inline(always)]
+    fn max(self, other: F8Fixed) -> F8Fixed {
+        F8Fixed(self.0.max(other.0))
+    }
+    #[inline(always)]
+    fn hmax(self) -> f32 {
+        self.0.hmax()
+    }
+    #[inline(always)]
+    fn transpose8(r: [F8Fixed; 8]) -> [F8Fixed; 8] {
+        let mut t = [F8Fixed::default(); 8];
+        for (ti, v) in t.iter_mut().zip(F8::transpose(rows_of(r))) {
+            *ti = F8Fixed(v);
+        }
+        t
+    }
+    #[inline(always)]
+    fn dtt_2d(r: [F8Fixed; 8], h_sine: bool, v_sine: bool) -> [F8Fixed; 8] {
+        let mut b = Block8::from_rows(rows_of(r));
+        dtt_2d_via_fixed(&mut b, h_sine, v_sine);
+        let mut out = [F8Fixed::default(); 8];
+        for (o, v) in out.iter_mut().zip(b.rows()) {
+            *o = F8Fixed(v);
+        }
+        out
+    }
+    #[inline(always)]
+    fn dtt_2d_block(b: &mut Block8, h_sine: bool, v_sine: bool) {
+        dtt_2d_via_fixed(b, h_sine, v_sine);
+    }
+}
+
+/// The [`F8`] rows of eight [`F8Fixed`] rows.
+#[inline(always)]
+fn rows_of(r: [F8Fixed; 8]) -> [F8; 8] {
+    let mut rows = [F8::default(); 8];
+    for (row, v) in rows.iter_mut().zip(r) {
+        *row = v.0;
+    }
+    rows
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tileproc::kernels::dtt::{dtt_2d_portable, dtt_2d_q};
+    use crate::tileproc::kernels::dtt::dtt_2d_q;
     use crate::tileproc::kernels::lanes::Q8;
 
     /// The eight-lane reference ([`dtt_2d_q`] on [`Q8`]) of a block.
@@ -145,7 +289,7 @@ mod tests {
         }
         for (hs, vs) in [(false, false), (true, false), (false, true), (true, true)] {
             let mut f = b;
-            dtt_2d_portable(&mut f, hs, vs);
+            F8::dtt_2d_block(&mut f, hs, vs);
             let mut q = b;
             dtt_2d_via_fixed(&mut q, hs, vs);
             let peak = f.0.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));

@@ -24,6 +24,30 @@ pub trait Lane: Copy + Add<Output = Self> + Sub<Output = Self> + Neg<Output = Se
     fn mulc(self, c: f64) -> Self;
 }
 
+/// Scalar lanes: the 1-D transforms on plain numbers (f32 for the scalar entry points, f64 for
+/// tests against the definitions).
+impl Lane for f32 {
+    #[inline(always)]
+    fn lin2(a: f32, ca: f64, b: f32, cb: f64) -> f32 {
+        a * ca as f32 + b * cb as f32
+    }
+    #[inline(always)]
+    fn mulc(self, c: f64) -> f32 {
+        self * c as f32
+    }
+}
+
+impl Lane for f64 {
+    #[inline(always)]
+    fn lin2(a: f64, ca: f64, b: f64, cb: f64) -> f64 {
+        a * ca + b * cb
+    }
+    #[inline(always)]
+    fn mulc(self, c: f64) -> f64 {
+        self * c
+    }
+}
+
 /// Lane-wise map of two vectors (the loop LLVM vectorises).
 #[inline(always)]
 fn zip8<T: Copy>(a: [T; 8], b: [T; 8], f: impl Fn(T, T) -> T) -> [T; 8] {
@@ -88,6 +112,17 @@ impl F8 {
     pub fn reversed(self) -> F8 {
         let a = self.0;
         F8([a[7], a[6], a[5], a[4], a[3], a[2], a[1], a[0]])
+    }
+    /// Transpose of eight vectors (an 8×8 block: rows ↔ lanes).
+    #[inline(always)]
+    pub fn transpose(r: [F8; 8]) -> [F8; 8] {
+        let mut t = [F8::default(); 8];
+        for (i, ti) in t.iter_mut().enumerate() {
+            for (j, rj) in r.iter().enumerate() {
+                ti.0[j] = rj.0[i];
+            }
+        }
+        t
     }
 }
 
@@ -208,8 +243,9 @@ impl Lane for Q1 {
 }
 
 /// Eight f32 lanes in one AVX register (x86_64). Only for code running inside
-/// `#[target_feature(enable = "avx2,fma")]` functions after run-time detection: the methods
-/// are inlined there, so the intrinsics are too.
+/// `#[target_feature(enable = "avx2,fma")]` functions after run-time detection (the entries of
+/// the AVX2+FMA kernel table, `kernels::table`): the methods are inlined there, so the
+/// intrinsics are too.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy, Debug)]
 pub struct M256(pub std::arch::x86_64::__m256);
@@ -221,7 +257,8 @@ mod m256_impl {
     use std::ops::{Add, Neg, Sub};
 
     // SAFETY (all methods): M256 values only exist inside AVX2+FMA functions entered after
-    // run-time detection (see kernels::dtt), so the instructions are available.
+    // run-time detection (the AVX2+FMA table of `kernels::table`), so the instructions are
+    // available.
     impl Add for M256 {
         type Output = M256;
         #[inline(always)]

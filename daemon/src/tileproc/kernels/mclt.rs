@@ -26,32 +26,18 @@
 //! `Q₁ = (CC−SS) − j(SC+CS)`, `Q₂ = (CC+SS) − j(SC−CS)` ([`Spectrum`], what the correlation
 //! multiplies): there the phase rotator is one complex product per quadrant,
 //! `Q₁·e^{−j(φx+φy)}`, `Q₂·e^{−j(φx−φy)}`, and [`bayer_spectra`] goes from the folded lattices
-//! straight to rotated quadrants (flips as row indexing and lane reversals). [`mclt_bayer`] is the
+//! straight to rotated quadrants (flips as row indexing and lane reversals). [`mclt_bayer_lanes`] is the
 //! same computation converted back to the four components.
 //!
 //! **Inverse.** Each component reconstructs the tile on its own after overlap-add (TDAC), so the
 //! inverse averages the four: `x̂ = ¼ w⊗w · Σ unfold(DTT(component))`, windowed for overlap-add.
 
-use super::corr::Spectrum;
-use super::dtt::{Block8, dtt_2d};
-#[cfg(target_arch = "x86_64")]
-use super::dtt::{Simd, simd};
 use super::lanes::F8;
-#[cfg(target_arch = "x86_64")]
-use super::lanes::M256;
 use super::simd8::Simd8;
+use super::types::{Block8, Clt, Spectrum};
 
 /// A 16×16 pixel tile, `[row][column]`.
 pub type Tile16 = [[f32; 16]; 16];
-
-/// The four real 8×8 components of a 2-D MCLT.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Clt {
-    pub cc: Block8,
-    pub sc: Block8,
-    pub cs: Block8,
-    pub ss: Block8,
-}
 
 /// sin(π(n+½)/16), n = 0..15.
 const SIN_TABLE: [f32; 16] = {
@@ -261,8 +247,11 @@ fn windowed(tile: &Tile16, wx: &[f32; 16], wy: &[f32; 16]) -> Tile16 {
     t
 }
 
+/// MCLT of a full (monochrome) 16×16 tile whose true centre is `frac` from the window centre,
+/// on lanes `V` (the kernel table's `mclt_mono`; inline, for callers compiled once per lane
+/// type).
 #[inline(always)]
-fn mclt_mono_body<V: Simd8>(tile: &Tile16, frac: [f32; 2]) -> Clt {
+pub fn mclt_mono_lanes<V: Simd8>(tile: &Tile16, frac: [f32; 2]) -> Clt {
     let t = windowed(tile, &sine_window(frac[0]), &sine_window(frac[1]));
     let mut clt = Clt {
         cc: fold_tile(&t, false, false),
@@ -280,22 +269,6 @@ fn mclt_mono_body<V: Simd8>(tile: &Tile16, frac: [f32; 2]) -> Clt {
     }
     rotate_body(&mut clt, [-frac[0], -frac[1]]);
     clt
-}
-
-/// MCLT of a full (monochrome) 16×16 tile whose true centre is `frac` from the window centre.
-pub fn mclt_mono(tile: &Tile16, frac: [f32; 2]) -> Clt {
-    #[cfg(target_arch = "x86_64")]
-    if simd() == Simd::Avx2Fma {
-        // SAFETY: AVX2 and FMA were detected at run time.
-        return unsafe { mclt_mono_avx2(tile, frac) };
-    }
-    mclt_mono_body::<F8>(tile, frac)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn mclt_mono_avx2(tile: &Tile16, frac: [f32; 2]) -> Clt {
-    mclt_mono_body::<M256>(tile, frac)
 }
 
 /// The colour of a Bayer lattice.
@@ -669,8 +642,12 @@ pub fn quadrants_of<V: Simd8>(c: &Clt, gain: f32) -> Spectrum {
     q
 }
 
+/// MCLT of the three colours of a Bayer tile on lanes `V` (the kernel table's `mclt_bayer`):
+/// window origin `(x0, y0)` (absolute sensor coordinates, for the colour parities), its four
+/// lattices, and the fractional offset of the true centre. Returns R, G, B (unscaled: R and B
+/// carry a quarter of the samples, G half).
 #[inline(always)]
-fn mclt_bayer_body<V: Simd8>(
+pub fn mclt_bayer_lanes<V: Simd8>(
     lat: &Lattices,
     pattern: BayerPattern,
     x0: i64,
@@ -688,43 +665,6 @@ fn mclt_bayer_body<V: Simd8>(
     ]
 }
 
-/// MCLT of the three colours of a Bayer tile: window origin `(x0, y0)` (absolute sensor
-/// coordinates, for the colour parities), its four lattices, and the fractional offset of the
-/// true centre. Returns R, G, B (unscaled: R and B carry a quarter of the samples, G half).
-pub fn mclt_bayer(
-    lat: &Lattices,
-    pattern: BayerPattern,
-    x0: i64,
-    y0: i64,
-    frac: [f32; 2],
-) -> [Clt; 3] {
-    #[cfg(target_arch = "x86_64")]
-    if simd() == Simd::Avx2Fma {
-        // SAFETY: AVX2 and FMA were detected at run time.
-        return unsafe { mclt_bayer_avx2(lat, pattern, x0, y0, frac) };
-    }
-    mclt_bayer_body::<F8>(lat, pattern, x0, y0, frac)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn mclt_bayer_avx2(
-    lat: &Lattices,
-    pattern: BayerPattern,
-    x0: i64,
-    y0: i64,
-    frac: [f32; 2],
-) -> [Clt; 3] {
-    mclt_bayer_body::<M256>(lat, pattern, x0, y0, frac)
-}
-
-/// Inline form of [`mclt_mono`] for callers compiled once per lane type (the backend's tile
-/// loop; `M256` only inside AVX2+FMA code).
-#[inline(always)]
-pub fn mclt_mono_inline<V: Simd8>(tile: &Tile16, frac: [f32; 2]) -> Clt {
-    mclt_mono_body::<V>(tile, frac)
-}
-
 /// Splits a 16×16 tile into its four parity lattices (see [`Lattices`]).
 pub fn lattices_of(tile: &Tile16) -> Lattices {
     let mut l = [Block8::ZERO; 4];
@@ -740,8 +680,10 @@ pub fn lattices_of(tile: &Tile16) -> Lattices {
     l
 }
 
-/// Inverse MCLT of one tile: the windowed 16×16 contribution to overlap-add.
-pub fn imclt(clt: &Clt) -> Tile16 {
+/// Inverse MCLT of one tile on lanes `V` (the kernel table's `imclt`): the windowed 16×16
+/// contribution to overlap-add.
+#[inline(always)]
+pub fn imclt_lanes<V: Simd8>(clt: &Clt) -> Tile16 {
     let w = sine_window(0.0);
     let mut acc = [[0.0f32; 16]; 16];
     for (b, hs, vs) in [
@@ -751,7 +693,7 @@ pub fn imclt(clt: &Clt) -> Tile16 {
         (&clt.ss, true, true),
     ] {
         let mut t = *b;
-        dtt_2d(&mut t, hs, vs);
+        V::dtt_2d_block(&mut t, hs, vs);
         // Unfold rows of the 8×8 into 16 columns, then the 8 rows into 16.
         let mut half = [[0.0f32; 16]; 8];
         for (dst, src) in half.iter_mut().zip(&t.0) {

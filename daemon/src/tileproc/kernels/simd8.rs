@@ -1,20 +1,26 @@
-//! The f32 eight-lane operations the fast kernels are written against, for both lane types.
+//! The f32 eight-lane operations the fast kernels are written against, for every lane type.
 //!
 //! [`Simd8`] extends [`Lane`] (what the 8-point transforms need) with loads, stores, fused
-//! multiply-adds, square root, division, lane permutations and reductions. The kernels in
-//! [`super::mclt`] and [`super::corr`] are generic over it and instantiated twice:
-//! - [`M256`] inside `#[target_feature(enable = "avx2,fma")]` functions entered after run-time
-//!   detection (x86_64): every method is one or a few AVX2/FMA instructions;
-//! - [`F8`] everywhere else: plain lane loops that LLVM vectorises to SSE on x86_64 (scalar
-//!   where the target has no f32 SIMD). On armv7 [`Simd8::dct_2d`] goes through the
-//!   fixed-point NEON kernel ([`super::fixed`]).
+//! multiply-adds, square root, division, lane permutations, reductions and the 2-D transform.
+//! The kernels in [`super::mclt`] and [`super::corr`] are generic over it; the kernel table
+//! ([`super::table`]) instantiates them once per lane type:
+//! - [`M256`] inside `#[target_feature(enable = "avx2,fma")]` functions, reachable only through
+//!   the AVX2+FMA table (x86_64, after run-time detection): every method is one or a few
+//!   AVX2/FMA instructions;
+//! - [`F8`]: plain lane loops that LLVM vectorises to SSE on x86_64 (scalar where the target
+//!   has no f32 SIMD);
+//! - [`super::fixed::F8Fixed`]: `F8` with the 2-D transforms in fixed point (the armv7 NEON
+//!   path).
 //!
 //! Generic code over `Simd8` must not call its methods inside closures: a closure does not
 //! inherit the AVX2 target features of the function it is inlined into, so the intrinsics in it
 //! would not inline (each becomes a call). Plain loops instead of `array::from_fn` / `map`.
 
-use super::dtt::{Block8, dtt4_8};
+use super::dtt::dtt4_8;
+#[cfg(target_arch = "x86_64")]
+use super::lanes::M256;
 use super::lanes::{F8, Lane};
+use super::types::Block8;
 
 /// Eight f32 lanes with the operations of the fast kernels.
 pub trait Simd8: Lane {
@@ -72,6 +78,12 @@ pub trait Simd8: Lane {
         for (row, v) in b.0.iter_mut().zip(r) {
             v.store(row);
         }
+    }
+
+    /// In-place [`Simd8::dtt_2d`] of a block.
+    #[inline(always)]
+    fn dtt_2d_block(b: &mut Block8, h_sine: bool, v_sine: bool) {
+        Self::store_block(&Self::dtt_2d(Self::load_block(b), h_sine, v_sine), b);
     }
 }
 
@@ -148,26 +160,18 @@ impl Simd8 for F8 {
     }
     #[inline(always)]
     fn transpose8(r: [F8; 8]) -> [F8; 8] {
-        super::dtt::transpose(r)
-    }
-    #[cfg(target_arch = "arm")]
-    #[inline(always)]
-    fn dtt_2d(r: [F8; 8], h_sine: bool, v_sine: bool) -> [F8; 8] {
-        let mut b = Block8::from_rows(r);
-        super::fixed::dtt_2d_via_fixed(&mut b, h_sine, v_sine);
-        b.rows()
+        F8::transpose(r)
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 mod avx {
-    use super::Simd8;
-    use crate::tileproc::kernels::lanes::M256;
+    use super::{M256, Simd8};
     use std::arch::x86_64::*;
 
-    // SAFETY (all methods): M256 values only exist inside AVX2+FMA functions entered after
-    // run-time detection (see `lanes::M256`), so the instructions are available; loads and
-    // stores go through references to eight f32.
+    // SAFETY (all methods): M256 values only exist inside AVX2+FMA functions entered through
+    // the AVX2+FMA kernel table, after run-time detection (see `lanes::M256`), so the
+    // instructions are available; loads and stores go through references to eight f32.
     impl Simd8 for M256 {
         #[inline(always)]
         fn splat(v: f32) -> M256 {
@@ -281,8 +285,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx_lanes_match_portable() {
-        use super::super::dtt::{Simd, simd};
-        use super::super::lanes::M256;
+        use crate::tileproc::kernels::table::Kernels;
         #[target_feature(enable = "avx2,fma")]
         fn run(x: &[[f32; 8]; 8]) -> [[f32; 8]; 8] {
             let r: [M256; 8] = std::array::from_fn(|i| M256::load(&x[i]));
@@ -296,7 +299,7 @@ mod tests {
             }
             out
         }
-        if simd() != Simd::Avx2Fma {
+        if Kernels::avx2_fma().is_none() {
             return;
         }
         let x: [[f32; 8]; 8] =
