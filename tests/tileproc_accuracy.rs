@@ -3,7 +3,7 @@
 //! an untextured patch) through the default quad rig (distortion, residual tables and
 //! misalignment) with sensor noise on Bayer mosaics; binocular mode on a horizontal pair; every
 //! kernel table against the detected one.
-//! The figures are printed (`--nocapture`) and recorded in docs/tileproc.md.
+//! The figures are printed (`--nocapture`) and recorded in docs/benchmarks.md.
 
 #![allow(clippy::needless_range_loop)] // pixel-grid loops over several arrays
 

@@ -240,7 +240,7 @@ fn device_faults_are_typed_errors_and_the_device_recovers() {
 /// FPGA: the device's modelled time (throughput register) and the simulation's wall time.
 /// `cargo test --release --test tileproc_fpga -- --ignored --nocapture dsi_rates`
 #[test]
-#[ignore = "measurement; figures go to docs/dsi.md"]
+#[ignore = "measurement; figures go to docs/benchmarks.md"]
 fn dsi_rates() {
     let full = [
         (p::WOI_LEFT, 0),

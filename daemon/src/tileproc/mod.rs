@@ -1,4 +1,4 @@
-//! The tile processor (issue 6): software plans at the level of tiles, the kernels work at the
+//! The tile processor: software plans at the level of tiles, the kernels work at the
 //! level of pixels.
 //!
 //! A task list ([`tasks`]) names, per tile of the reference view (16×16 pixels, stride 8), the
@@ -12,7 +12,8 @@
 //! [`live`] computes the DSI of the running camera from the raw frame memory ([`rawframe`]) on
 //! the FPGA tile processor ([`fpga`], the driver of the device in docs/registers.md) or the
 //! software backend (docs/dsi.md); [`export`] turns it into pictures and a point cloud.
-//! docs/tileproc.md has the formats, the accuracy and the benchmark figures.
+//! docs/tileproc.md has the formats and the current accuracy and speed; docs/benchmarks.md the
+//! measurements.
 
 // Tile kernels index several same-shaped arrays (pixels, windows, coefficients) with the same
 // 2-D loop indices; iterator chains there would hide the math the docs check against.
