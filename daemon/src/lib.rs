@@ -26,6 +26,7 @@ pub mod framepars;
 pub mod http;
 pub mod hw;
 pub mod images;
+pub mod rtqueue;
 pub mod seqlock;
 pub mod sequencer;
 pub mod service;

@@ -75,6 +75,10 @@ pub struct LoadReport {
     /// The frame thread's work per frame sync while the load ran, µs.
     pub work_p99_us: f64,
     pub work_max_us: f64,
+    /// The hardware clock's longest step (the simulated bus is held for it) and longest
+    /// interval between two syncs, µs.
+    pub step_max_us: f64,
+    pub sync_interval_max_us: f64,
 }
 
 /// Real-time priorities: the hardware clock above the frame thread, both above everything
@@ -177,12 +181,16 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         },
     ));
 
+    // Set by the clock after its last measured frame; `clients_done` once every client has
+    // stopped (the clock keeps the frames coming until then, so no client's wait hangs).
     let stop = Arc::new(AtomicBool::new(false));
+    let clients_done = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(Counters::default());
     // The hardware clock: one sync of every port per period, never waiting for camd; it
     // collects the sensors' captured settings as it goes (the record is bounded).
     let clock = {
         let sim = sim.clone();
+        let (stop, clients_done) = (stop.clone(), clients_done.clone());
         let frames = setup.frames;
         let ports = setup.ports;
         std::thread::Builder::new()
@@ -195,6 +203,8 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                 let mut captured: Vec<BTreeMap<u32, [u16; 4]>> = vec![BTreeMap::new(); ports];
                 let start = Instant::now();
                 let mut due = start + period;
+                let (mut step_max, mut interval_max) = (Duration::ZERO, Duration::ZERO);
+                let mut last = start;
                 for n in 1..=frames {
                     if let Some(wait) = due.checked_duration_since(Instant::now()) {
                         std::thread::sleep(wait);
@@ -203,6 +213,9 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                     // thread woken late by the machine does not catch up in a burst.
                     let stepped = Instant::now();
                     sim.step();
+                    step_max = step_max.max(stepped.elapsed());
+                    interval_max = interval_max.max(stepped - last);
+                    last = stepped;
                     due = due.max(stepped) + period;
                     if n % 1024 == 0 || n == frames {
                         for (port, record) in captured.iter_mut().enumerate() {
@@ -214,7 +227,14 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                         }
                     }
                 }
-                (captured, start.elapsed())
+                let elapsed = start.elapsed();
+                stop.store(true, Ordering::Release);
+                let grace = Instant::now() + Duration::from_secs(30);
+                while !clients_done.load(Ordering::Acquire) && Instant::now() < grace {
+                    std::thread::sleep(period);
+                    sim.step();
+                }
+                (captured, elapsed, step_max, interval_max)
             })
             .map_err(|e| e.to_string())?
     };
@@ -262,8 +282,6 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         }));
     }
 
-    let (captured, elapsed) = clock.join().map_err(|_| "the clock thread panicked")?;
-    stop.store(true, Ordering::Release);
     let writes: Vec<ScriptWrites> = scripts
         .into_iter()
         .map(|s| s.join().expect("script"))
@@ -271,12 +289,17 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
     for client in clients {
         client.join().expect("HTTP client");
     }
+    clients_done.store(true, Ordering::Release);
+    let (captured, elapsed, step_max, interval_max) =
+        clock.join().map_err(|_| "the clock thread panicked")?;
     let mut report = LoadReport {
         frames: setup.frames,
         seconds: elapsed.as_secs_f64(),
         transactions: counters.transactions.load(Ordering::Relaxed),
         refused: counters.refused.load(Ordering::Relaxed),
         http_replies: counters.http.load(Ordering::Relaxed),
+        step_max_us: step_max.as_secs_f64() * 1e6,
+        sync_interval_max_us: interval_max.as_secs_f64() * 1e6,
         ..LoadReport::default()
     };
     // Every captured frame from the script's first write on against its writes.

@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::{JoinHandle, Thread};
 use std::time::{Duration, Instant};
 
-use crossbeam::queue::ArrayQueue;
+use crate::rtqueue::RtQueue;
 
 use super::requests::{
     DEFERRED_CAPACITY, Deferred, FrameAt, GetFailure, GetQuery, GotFrame, PortInspection, Posted,
@@ -296,7 +296,9 @@ impl EventChores {
             for clock in &self.clocks {
                 clock.wake_due();
             }
-            while self.deferred.pop().is_some() {}
+            while let Some(reply) = self.deferred.pop() {
+                super::requests::release(reply);
+            }
             while self.retired.pop().is_some() {}
             if stopping {
                 for clock in &self.clocks {
@@ -311,8 +313,8 @@ impl EventChores {
 /// Room for what the frame thread hands off between two runs of the event thread.
 pub(super) fn handoff_queues() -> (Arc<Deferred>, Retired) {
     (
-        Arc::new(ArrayQueue::new(DEFERRED_CAPACITY)),
-        Arc::new(ArrayQueue::new(crate::framepars::MAX_PENDING)),
+        Arc::new(RtQueue::new(DEFERRED_CAPACITY)),
+        Arc::new(RtQueue::new(crate::framepars::MAX_PENDING)),
     )
 }
 

@@ -18,13 +18,13 @@
 use std::cell::UnsafeCell;
 use std::os::fd::{AsFd, BorrowedFd, FromRawFd, OwnedFd};
 use std::pin::Pin;
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicUsize, Ordering, fence};
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll, Waker};
 use std::thread::Thread;
 use std::time::{Duration, Instant};
 
-use crossbeam::queue::ArrayQueue;
+use crate::rtqueue::RtQueue;
 use thiserror::Error;
 
 use crate::frameno::FrameNo;
@@ -190,7 +190,14 @@ impl Reply {
 }
 
 /// Where the frame thread hands what it must not drop itself (drained by the event thread).
-pub(super) type Deferred = ArrayQueue<Arc<Reply>>;
+pub(super) type Deferred = RtQueue<Arc<Reply>>;
+
+/// Event thread: lets go of an answered reply handed off by the frame thread. A reply that
+/// found the pump's queue full is woken here (taking the waker's lock is fine off the frame
+/// thread); for every other one there is no waker left to take.
+pub(super) fn release(reply: Arc<Reply>) {
+    reply.wake();
+}
 /// Room in the hand-off queue; past a quarter of it the frame thread wakes the event thread.
 pub(super) const DEFERRED_CAPACITY: usize = 4 * MAX_IN_FLIGHT;
 
@@ -300,7 +307,7 @@ impl std::future::Future for Ticket {
 
 /// Replies of async requesters, on their way to the task that wakes them.
 pub struct ReplyPump {
-    ready: ArrayQueue<Arc<Reply>>,
+    ready: RtQueue<Arc<Reply>>,
     eventfd: OwnedFd,
     signalled: AtomicBool,
 }
@@ -313,7 +320,7 @@ impl ReplyPump {
             return Err(std::io::Error::last_os_error());
         }
         Ok(Arc::new(ReplyPump {
-            ready: ArrayQueue::new(MAX_IN_FLIGHT),
+            ready: RtQueue::new(2 * MAX_IN_FLIGHT),
             // SAFETY: `fd` is a fresh descriptor owned by nobody else.
             eventfd: unsafe { OwnedFd::from_raw_fd(fd) },
             signalled: AtomicBool::new(false),
@@ -358,7 +365,7 @@ impl ReplyPump {
 
 /// The bounded queue of posted requests, and the doorbell of the thread serving it.
 pub struct RequestQueue {
-    queue: ArrayQueue<Posted>,
+    queue: RtQueue<Posted>,
     doorbell: Arc<dyn Doorbell>,
     /// The frame thread is about to sleep or sleeps: posting must ring the doorbell.
     sleeping: AtomicBool,
@@ -368,7 +375,8 @@ pub struct RequestQueue {
 impl RequestQueue {
     pub fn new(doorbell: Arc<dyn Doorbell>) -> Self {
         RequestQueue {
-            queue: ArrayQueue::new(MAX_IN_FLIGHT),
+            // Twice the in-flight bound: a slot is always long free when its turn comes again.
+            queue: RtQueue::new(2 * MAX_IN_FLIGHT),
             doorbell,
             sleeping: AtomicBool::new(false),
             in_flight: Arc::new(AtomicUsize::new(0)),
@@ -401,6 +409,9 @@ impl RequestQueue {
             // Cannot happen while the in-flight bound holds; refuse rather than block.
             return Err(busy);
         }
+        // Pairs with the fence in `going_to_sleep`: either the frame thread sees this request
+        // before it sleeps, or this sees it sleeping and rings.
+        fence(Ordering::SeqCst);
         if self.sleeping.load(Ordering::SeqCst) {
             self.doorbell.ring();
         }
@@ -412,10 +423,13 @@ impl RequestQueue {
         self.queue.pop()
     }
 
-    /// Frame thread: about to sleep; false (and still awake) if a request is already there.
+    /// Frame thread: about to sleep; false (and still awake) if a request is ready. A request
+    /// whose poster is still writing it does not keep the frame thread awake: the poster rings
+    /// once it is written.
     pub(super) fn going_to_sleep(&self) -> bool {
         self.sleeping.store(true, Ordering::SeqCst);
-        if self.queue.is_empty() {
+        fence(Ordering::SeqCst);
+        if !self.queue.has_ready() {
             true
         } else {
             self.sleeping.store(false, Ordering::SeqCst);

@@ -12,7 +12,7 @@
 
 use std::sync::Arc;
 
-use crossbeam::queue::ArrayQueue;
+use crate::rtqueue::RtQueue;
 
 use super::params::{self, FRAME_PARAMS, GLOBAL_PARAMS, ParamDef, ParamId, ParamTable, g, p};
 use super::past::{PastError, PastFrame, PastReader, PastRing};
@@ -30,7 +30,7 @@ use crate::sequencer::{PortSequencers, SeqError};
 
 /// Write lists the owner no longer needs, handed to another thread to free (the frame thread
 /// does not free memory other threads allocated: the allocator may take their arena's lock).
-pub type Retired = Arc<ArrayQueue<Vec<ParamWrite>>>;
+pub type Retired = Arc<RtQueue<Vec<ParamWrite>>>;
 
 /// Attempts of an "asap" transaction: each failed attempt says the earliest frame to try.
 const ASAP_ATTEMPTS: usize = 4;
