@@ -548,18 +548,14 @@ fn bearer_post(
     token: &str,
     body: &[u8],
 ) -> common::HttpReply {
-    use std::io::Read;
-    let mut stream = std::net::TcpStream::connect(addr).unwrap();
-    stream.set_read_timeout(Some(PATIENCE)).unwrap();
-    let head = format!(
-        "POST {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
-        body.len()
-    );
-    stream.write_all(head.as_bytes()).unwrap();
-    stream.write_all(body).unwrap();
-    let mut raw = Vec::new();
-    stream.read_to_end(&mut raw).unwrap();
-    common::parse_reply(&raw)
+    let authorization = format!("Bearer {token}");
+    common::http_with_headers(
+        addr,
+        "POST",
+        path,
+        &[("Authorization", &authorization)],
+        Some(body),
+    )
 }
 
 #[test]

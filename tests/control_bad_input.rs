@@ -42,19 +42,60 @@ fn snapshot(client: &mut Client) -> Value {
 /// Sends raw `bytes` on a fresh connection and returns everything the daemon sends back
 /// until it closes the connection.
 fn exchange_until_close(rig: &ControlRig, bytes: Vec<u8>) -> String {
-    let stream = UnixStream::connect(&rig.socket).expect("connect");
+    let mut stream = UnixStream::connect(&rig.socket).expect("connect");
     stream.set_read_timeout(Some(PATIENCE)).unwrap();
     let mut writer = stream.try_clone().unwrap();
-    // The daemon may close before everything is written: write from a thread, ignore EPIPE.
-    let sender = std::thread::spawn(move || {
-        let _ = writer.write_all(&bytes);
-    });
-    let mut received = Vec::new();
-    (&stream)
-        .read_to_end(&mut received)
-        .expect("the daemon closes the connection");
-    sender.join().unwrap();
+    // The daemon may close before everything is written (EPIPE for the writer, and a reset
+    // after its last line for the reader): write from a thread.
+    let sender = std::thread::spawn(move || common::write_unless_closed(&mut writer, &bytes));
+    let received =
+        common::read_until_closed(&mut stream).expect("the daemon closes the connection");
+    sender
+        .join()
+        .expect("the sender thread")
+        .expect("writes fail only by the daemon's close");
     String::from_utf8_lossy(&received).into_owned()
+}
+
+/// How the daemon took a new control connection that sent one `status` request.
+enum Admission {
+    /// Answered: the connection is served (kept open by the caller).
+    Served(UnixStream),
+    /// Closed: the refusal line if it was read before the close (the daemon may close before
+    /// the request is written or read, so the client may see EPIPE, ECONNRESET or a bare end of
+    /// stream instead).
+    Refused(Option<Value>),
+}
+
+fn connect_and_ask_status(socket: &std::path::Path) -> Admission {
+    let mut stream = UnixStream::connect(socket).expect("connect");
+    stream.set_read_timeout(Some(PATIENCE)).unwrap();
+    // A failed write is the refusal's close; the refusal line may still be there to read.
+    common::write_unless_closed(&mut stream, b"{\"id\":1,\"op\":\"status\"}\n")
+        .expect("write the request");
+    let mut line = String::new();
+    match BufReader::new(&stream).read_line(&mut line) {
+        Ok(0) => return Admission::Refused(None),
+        Ok(_) => {}
+        Err(e) if common::closed_by_peer(&e) => return Admission::Refused(None),
+        Err(e) => panic!("reading the answer to status: {e}"),
+    }
+    let answer: Value = serde_json::from_str(&line).expect("a JSON answer");
+    if answer["ok"] == true {
+        Admission::Served(stream)
+    } else {
+        Admission::Refused(Some(answer))
+    }
+}
+
+/// Raises its flag when dropped, so that background clients stop when the test ends, by a
+/// panic too.
+struct StopOnDrop(Arc<AtomicBool>);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
 }
 
 fn first_error(text: &str) -> Value {
@@ -94,11 +135,14 @@ type HttpCase = (
     &'static str,
 );
 
+/// The daemon's client limit in this test.
+const MAX_CLIENTS: u64 = 24;
+
 #[test]
 fn hostile_input_gets_clear_errors_and_changes_nothing() {
     let rig = ControlRig::start(
         &["--ports", "1", "--fps", "20"],
-        Some("[control]\nmax_clients = 24\n"),
+        Some(&format!("[control]\nmax_clients = {MAX_CLIENTS}\n")),
     );
     let mut checker = rig.client();
     // Past the start-up sequence (the compressor starts 3 frames after the daemon programmed
@@ -107,37 +151,46 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
     call(&mut checker, "wait", json!({"port": 0, "frame": "+4"}));
     let before = snapshot(&mut checker);
 
-    // A well-behaved client works throughout; any error or stall of it fails the test.
+    // A well-behaved client works throughout; any error or stall of it fails the test. It
+    // reports instead of panicking: if the test fails elsewhere first, the daemon goes away under
+    // it, and that must not add a second, misleading failure.
     let stop = Arc::new(AtomicBool::new(false));
+    let _stop_observer = StopOnDrop(stop.clone());
     let observer = {
         let mut client = rig.client();
         let stop = stop.clone();
-        std::thread::spawn(move || {
+        std::thread::spawn(move || -> Result<u64, String> {
             let mut rounds = 0u64;
             let mut last = 0u64;
             while !stop.load(Ordering::Relaxed) {
-                let tick = call(&mut client, "wait", json!({"port": 0, "frame": "+1"}));
-                let frame = tick["frame"].as_u64().unwrap();
-                assert!(frame > last, "frames advance for the observer");
+                let tick = client
+                    .call("wait", json!({"port": 0, "frame": "+1"}))
+                    .map_err(|e| format!("wait: {e}"))?;
+                let frame = tick["frame"]
+                    .as_u64()
+                    .ok_or(format!("wait answered {tick}"))?;
+                if frame <= last {
+                    return Err(format!("frame {frame} after frame {last}"));
+                }
                 last = frame;
-                call(&mut client, "get", json!({"port": 0, "names": ["EXPOS"]}));
+                client
+                    .call("get", json!({"port": 0, "names": ["EXPOS"]}))
+                    .map_err(|e| format!("get: {e}"))?;
                 rounds += 1;
             }
-            rounds
+            Ok(rounds)
         })
     };
     // A half line that never completes is cut off after the line timeout (10 s).
     let stalled = {
         let socket = rig.socket.clone();
-        std::thread::spawn(move || {
-            let mut stream = UnixStream::connect(&socket).unwrap();
-            stream.set_read_timeout(Some(PATIENCE)).unwrap();
-            stream
-                .write_all(br#"{"id":1,"op":"set","port":0,"par"#)
-                .unwrap();
+        std::thread::spawn(move || -> std::io::Result<String> {
+            let mut stream = UnixStream::connect(&socket)?;
+            stream.set_read_timeout(Some(PATIENCE))?;
+            stream.write_all(br#"{"id":1,"op":"set","port":0,"par"#)?;
             let mut text = String::new();
-            stream.read_to_string(&mut text).unwrap();
-            text
+            stream.read_to_string(&mut text)?;
+            Ok(text)
         })
     };
 
@@ -465,25 +518,39 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
     }
     count += 1;
 
+    let cut = stalled
+        .join()
+        .expect("the stalled client's thread")
+        .expect("the stalled client reads until the daemon closes");
+    assert_eq!(first_error(&cut)["error"], "timeout", "{cut}");
+    count += 1;
+
     // Past the client limit: a clear refusal, and room again once clients leave.
     {
+        // Once the daemon has seen the closed connections go, only the checker, the observer
+        // and the hostile client are left: the limit leaves room for exactly this many more.
+        const OWN_CLIENTS: u64 = 3;
+        common::control::poll_per_frame(&mut checker, "closed clients to be gone", |c| {
+            let control = &call(c, "status", Value::Null)["control"];
+            (control["clients"] == OWN_CLIENTS).then_some(())
+        });
+        let room = (MAX_CLIENTS - OWN_CLIENTS) as usize;
         let mut held = Vec::new();
         let refusal = loop {
-            assert!(held.len() < 40, "the client limit was never reached");
-            let stream = UnixStream::connect(&rig.socket).unwrap();
-            stream.set_read_timeout(Some(PATIENCE)).unwrap();
-            (&stream)
-                .write_all(b"{\"id\":1,\"op\":\"status\"}\n")
-                .unwrap();
-            let mut line = String::new();
-            BufReader::new(&stream).read_line(&mut line).unwrap();
-            let answer: Value = serde_json::from_str(&line).unwrap();
-            if answer["ok"] == false {
-                break answer;
+            assert!(
+                held.len() <= room,
+                "the client limit was never reached: {} more clients served",
+                held.len()
+            );
+            match connect_and_ask_status(&rig.socket) {
+                Admission::Served(stream) => held.push(stream),
+                Admission::Refused(refusal) => break refusal,
             }
-            held.push(stream);
         };
-        assert_eq!(refusal["error"], "too_many_clients", "{refusal}");
+        assert_eq!(held.len(), room, "refused before the limit: {refusal:?}");
+        if let Some(refusal) = refusal {
+            assert_eq!(refusal["error"], "too_many_clients", "{refusal}");
+        }
         drop(held);
         common::control::poll_per_frame(&mut checker, "a client slot to free up", |_| {
             let mut client = Client::connect_unix(&rig.socket).ok()?;
@@ -493,12 +560,11 @@ fn hostile_input_gets_clear_errors_and_changes_nothing() {
     }
     count += 1;
 
-    let cut = stalled.join().unwrap();
-    assert_eq!(first_error(&cut)["error"], "timeout", "{cut}");
-    count += 1;
-
     stop.store(true, Ordering::Relaxed);
-    let rounds = observer.join().expect("the observer never failed");
+    let rounds = observer
+        .join()
+        .expect("the observer thread")
+        .unwrap_or_else(|e| panic!("the observer failed: {e}"));
     assert!(rounds > 0);
     assert!(count >= 40, "only {count} hostile inputs");
 

@@ -6,19 +6,18 @@
 
 mod common;
 
-use std::io::{Read, Write};
+use std::io::Write;
 use std::net::{SocketAddr, TcpStream};
 
 use common::{PATIENCE, get, http};
 
-/// Writes `request` as is and reads the reply until the server closes.
+/// Writes `request` as is and reads the reply until the server closes (a server that refuses
+/// the request may close before reading all of it: a failed write or a reset is that close).
 fn raw(addr: SocketAddr, request: &[u8]) -> Vec<u8> {
     let mut stream = TcpStream::connect(addr).expect("connect");
     stream.set_read_timeout(Some(PATIENCE)).unwrap();
-    stream.write_all(request).expect("send");
-    let mut reply = Vec::new();
-    stream.read_to_end(&mut reply).expect("read until closed");
-    reply
+    common::write_unless_closed(&mut stream, request).expect("send");
+    common::read_until_closed(&mut stream).expect("read until closed")
 }
 
 fn status_line(reply: &[u8]) -> String {
@@ -137,9 +136,7 @@ fn bad_requests_get_typed_errors_and_the_daemon_serves_on() {
     assert_eq!(get(addr, "/api/v1/status").status, 200);
 
     // The stalled client: closed by the server (hyper answers 408 first, or just closes).
-    let mut rest = Vec::new();
-    stalled
-        .read_to_end(&mut rest)
+    let rest = common::read_until_closed(&mut stalled)
         .expect("the server ends a connection whose head never completes");
     assert!(
         rest.is_empty() || status_line(&rest).starts_with("HTTP/1.1 408"),

@@ -142,25 +142,74 @@ impl HttpReply {
     }
 }
 
-/// A plain HTTP/1.1 request with `Connection: close`.
+/// Whether `error` means the peer has closed the connection: EPIPE on a write after its close,
+/// ECONNRESET on a write or read when it closed with our data unread. A server that may end a
+/// connection early (a refusal, an error answer before the request was read to its end) shows
+/// up either way, or as a plain end of stream; all of them are its close.
+pub fn closed_by_peer(error: &std::io::Error) -> bool {
+    use std::io::ErrorKind::{BrokenPipe, ConnectionAborted, ConnectionReset};
+    matches!(
+        error.kind(),
+        BrokenPipe | ConnectionReset | ConnectionAborted
+    )
+}
+
+/// Writes all of `bytes` to a peer that may close early: `Ok(false)` if it had closed (what it
+/// sent before closing is still there to read).
+pub fn write_unless_closed(writer: &mut impl Write, bytes: &[u8]) -> std::io::Result<bool> {
+    match writer.write_all(bytes) {
+        Ok(()) => Ok(true),
+        Err(e) if closed_by_peer(&e) => Ok(false),
+        Err(e) => Err(e),
+    }
+}
+
+/// Everything the peer sends until it closes; a reset after its last bytes ends the read as a
+/// close does (a server that closes with part of our request unread resets the connection).
+pub fn read_until_closed(reader: &mut impl Read) -> std::io::Result<Vec<u8>> {
+    let mut received = Vec::new();
+    match reader.read_to_end(&mut received) {
+        Ok(_) => Ok(received),
+        Err(e) if closed_by_peer(&e) => Ok(received),
+        Err(e) => Err(e),
+    }
+}
+
+/// A plain HTTP/1.1 request with `Connection: close`. The server may answer before it has
+/// read the whole request (a 401 before the body) and close: its answer is read all the same.
 pub fn http(addr: SocketAddr, method: &str, path: &str, body: Option<&[u8]>) -> HttpReply {
+    http_with_headers(addr, method, path, &[], body)
+}
+
+/// [`http`] with extra request headers (name, value).
+pub fn http_with_headers(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: Option<&[u8]>,
+) -> HttpReply {
     let mut stream = TcpStream::connect(addr).expect("connect");
     stream.set_read_timeout(Some(PATIENCE)).unwrap();
-    let mut request = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
-    if let Some(body) = body {
-        request.push_str(&format!(
-            "Content-Type: application/json\r\nContent-Length: {}\r\n",
-            body.len()
-        ));
+    let mut request =
+        format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n").into_bytes();
+    for (name, value) in headers {
+        request.extend_from_slice(format!("{name}: {value}\r\n").as_bytes());
     }
-    request.push_str("\r\n");
-    stream.write_all(request.as_bytes()).unwrap();
     if let Some(body) = body {
-        stream.write_all(body).unwrap();
+        request.extend_from_slice(
+            format!(
+                "Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+                body.len()
+            )
+            .as_bytes(),
+        );
+        request.extend_from_slice(body);
+    } else {
+        request.extend_from_slice(b"\r\n");
     }
-    let mut raw = Vec::new();
-    stream.read_to_end(&mut raw).expect("read reply");
-    parse_reply(&raw)
+    write_unless_closed(&mut stream, &request).expect("send the request");
+    parse_reply(&read_until_closed(&mut stream).expect("read reply"))
 }
 
 pub fn get(addr: SocketAddr, path: &str) -> HttpReply {
