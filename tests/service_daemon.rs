@@ -121,8 +121,7 @@ fn message(line: &serde_json::Value) -> &str {
 }
 
 /// A control-socket path no other camd of this test run uses (the simulator's default,
-/// $XDG_RUNTIME_DIR or /tmp, is shared by concurrent tests), in a world-writable directory so
-/// an unprivileged camd can bind it too.
+/// $XDG_RUNTIME_DIR or /tmp, is shared by concurrent tests).
 fn unique_control_socket() -> String {
     static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -133,10 +132,15 @@ fn unique_control_socket() -> String {
 }
 
 fn camd_command(args: &[&str]) -> Command {
-    let mut command = Command::new(CAMD);
+    camd_command_from(Path::new(CAMD), &unique_control_socket(), args)
+}
+
+/// [`camd_command`] for the binary at `program` with its control socket at `control`.
+fn camd_command_from(program: &Path, control: &str, args: &[&str]) -> Command {
+    let mut command = Command::new(program);
     command
         .args(["--sim", "--log-format", "json", "--ports", "2"])
-        .args(["--control", &unique_control_socket()])
+        .args(["--control", control])
         .args(args)
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
@@ -297,21 +301,72 @@ fn the_fault_variable_is_checked() {
     );
 }
 
-/// A directory anyone can read and write, holding a config with `[realtime]` settings.
-fn realtime_config(cpu: usize) -> (tempfile::TempDir, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o777)).unwrap();
-    let path = dir.path().join("camd.toml");
-    std::fs::write(
-        &path,
-        format!(
-            "[realtime]\nmlockall = true\npriority = 10\ncpu = {cpu}\n\n\
-             [sim]\ncircbuf_bytes = 65536\n"
-        ),
+/// A config with `[realtime]` settings for the frame thread on `cpu`.
+fn realtime_config(cpu: usize) -> String {
+    format!(
+        "[realtime]\nmlockall = true\npriority = 10\ncpu = {cpu}\n\n\
+         [sim]\ncircbuf_bytes = 65536\n"
     )
-    .unwrap();
-    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
-    (dir, path)
+}
+
+/// The user an unprivileged camd runs as (nobody).
+const NOBODY: u32 = 65534;
+
+/// What an unprivileged camd runs from: a copy of the binary and its config, and a directory
+/// for its control socket that it owns, in a fresh directory under /tmp. The build tree may be
+/// where only root can go (a clone under a home directory of mode 0700), and so may $TMPDIR.
+/// Removed on drop.
+struct Staged {
+    dir: tempfile::TempDir,
+    camd: PathBuf,
+    config: PathBuf,
+    socket: PathBuf,
+}
+
+impl Staged {
+    /// Stages camd with `config`; `Err` says why an unprivileged process could not reach it.
+    fn new(config: &str) -> Result<Staged, String> {
+        let root = Path::new("/tmp");
+        if let Some(closed) = not_traversable_by_others(root) {
+            return Err(format!(
+                "{} is not searchable by other users",
+                closed.display()
+            ));
+        }
+        let dir = tempfile::Builder::new()
+            .prefix("camd-unprivileged-")
+            .tempdir_in(root)
+            .map_err(|e| format!("cannot create a directory in {}: {e}", root.display()))?;
+        let mode = |path: &Path, mode| {
+            std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))
+                .map_err(|e| format!("chmod {}: {e}", path.display()))
+        };
+        mode(dir.path(), 0o755)?;
+        let camd = dir.path().join("camd");
+        std::fs::copy(CAMD, &camd).map_err(|e| format!("copy {CAMD}: {e}"))?;
+        mode(&camd, 0o755)?;
+        let config_path = dir.path().join("camd.toml");
+        std::fs::write(&config_path, config).map_err(|e| format!("write the config: {e}"))?;
+        mode(&config_path, 0o644)?;
+        let run = dir.path().join("run");
+        std::fs::create_dir(&run).map_err(|e| format!("mkdir {}: {e}", run.display()))?;
+        std::os::unix::fs::chown(&run, Some(NOBODY), Some(NOBODY))
+            .map_err(|e| format!("chown {}: {e}", run.display()))?;
+        mode(&run, 0o700)?;
+        Ok(Staged {
+            socket: run.join("control.sock"),
+            camd,
+            config: config_path,
+            dir,
+        })
+    }
+}
+
+/// The first of `path` and its ancestors that other users cannot search, if any.
+fn not_traversable_by_others(path: &Path) -> Option<PathBuf> {
+    path.ancestors()
+        .find(|dir| std::fs::metadata(dir).map_or(true, |m| m.permissions().mode() & 0o001 == 0))
+        .map(Path::to_path_buf)
 }
 
 /// The frame thread's (policy, rt_priority, allowed CPUs) from /proc.
@@ -349,24 +404,48 @@ fn locked_kib(pid: i32) -> u64 {
         .unwrap()
 }
 
+/// Who runs camd in [`check_realtime`].
+enum RunAs {
+    /// This test's own user.
+    Me,
+    /// Root's test as nobody, from a staged copy (the build tree may be out of its reach).
+    Nobody(Staged),
+}
+
 /// Runs camd with `[realtime]` settings and checks that what the log claims matches what the
 /// kernel reports; returns whether SCHED_FIFO was applied.
-fn check_realtime(as_nobody: bool) -> bool {
-    let cpu = *camd::service::realtime::current_thread_cpus()
-        .unwrap()
-        .last()
-        .unwrap();
-    let (_dir, config) = realtime_config(cpu);
-    let mut command = camd_command(&[
-        "--http",
-        "127.0.0.1:0",
-        "--config",
-        config.to_str().unwrap(),
-    ]);
-    if as_nobody {
-        // std drops the supplementary groups too when root sets a uid.
-        command.uid(65534).gid(65534);
-    }
+fn check_realtime(cpu: usize, run_as: RunAs) -> bool {
+    let config_dir = tempfile::tempdir().unwrap();
+    let command = match &run_as {
+        RunAs::Me => {
+            let config = config_dir.path().join("camd.toml");
+            std::fs::write(&config, realtime_config(cpu)).unwrap();
+            camd_command(&[
+                "--http",
+                "127.0.0.1:0",
+                "--config",
+                config.to_str().unwrap(),
+            ])
+        }
+        RunAs::Nobody(staged) => {
+            let mut command = camd_command_from(
+                &staged.camd,
+                staged.socket.to_str().unwrap(),
+                &[
+                    "--http",
+                    "127.0.0.1:0",
+                    "--config",
+                    staged.config.to_str().unwrap(),
+                ],
+            );
+            // std drops the supplementary groups too when root sets a uid.
+            command
+                .uid(NOBODY)
+                .gid(NOBODY)
+                .current_dir(staged.dir.path());
+            command
+        }
+    };
     let mut camd = Daemon::spawn(command);
     camd.http_addr();
     let memory = camd.wait_for_log("mlockall");
@@ -408,9 +487,17 @@ fn check_realtime(as_nobody: bool) -> bool {
     fifo
 }
 
+/// The CPU the frame thread is pinned to in the real-time tests: the last this process may use.
+fn last_cpu() -> usize {
+    *camd::service::realtime::current_thread_cpus()
+        .unwrap()
+        .last()
+        .unwrap()
+}
+
 #[test]
 fn realtime_settings_reach_the_frame_thread_or_warn_once() {
-    check_realtime(false);
+    check_realtime(last_cpu(), RunAs::Me);
 }
 
 #[test]
@@ -418,10 +505,20 @@ fn realtime_refused_without_privileges_falls_back_to_normal_scheduling() {
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
         // Without root the previous test already runs unprivileged.
-        assert!(!check_realtime(false));
+        assert!(!check_realtime(last_cpu(), RunAs::Me));
         return;
     }
-    assert!(!check_realtime(true), "an unprivileged camd got SCHED_FIFO");
+    let staged = match Staged::new(&realtime_config(last_cpu())) {
+        Ok(staged) => staged,
+        Err(why) => {
+            eprintln!("skipped: camd cannot be staged where uid {NOBODY} can run it: {why}");
+            return;
+        }
+    };
+    assert!(
+        !check_realtime(last_cpu(), RunAs::Nobody(staged)),
+        "an unprivileged camd got SCHED_FIFO"
+    );
 }
 
 #[test]
