@@ -35,8 +35,7 @@ fn assert_decodes(jpeg: &[u8]) {
 
 #[test]
 fn bad_requests_get_typed_errors_and_the_daemon_serves_on() {
-    let imgsrv_port = common::free_port();
-    let camd = common::start(&["--ports", "1", "--imgsrv-base", &imgsrv_port.to_string()]);
+    let (camd, imgsrv_port) = common::start_with_imgsrv(&[], 1);
     let addr = camd.addr;
     let imgsrv: SocketAddr = ([127, 0, 0, 1], imgsrv_port).into();
     let meta = common::first_frame_meta(addr, 0);

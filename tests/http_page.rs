@@ -25,32 +25,40 @@ impl Drop for Driver {
     }
 }
 
+/// chromedriver, ready. Its port was free a moment ago, but another process may take it first:
+/// a chromedriver that exits before it is ready is started again on another port, a few times.
 fn chromedriver() -> Driver {
-    let port = common::free_port();
-    let child = Command::new("chromedriver")
-        .arg(format!("--port={port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("chromedriver is installed (scripts/install-test-deps.sh installs it)");
-    let driver = Driver {
-        child,
-        addr: ([127, 0, 0, 1], port).into(),
-    };
     let deadline = Instant::now() + PATIENCE;
-    loop {
-        let ready = std::net::TcpStream::connect(driver.addr).is_ok()
-            && webdriver(&driver, "GET", "/status", None).1["value"]["ready"] == true;
-        if ready {
-            return driver;
+    for _ in 0..5 {
+        let port = common::free_port();
+        let child = Command::new("chromedriver")
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("chromedriver is installed (scripts/install-test-deps.sh installs it)");
+        let mut driver = Driver {
+            child,
+            addr: ([127, 0, 0, 1], port).into(),
+        };
+        loop {
+            let ready = std::net::TcpStream::connect(driver.addr).is_ok()
+                && webdriver(&driver, "GET", "/status", None).1["value"]["ready"] == true;
+            if ready {
+                return driver;
+            }
+            if driver.child.try_wait().is_ok_and(|exited| exited.is_some()) {
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "chromedriver did not become ready"
+            );
+            // chromedriver has no readiness signal but its port.
+            std::thread::sleep(Duration::from_millis(50));
         }
-        assert!(
-            Instant::now() < deadline,
-            "chromedriver did not become ready"
-        );
-        // chromedriver has no readiness signal but its port.
-        std::thread::sleep(Duration::from_millis(50));
     }
+    panic!("chromedriver exited before it was ready, on each of 5 free ports");
 }
 
 /// A WebDriver request with curl (chromedriver keeps connections open, so the reply ends at

@@ -8,7 +8,7 @@ mod common;
 use common::mjpeg::Dechunk;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -441,61 +441,10 @@ impl<R: BufRead> BufRead for SlowRead<'_, R> {
     }
 }
 
-/// The real binary, with imgsrv listeners; waits for its "listening" log line.
-struct Daemon {
-    child: Child,
-    addr: SocketAddr,
-    imgsrv: u16,
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn daemon() -> Daemon {
-    let imgsrv = 20000 + (std::process::id() % 2000) as u16 * 4;
-    let mut child = Command::new(env!("CARGO_BIN_EXE_camd"))
-        .args([
-            "--http",
-            "127.0.0.1:0",
-            "--log-format",
-            "json",
-            "--ports",
-            "2",
-        ])
-        .args(["--imgsrv-base", &imgsrv.to_string()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("camd starts");
-    let stderr = child.stderr.take().unwrap();
-    let mut lines = BufReader::new(stderr).lines();
-    let addr = loop {
-        let line = lines
-            .next()
-            .expect("camd logs before exiting")
-            .expect("log line");
-        if line.contains("\"message\":\"camd running; HTTP server listening\"") {
-            let v: serde_json::Value = serde_json::from_str(&line).unwrap();
-            break v["addr"].as_str().unwrap().parse().unwrap();
-        }
-    };
-    // Keep draining the log so the daemon never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
-    Daemon {
-        child,
-        addr,
-        imgsrv,
-    }
-}
-
 #[test]
 fn ffmpeg_reads_100_mjpeg_frames_and_imgsrv_urls_work() {
-    let d = daemon();
-    let url = format!("http://{}/ports/0/mjpeg", d.addr);
+    let (camd, imgsrv_base) = common::start_with_imgsrv(&[], 2);
+    let url = format!("http://{}/ports/0/mjpeg", camd.addr);
     let rw_timeout_us = common::patience(Duration::from_secs(10))
         .as_micros()
         .to_string();
@@ -519,7 +468,7 @@ fn ffmpeg_reads_100_mjpeg_frames_and_imgsrv_urls_work() {
         String::from_utf8_lossy(&out.stderr)
     );
 
-    let imgsrv = format!("http://127.0.0.1:{}", d.imgsrv);
+    let imgsrv = format!("http://127.0.0.1:{imgsrv_base}");
     let (status, headers, body) = curl(&format!("{imgsrv}/towp/wait/img"));
     assert_eq!(status, 200);
     assert_eq!(header(&headers, "access-control-allow-origin"), Some("*"));
@@ -548,10 +497,10 @@ fn ffmpeg_reads_100_mjpeg_frames_and_imgsrv_urls_work() {
     let frame: i64 = String::from_utf8(body).unwrap().trim().parse().unwrap();
     assert!(frame > 0);
     // Port 1's listener serves port 1.
-    let (status, _, _) = curl(&format!("http://127.0.0.1:{}/img", d.imgsrv + 1));
+    let (status, _, _) = curl(&format!("http://127.0.0.1:{}/img", imgsrv_base + 1));
     assert_eq!(status, 200);
     // The main server too, through curl.
-    let (status, _, body) = curl(&format!("http://{}/ports/1/img", d.addr));
+    let (status, _, body) = curl(&format!("http://{}/ports/1/img", camd.addr));
     assert_eq!(status, 200);
     jpeg_decoder::Decoder::new(&body[..])
         .decode()

@@ -70,6 +70,13 @@ pub fn start(args: &[&str]) -> Camd {
 }
 
 pub fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Camd {
+    try_start_with_env(args, env)
+        .unwrap_or_else(|log| panic!("camd did not report its HTTP address; it logged:\n{log}"))
+}
+
+/// [`start_with_env`], or what camd logged if it exited (or said nothing of its address within
+/// [`PATIENCE`]) instead.
+pub fn try_start_with_env(args: &[&str], env: &[(&str, &str)]) -> Result<Camd, String> {
     let mut command = Command::new(CAMD);
     command
         .args(["--http", "127.0.0.1:0", "--log-format", "json"])
@@ -92,26 +99,68 @@ pub fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Camd {
     let (tx, rx) = mpsc::channel();
     forward_lines(stderr, tx);
     let deadline = Instant::now() + PATIENCE;
+    let mut seen = Vec::new();
     loop {
-        let line = rx
-            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-            .unwrap_or_else(|_| {
-                let _ = child.kill();
-                let _ = child.wait();
-                panic!("camd did not report its HTTP address")
-            });
-        let Ok(json) = serde_json::from_str::<serde_json::Value>(&line) else {
-            continue;
+        // Disconnected: camd closed its stderr (it exited); timeout: it is stuck.
+        let Ok(line) = rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(seen.join("\n"));
         };
-        if let Some(addr) = json.get("addr").and_then(|a| a.as_str()) {
-            return Camd {
+        let addr = serde_json::from_str::<serde_json::Value>(&line)
+            .ok()
+            .and_then(|json| json.get("addr").and_then(|a| a.as_str()?.parse().ok()));
+        if let Some(addr) = addr {
+            return Ok(Camd {
                 child,
-                addr: addr.parse().expect("addr"),
+                addr,
                 log: rx,
                 _control_dir: control_dir,
-            };
+            });
+        }
+        seen.push(line);
+    }
+}
+
+/// A base port from which `count` consecutive loopback ports were free a moment ago.
+pub fn free_port_range(count: u16) -> u16 {
+    for _ in 0..100 {
+        let first = free_port();
+        let Some(last) = first.checked_add(count.saturating_sub(1)) else {
+            continue;
+        };
+        let rest: std::io::Result<Vec<_>> = (first + 1..=last)
+            .map(|port| std::net::TcpListener::bind(("127.0.0.1", port)))
+            .collect();
+        if rest.is_ok() {
+            return first;
         }
     }
+    panic!("no {count} consecutive free loopback ports");
+}
+
+/// camd with `args`, `--ports ports` and Elphel imgsrv listeners (`--imgsrv-base`, one per
+/// port) on ports that were free; returns it and the imgsrv base port. Another process may
+/// take a free port before camd binds it, so a start that fails on the imgsrv listeners is
+/// tried again on other ports, a few times.
+pub fn start_with_imgsrv(args: &[&str], ports: u16) -> (Camd, u16) {
+    let ports_arg = ports.to_string();
+    let mut failures = Vec::new();
+    for _ in 0..5 {
+        let base = free_port_range(ports);
+        let base_arg = base.to_string();
+        let mut all = args.to_vec();
+        all.extend(["--ports", &ports_arg, "--imgsrv-base", &base_arg]);
+        match try_start_with_env(&all, &[]) {
+            Ok(camd) => return (camd, base),
+            Err(log) if log.contains("cannot open imgsrv listeners") => failures.push(log),
+            Err(log) => panic!("camd did not start; it logged:\n{log}"),
+        }
+    }
+    panic!(
+        "the imgsrv ports were taken at each of 5 starts:\n{}",
+        failures.join("\n")
+    );
 }
 
 fn forward_lines(stderr: ChildStderr, tx: mpsc::Sender<String>) {
