@@ -197,6 +197,10 @@ fn a_hundred_clients_at_once() {
                 let connected = call(&mut client, "status", Value::Null)["control"]["clients"]
                     .as_u64()
                     .unwrap();
+                // Nobody leaves before every status is answered: the daemon may accept the
+                // last connection only after others have done all their work, and the status
+                // of that last one must still see all of them.
+                barrier.wait();
                 let value = 1000 + n as u64;
                 let mut frames = Vec::new();
                 for _ in 0..EACH {
@@ -233,7 +237,17 @@ fn waits_complete_on_their_frame_and_are_cancelled_by_disconnect() {
     let reached = call(&mut client, "wait", json!({"port": 0, "frame": "+3"}));
     assert!(u(&reached["target"]) >= (now + 3) as u64);
     assert!(u(&reached["frame"]) >= u(&reached["target"]));
-    assert!(u(&reached["timestamp_us"]) > 0);
+    // Each answer carries its frame's sync time: 0 only for a sync the frame thread missed (a
+    // loaded machine, qemu), so of a few waits one has it.
+    u(&reached["timestamp_us"]);
+    poll_per_frame(
+        &mut client,
+        "a wait answer with its frame's sync time",
+        |c| {
+            let reached = call(c, "wait", json!({"port": 0, "frame": "+1"}));
+            (u(&reached["timestamp_us"]) > 0).then_some(())
+        },
+    );
     let target = u(&reached["frame"]) as u32 + 2;
     let absolute = call(&mut client, "wait", json!({"port": 0, "frame": target}));
     assert!(u(&absolute["frame"]) >= target as u64);
@@ -289,7 +303,13 @@ fn subscriptions_stream_frame_and_image_events() {
     let mut last_frame: Option<u64> = None;
     let mut last_timestamp = 0;
     let (mut saw_change, mut saw_image) = (false, false);
-    while !(saw_change && saw_image) {
+    let deadline = std::time::Instant::now() + PATIENCE;
+    while !(saw_change && saw_image && last_timestamp > 0) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "change {saw_change}, image {saw_image}, a frame event with its sync time {}",
+            last_timestamp > 0
+        );
         let event = subscriber.next_message().expect("event");
         match event["event"].as_str() {
             Some("frame") => {
@@ -321,7 +341,6 @@ fn subscriptions_stream_frame_and_image_events() {
             other => panic!("unexpected event {other:?}: {event}"),
         }
     }
-    assert!(last_timestamp > 0, "no frame event had a timestamp");
     // After the unsubscribe answer, nothing more is sent.
     let id = subscriber.send("unsubscribe", Value::Null).unwrap();
     let answer = loop {
