@@ -10,12 +10,16 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::Signal;
 
-fn frames(status: &serde_json::Value) -> Vec<u64> {
+/// Per port, the current frame and the time of its frame sync (µs).
+fn syncs(status: &serde_json::Value) -> Vec<(u64, u64)> {
     status["port_status"]
         .as_array()
         .expect("port_status")
         .iter()
-        .map(|p| p["frame"].as_u64().expect("frame"))
+        .map(|p| {
+            let field = |name: &str| p[name].as_u64().unwrap_or_else(|| panic!("{name}: {p}"));
+            (field("frame"), field("last_sync_us"))
+        })
         .collect()
 }
 
@@ -23,7 +27,6 @@ fn frames(status: &serde_json::Value) -> Vec<u64> {
 fn status_shows_frames_advancing_at_the_configured_rate_and_sigterm_exits_zero() {
     let camd = common::start(&["--sim", "--fps", "30"]);
     let first = common::get(camd.addr, "/api/v1/status");
-    let t0 = Instant::now();
     assert_eq!(first.status, 200);
     assert_eq!(first.header("content-type"), Some("application/json"));
     let status = first.json();
@@ -31,16 +34,32 @@ fn status_shows_frames_advancing_at_the_configured_rate_and_sigterm_exits_zero()
     assert_eq!(status["ports"], 4);
     assert!(status["uptime_s"].as_f64().unwrap() >= 0.0);
     assert!(status["missed_irqs"].as_u64().is_some());
-    let before = frames(&status);
+    let before = syncs(&status);
     assert_eq!(before.len(), 4);
 
-    // A rate needs an interval: measure frames over two seconds of wall time.
-    std::thread::sleep(Duration::from_secs(2));
-    let after_status = common::get(camd.addr, "/api/v1/status").json();
-    let elapsed = t0.elapsed().as_secs_f64();
-    let after = frames(&after_status);
+    // The rate over two seconds' worth of frames, on the camera's own clock (each frame's sync
+    // time): how long the test took to ask, on a loaded machine, does not enter it.
+    const FRAMES: u64 = 60;
+    let deadline = Instant::now() + common::PATIENCE;
+    let after_status = loop {
+        let status = common::get(camd.addr, "/api/v1/status").json();
+        let advanced = syncs(&status)
+            .iter()
+            .zip(&before)
+            .all(|(after, before)| after.0 >= before.0 + FRAMES);
+        if advanced {
+            break status;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "frames did not advance by {FRAMES}: {status}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let after = syncs(&after_status);
     for port in 0..4 {
-        let rate = (after[port] - before[port]) as f64 / elapsed;
+        let ((frame0, sync0), (frame1, sync1)) = (before[port], after[port]);
+        let rate = (frame1 - frame0) as f64 / ((sync1 - sync0) as f64 * 1e-6);
         assert!(
             (22.5..=37.5).contains(&rate),
             "port {port}: {rate:.1} fps, configured 30"
