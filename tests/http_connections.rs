@@ -140,7 +140,7 @@ fn a_connection_beyond_the_limit_waits_in_the_backlog_until_one_ends() {
     drop(first);
     third
         .stream
-        .set_read_timeout(Some(common::patience(Duration::from_secs(10))))
+        .set_read_timeout(Some(common::PATIENCE))
         .expect("timeout");
     assert!(
         third

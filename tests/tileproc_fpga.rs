@@ -140,7 +140,9 @@ fn fpga_backend_matches_software_within_fixed_point_tolerance() {
     let b = bench();
     fpga::probe(&b.hw).expect("capability bit set");
     let (sw, frames) = software(&b);
-    let mut fpga = open(&b, 5000);
+    // A timeout only for a run that never ends: the simulated device completes when its
+    // software model has computed the list, slow on a loaded machine or under qemu.
+    let mut fpga = open(&b, 60_000);
     with_clock(&b.sim, || fpga.latch(b.frame)).expect("frames latched");
     let (tx, ty) = sw.grid();
     // One pass over every tile at 2 px, correlation and texture.
@@ -199,6 +201,9 @@ fn device_faults_are_typed_errors_and_the_device_recovers() {
         fault: TileFault::Error,
         ..TileProcessorConfig::default()
     });
+    // The error comes at the end of the run's simulated time: on a loaded machine the clock
+    // thread may take longer than the hang's short timeout to get there.
+    let mut fpga = open(&b, 60_000);
     let err = with_clock(&b.sim, || fpga.run(&list, cfg)).unwrap_err();
     assert!(
         matches!(err, FpgaError::Device { code } if code == tp::ERR_INTERNAL),
@@ -207,8 +212,6 @@ fn device_faults_are_typed_errors_and_the_device_recovers() {
 
     b.sim
         .configure_tile_processor(TileProcessorConfig::default());
-    // A fresh driver with a timeout for real work on a loaded machine.
-    let mut fpga = open(&b, 60_000);
     fpga.frame = b.frame + 1000;
     let err = with_clock(&b.sim, || fpga.run(&list, cfg)).unwrap_err();
     assert!(
