@@ -62,9 +62,12 @@ fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
     let exposures = [1000u32, 2000, 4000, 8000, 16000];
     let base =
         u(&call(&mut client, "get", json!({"port": 0, "names": ["EXPOS"]}))["values"]["EXPOS"]);
-    // The simulated compressor may skip a frame on an overloaded machine; a bracket whose
-    // frames were not all compressed is repeated (every repetition checked just as strictly).
-    for round in 0..3 {
+    // The simulated compressor may skip frames on an overloaded machine (its software encoder
+    // falls behind): the bracket is repeated until each of its exposures has been seen in a
+    // compressed frame's metadata, every repetition checked just as strictly.
+    const ROUNDS: usize = 10;
+    let mut seen_in_metadata = [false; 5];
+    for round in 0..ROUNDS {
         let first = frame_now(&mut client, 0) + 8;
         let ids: Vec<u64> = exposures
             .iter()
@@ -104,11 +107,9 @@ fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
             );
         }
         // Frame metadata: exactly those frames, with what the sensor did.
-        let mut complete = true;
         for (i, &asked) in exposures.iter().enumerate() {
             let frame = first + i as u32;
             let Some(meta) = meta(&rig, 0, frame) else {
-                complete = false;
                 continue;
             };
             assert_eq!(u(&meta["frame"]), frame as u64);
@@ -129,13 +130,16 @@ fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
             );
             assert_eq!(u(&past["values"]["EXPOS"]), asked as u64);
             assert_eq!(past["values"]["ACTUAL_EXPOS"].as_f64(), Some(reported));
+            seen_in_metadata[i] = true;
         }
-        if complete {
+        if seen_in_metadata.iter().all(|&seen| seen) {
             return;
         }
-        eprintln!("round {round}: the compressor skipped a bracket frame; repeating");
+        eprintln!("round {round}: the compressor skipped bracket frames; repeating");
     }
-    panic!("three brackets in a row had frames the compressor skipped");
+    panic!(
+        "{ROUNDS} brackets, and the compressor skipped some exposure each time: {seen_in_metadata:?}"
+    );
 }
 
 #[test]

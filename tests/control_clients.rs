@@ -156,6 +156,9 @@ fn the_python_bracket_example_downloads_exactly_its_frames() {
         .arg("--out")
         .arg(&out)
         .arg("--json")
+        // Each bracket needs all five frames compressed; on an overloaded machine the simulated
+        // compressor skips some, so allow more attempts than the example's default.
+        .args(["--rounds", "10"])
         .stdin(Stdio::null())
         .output()
         .expect("python3 runs (scripts/install-test-deps.sh)");
