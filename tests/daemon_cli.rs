@@ -23,6 +23,27 @@ fn syncs(status: &serde_json::Value) -> Vec<(u64, u64)> {
         .collect()
 }
 
+/// The status once `done` holds for every port's (frame, sync time), polled within PATIENCE.
+fn status_when(
+    addr: std::net::SocketAddr,
+    what: &str,
+    done: impl Fn(usize, (u64, u64)) -> bool,
+) -> serde_json::Value {
+    let deadline = Instant::now() + common::PATIENCE;
+    loop {
+        let status = common::get(addr, "/api/v1/status").json();
+        if syncs(&status)
+            .into_iter()
+            .enumerate()
+            .all(|(p, s)| done(p, s))
+        {
+            return status;
+        }
+        assert!(Instant::now() < deadline, "waiting for {what}: {status}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 #[test]
 fn status_shows_frames_advancing_at_the_configured_rate_and_sigterm_exits_zero() {
     let camd = common::start(&["--sim", "--fps", "30"]);
@@ -34,28 +55,20 @@ fn status_shows_frames_advancing_at_the_configured_rate_and_sigterm_exits_zero()
     assert_eq!(status["ports"], 4);
     assert!(status["uptime_s"].as_f64().unwrap() >= 0.0);
     assert!(status["missed_irqs"].as_u64().is_some());
-    let before = syncs(&status);
-    assert_eq!(before.len(), 4);
+    assert_eq!(syncs(&status).len(), 4);
 
     // The rate over two seconds' worth of frames, on the camera's own clock (each frame's sync
     // time): how long the test took to ask, on a loaded machine, does not enter it.
     const FRAMES: u64 = 60;
-    let deadline = Instant::now() + common::PATIENCE;
-    let after_status = loop {
-        let status = common::get(camd.addr, "/api/v1/status").json();
-        let advanced = syncs(&status)
-            .iter()
-            .zip(&before)
-            .all(|(after, before)| after.0 >= before.0 + FRAMES);
-        if advanced {
-            break status;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "frames did not advance by {FRAMES}: {status}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    // From each port's first sync on (until then its sync time is 0).
+    let before = syncs(&status_when(
+        camd.addr,
+        "a first frame sync",
+        |_, (_, sync)| sync > 0,
+    ));
+    let after_status = status_when(camd.addr, "frames advancing", |port, (frame, _)| {
+        frame >= before[port].0 + FRAMES
+    });
     let after = syncs(&after_status);
     for port in 0..4 {
         let ((frame0, sync0), (frame1, sync1)) = (before[port], after[port]);
