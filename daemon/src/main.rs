@@ -134,6 +134,13 @@ fn run(settings: Settings) -> Result<(), String> {
                 })
                 .map_err(|e| format!("cannot start the simulation: {e}"))?,
             );
+            // No logic-analyser logs in a service: only the sensor settings its HTTP route
+            // answers for, as many frames as the past ring keeps.
+            simulator.set_inspection_limits(camd::sim::InspectionLimits {
+                register_writes: 0,
+                i2c_transactions: 0,
+                captured_frames: camd::framepars::past::PAST_FRAMES,
+            });
             if let Some(scene) = &settings.sim_scene {
                 let files = camd::sim::imaging::ImageFiles::load(
                     scene,

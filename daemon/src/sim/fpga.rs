@@ -12,12 +12,13 @@ use super::compressor::{CompressorRegs, ImagePath};
 use super::i2cseq::I2cSeq;
 use super::irq::SimIrqLines;
 use super::sensor::Mt9p006;
+use super::{InspectionLimits, push_bounded, trim_to};
 use crate::hw::irq::IrqKind;
 use crate::hw::regmap::{
     self, CmdSeqMuxStatus, PORTS, SEQ_PAGES, cmdseq, cmprs, ext, global, sensor, status,
 };
 
-/// Register writes remembered for inspection.
+/// Register writes (and I²C transactions) remembered for inspection by default.
 pub const HISTORY_LEN: usize = 1 << 20;
 
 /// How a register write reached its target.
@@ -91,6 +92,8 @@ pub struct Fpga {
     pub history: VecDeque<RegWrite>,
     /// I²C transactions as they completed on the buses.
     pub i2c_log: VecDeque<I2cDelivery>,
+    /// How long `history`, `i2c_log` and the sensors' captured settings are.
+    inspection: InspectionLimits,
     /// Wall-clock (or fixed, when stepped) microseconds at simulated time zero.
     epoch_us: u64,
     mux_seq: u32,
@@ -115,6 +118,7 @@ impl Fpga {
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
             i2c_log: VecDeque::new(),
+            inspection: InspectionLimits::default(),
             epoch_us,
             mux_seq: 0,
             irq,
@@ -215,17 +219,18 @@ impl Fpga {
             if tx.slave == crate::hw::mt9p006::I2C_ADDRESS {
                 p.sensor.i2c_write(p.frame, &tx.payload);
             }
-            if self.i2c_log.len() == HISTORY_LEN {
-                self.i2c_log.pop_front();
-            }
-            self.i2c_log.push_back(I2cDelivery {
-                time_ns: t,
-                port,
-                port_frame: p.frame,
-                i2c_frame: p.i2c.frame,
-                slave: tx.slave,
-                payload: tx.payload,
-            });
+            push_bounded(
+                &mut self.i2c_log,
+                self.inspection.i2c_transactions,
+                I2cDelivery {
+                    time_ns: t,
+                    port,
+                    port_frame: p.frame,
+                    i2c_frame: p.i2c.frame,
+                    slave: tx.slave,
+                    payload: tx.payload,
+                },
+            );
         }
         let p = &mut self.ports[port];
         p.i2c.try_start(t, p.frame);
@@ -234,15 +239,22 @@ impl Fpga {
     // ---- registers -----------------------------------------------------------------------
 
     fn record(&mut self, target: u32, data: u32, via: WriteVia) {
-        if self.history.len() == HISTORY_LEN {
-            self.history.pop_front();
-        }
-        self.history.push_back(RegWrite {
+        let write = RegWrite {
             time_ns: self.now_ns,
             target,
             data,
             via,
-        });
+        };
+        push_bounded(&mut self.history, self.inspection.register_writes, write);
+    }
+
+    pub fn set_inspection_limits(&mut self, limits: InspectionLimits) {
+        self.inspection = limits;
+        trim_to(&mut self.history, limits.register_writes);
+        trim_to(&mut self.i2c_log, limits.i2c_transactions);
+        for port in &mut self.ports {
+            port.sensor.set_captured_limit(limits.captured_frames);
+        }
     }
 
     /// A write to word address `word`, from the CPU or from a sequencer.

@@ -52,6 +52,49 @@ pub struct SimConfig {
     pub circbuf_bytes: usize,
 }
 
+/// How much the simulation remembers for inspection (the bench's logic analyser): rings of the
+/// last register writes, I²C transactions and per-frame sensor settings, each bounded. What a
+/// test reads back must still be there; a daemon running for days should hold no more than it
+/// serves, and no log it never reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InspectionLimits {
+    /// Register writes ([`Simulator::register_history`]); 0 keeps none.
+    pub register_writes: usize,
+    /// I²C transactions ([`Simulator::drain_i2c_log`]); 0 keeps none.
+    pub i2c_transactions: usize,
+    /// Frames per port whose sensor settings are kept ([`Simulator::captured`]).
+    pub captured_frames: usize,
+}
+
+impl Default for InspectionLimits {
+    /// Enough for any test bench's run.
+    fn default() -> Self {
+        InspectionLimits {
+            register_writes: fpga::HISTORY_LEN,
+            i2c_transactions: fpga::HISTORY_LEN,
+            captured_frames: sensor::CAPTURED_HISTORY,
+        }
+    }
+}
+
+/// Appends `item` to a ring of at most `limit` entries (none if 0), dropping the oldest.
+fn push_bounded<T>(ring: &mut std::collections::VecDeque<T>, limit: usize, item: T) {
+    if limit == 0 {
+        return;
+    }
+    while ring.len() >= limit {
+        ring.pop_front();
+    }
+    ring.push_back(item);
+}
+
+/// Shrinks a ring to its `limit` newest entries and gives back the memory it no longer needs.
+fn trim_to<T>(ring: &mut std::collections::VecDeque<T>, limit: usize) {
+    let excess = ring.len().saturating_sub(limit);
+    ring.drain(..excess);
+    ring.shrink_to_fit();
+}
+
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
@@ -313,6 +356,12 @@ impl Simulator {
     pub fn radiance_source(&self) -> Arc<dyn imaging::RadianceSource> {
         let setup = self.shared.lock().image.setup.clone();
         setup.source()
+    }
+
+    /// Bounds what the simulation remembers for inspection (default: [`InspectionLimits`]'s,
+    /// enough for a test bench); trims what is already kept.
+    pub fn set_inspection_limits(&self, limits: InspectionLimits) {
+        self.shared.lock().set_inspection_limits(limits);
     }
 
     /// Keeps the pixel pipeline's intermediate images of the last `n` compressed frames of

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use crate::hw::mt9p006::{self, TriggerMode, reg};
 
-/// Frames of captured settings kept per sensor.
+/// Frames of captured settings kept per sensor by default.
 pub const CAPTURED_HISTORY: usize = 1 << 16;
 
 /// Sensor window in sensor pixels.
@@ -63,6 +63,8 @@ pub struct Mt9p006 {
     previous_shutter: u32,
     pending: VecDeque<PendingWrite>,
     captured: VecDeque<CapturedSettings>,
+    /// Frames kept in `captured`.
+    captured_limit: usize,
     i2c_writes: u64,
 }
 
@@ -84,6 +86,7 @@ impl Mt9p006 {
             previous_shutter: shutter_width(&regs),
             pending: VecDeque::new(),
             captured: VecDeque::new(),
+            captured_limit: CAPTURED_HISTORY,
             i2c_writes: 0,
         }
     }
@@ -157,10 +160,13 @@ impl Mt9p006 {
         self.previous_shutter = previous;
         self.apply_due(frame);
         let settings = self.settings(frame, time_ns);
-        if self.captured.len() == CAPTURED_HISTORY {
-            self.captured.pop_front();
-        }
-        self.captured.push_back(settings);
+        super::push_bounded(&mut self.captured, self.captured_limit, settings);
+    }
+
+    /// Keeps the settings of at most `frames` frames (the newest).
+    pub fn set_captured_limit(&mut self, frames: usize) {
+        self.captured_limit = frames;
+        super::trim_to(&mut self.captured, frames);
     }
 
     fn settings(&self, frame: u32, time_ns: u64) -> CapturedSettings {
