@@ -47,9 +47,12 @@ impl SharedBuffer {
         }
     }
 
-    /// Anonymous memory for the simulator.
+    /// Memory of its own (a named memfd) for the simulator.
     pub fn anonymous(name: &str, len: usize) -> std::io::Result<Self> {
-        Ok(Self::new(name, Mapping::anonymous(len)?))
+        Ok(Self::new(
+            name,
+            Mapping::anonymous(&format!("camd-{name}"), len)?,
+        ))
     }
 
     pub fn name(&self) -> &str {

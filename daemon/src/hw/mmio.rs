@@ -88,14 +88,18 @@ impl Mapping {
         Ok(Mapping { map, start, len })
     }
 
-    /// Anonymous shared memory: the simulator's stand-in for DMA buffers.
-    pub fn anonymous(len: usize) -> io::Result<Self> {
-        let map = MmapOptions::new().len(len.max(1)).map_anon()?;
-        Ok(Mapping {
-            map: MmapRaw::from(map),
-            start: 0,
-            len,
-        })
+    /// Shared memory of its own, a memfd named `name` (`/memfd:name` in /proc/PID/maps): the
+    /// simulator's stand-in for DMA buffers. Shared, so the kernel accounts it as shared memory
+    /// (RssShmem) apart from the process's heap — as device memory is apart on the camera — and
+    /// its pages, resident once first written, do not look like the daemon's own growth.
+    pub fn anonymous(name: &str, len: usize) -> io::Result<Self> {
+        let fd = nix::sys::memfd::memfd_create(name, nix::sys::memfd::MFdFlags::MFD_CLOEXEC)
+            .map_err(io::Error::from)?;
+        let file = File::from(fd);
+        file.set_len(len.max(1) as u64)?;
+        // The mapping keeps the memory; the descriptor is closed when `file` goes.
+        let map = MmapOptions::new().len(len.max(1)).map_raw(&file)?;
+        Ok(Mapping { map, start: 0, len })
     }
 
     pub fn len(&self) -> usize {
@@ -250,7 +254,7 @@ mod tests {
 
     #[test]
     fn copies_at_any_alignment() {
-        let mapping = Mapping::anonymous(4096).unwrap();
+        let mapping = Mapping::anonymous("camd-test", 4096).unwrap();
         let data: Vec<u8> = (0..200u32).map(|i| (i * 7) as u8).collect();
         mapping.copy_in(3, &data);
         let mut back = vec![0u8; 200];
