@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 pub mod control;
+pub mod exif;
 pub mod mjpeg;
 
 use std::io::{BufRead, BufReader, Read, Write};
