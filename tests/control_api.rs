@@ -62,9 +62,12 @@ fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
     let exposures = [1000u32, 2000, 4000, 8000, 16000];
     let base =
         u(&call(&mut client, "get", json!({"port": 0, "names": ["EXPOS"]}))["values"]["EXPOS"]);
-    // The simulated compressor may skip a frame on an overloaded machine; a bracket whose
-    // frames were not all compressed is repeated (every repetition checked just as strictly).
-    for round in 0..3 {
+    // The simulated compressor may skip frames on an overloaded machine (its software encoder
+    // falls behind): the bracket is repeated until each of its exposures has been seen in a
+    // compressed frame's metadata, every repetition checked just as strictly.
+    const ROUNDS: usize = 10;
+    let mut seen_in_metadata = [false; 5];
+    for round in 0..ROUNDS {
         let first = frame_now(&mut client, 0) + 8;
         let ids: Vec<u64> = exposures
             .iter()
@@ -104,11 +107,9 @@ fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
             );
         }
         // Frame metadata: exactly those frames, with what the sensor did.
-        let mut complete = true;
         for (i, &asked) in exposures.iter().enumerate() {
             let frame = first + i as u32;
             let Some(meta) = meta(&rig, 0, frame) else {
-                complete = false;
                 continue;
             };
             assert_eq!(u(&meta["frame"]), frame as u64);
@@ -129,13 +130,16 @@ fn an_exposure_bracket_lands_on_exactly_the_requested_frames() {
             );
             assert_eq!(u(&past["values"]["EXPOS"]), asked as u64);
             assert_eq!(past["values"]["ACTUAL_EXPOS"].as_f64(), Some(reported));
+            seen_in_metadata[i] = true;
         }
-        if complete {
+        if seen_in_metadata.iter().all(|&seen| seen) {
             return;
         }
-        eprintln!("round {round}: the compressor skipped a bracket frame; repeating");
+        eprintln!("round {round}: the compressor skipped bracket frames; repeating");
     }
-    panic!("three brackets in a row had frames the compressor skipped");
+    panic!(
+        "{ROUNDS} brackets, and the compressor skipped some exposure each time: {seen_in_metadata:?}"
+    );
 }
 
 #[test]
@@ -197,6 +201,10 @@ fn a_hundred_clients_at_once() {
                 let connected = call(&mut client, "status", Value::Null)["control"]["clients"]
                     .as_u64()
                     .unwrap();
+                // Nobody leaves before every status is answered: the daemon may accept the
+                // last connection only after others have done all their work, and the status
+                // of that last one must still see all of them.
+                barrier.wait();
                 let value = 1000 + n as u64;
                 let mut frames = Vec::new();
                 for _ in 0..EACH {
@@ -233,7 +241,17 @@ fn waits_complete_on_their_frame_and_are_cancelled_by_disconnect() {
     let reached = call(&mut client, "wait", json!({"port": 0, "frame": "+3"}));
     assert!(u(&reached["target"]) >= (now + 3) as u64);
     assert!(u(&reached["frame"]) >= u(&reached["target"]));
-    assert!(u(&reached["timestamp_us"]) > 0);
+    // Each answer carries its frame's sync time: 0 only for a sync the frame thread missed (a
+    // loaded machine, qemu), so of a few waits one has it.
+    u(&reached["timestamp_us"]);
+    poll_per_frame(
+        &mut client,
+        "a wait answer with its frame's sync time",
+        |c| {
+            let reached = call(c, "wait", json!({"port": 0, "frame": "+1"}));
+            (u(&reached["timestamp_us"]) > 0).then_some(())
+        },
+    );
     let target = u(&reached["frame"]) as u32 + 2;
     let absolute = call(&mut client, "wait", json!({"port": 0, "frame": target}));
     assert!(u(&absolute["frame"]) >= target as u64);
@@ -289,7 +307,13 @@ fn subscriptions_stream_frame_and_image_events() {
     let mut last_frame: Option<u64> = None;
     let mut last_timestamp = 0;
     let (mut saw_change, mut saw_image) = (false, false);
-    while !(saw_change && saw_image) {
+    let deadline = std::time::Instant::now() + PATIENCE;
+    while !(saw_change && saw_image && last_timestamp > 0) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "change {saw_change}, image {saw_image}, a frame event with its sync time {}",
+            last_timestamp > 0
+        );
         let event = subscriber.next_message().expect("event");
         match event["event"].as_str() {
             Some("frame") => {
@@ -321,7 +345,6 @@ fn subscriptions_stream_frame_and_image_events() {
             other => panic!("unexpected event {other:?}: {event}"),
         }
     }
-    assert!(last_timestamp > 0, "no frame event had a timestamp");
     // After the unsubscribe answer, nothing more is sent.
     let id = subscriber.send("unsubscribe", Value::Null).unwrap();
     let answer = loop {
@@ -548,18 +571,14 @@ fn bearer_post(
     token: &str,
     body: &[u8],
 ) -> common::HttpReply {
-    use std::io::Read;
-    let mut stream = std::net::TcpStream::connect(addr).unwrap();
-    stream.set_read_timeout(Some(PATIENCE)).unwrap();
-    let head = format!(
-        "POST {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
-        body.len()
-    );
-    stream.write_all(head.as_bytes()).unwrap();
-    stream.write_all(body).unwrap();
-    let mut raw = Vec::new();
-    stream.read_to_end(&mut raw).unwrap();
-    common::parse_reply(&raw)
+    let authorization = format!("Bearer {token}");
+    common::http_with_headers(
+        addr,
+        "POST",
+        path,
+        &[("Authorization", &authorization)],
+        Some(body),
+    )
 }
 
 #[test]

@@ -128,7 +128,11 @@ fn the_frame_thread_allocates_and_frees_nothing_in_steady_state() {
         })
         .unwrap(),
     );
-    sim.limit_history(0, 64);
+    sim.set_inspection_limits(camd::sim::InspectionLimits {
+        register_writes: 0,
+        i2c_transactions: 0,
+        captured_frames: 64,
+    });
     let setup = CameraSetup {
         ports: 2,
         fps: 500.0,

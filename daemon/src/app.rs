@@ -26,7 +26,7 @@ use crate::config::Settings;
 use crate::control::{ControlError, ControlServer};
 use crate::hw::{self, BackendKind, Hardware, HwError};
 use crate::service::{FrameThreadSetup, ServiceManager};
-use crate::sim::{ClockMode, SimConfig, Simulator};
+use crate::sim::{ClockMode, InspectionLimits, SimConfig, Simulator};
 use crate::tileproc::live::{LiveError, LiveProcessor};
 
 /// Why the daemon could not start or did not stop cleanly; each is one line for the user.
@@ -143,7 +143,11 @@ fn open_backend(settings: &Settings) -> Result<(Hardware, Option<Arc<Simulator>>
             simulator.configure_tile_processor(settings.sim_tileproc);
             // The daemon inspects only recent captured settings (`/api/v1/sim/captured`):
             // keep no register log and a minute of frames, so memory stays flat.
-            simulator.limit_history(0, SIM_CAPTURED_FRAMES);
+            simulator.set_inspection_limits(InspectionLimits {
+                register_writes: 0,
+                i2c_transactions: 0,
+                captured_frames: SIM_CAPTURED_FRAMES,
+            });
             Ok((simulator.hardware(), Some(simulator)))
         }
         BackendKind::Hw => Ok((hw::open(&settings.hw).map_err(AppError::Hardware)?, None)),

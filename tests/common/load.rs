@@ -102,7 +102,11 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         })
         .map_err(|e| format!("simulator: {e}"))?,
     );
-    sim.limit_history(0, 1 << 16);
+    sim.set_inspection_limits(camd::sim::InspectionLimits {
+        register_writes: 0,
+        i2c_transactions: 0,
+        captured_frames: 1 << 16,
+    });
     let hw = sim.hardware();
     let camera_setup = CameraSetup {
         ports: setup.ports,

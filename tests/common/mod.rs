@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 pub mod control;
+pub mod exif;
 pub mod load;
 pub mod mjpeg;
 
@@ -71,6 +72,13 @@ pub fn start(args: &[&str]) -> Camd {
 }
 
 pub fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Camd {
+    try_start_with_env(args, env)
+        .unwrap_or_else(|log| panic!("camd did not report its HTTP address; it logged:\n{log}"))
+}
+
+/// [`start_with_env`], or what camd logged if it exited (or said nothing of its address within
+/// [`PATIENCE`]) instead.
+pub fn try_start_with_env(args: &[&str], env: &[(&str, &str)]) -> Result<Camd, String> {
     let mut command = Command::new(CAMD);
     command
         .args(["--http", "127.0.0.1:0", "--log-format", "json"])
@@ -93,26 +101,68 @@ pub fn start_with_env(args: &[&str], env: &[(&str, &str)]) -> Camd {
     let (tx, rx) = mpsc::channel();
     forward_lines(stderr, tx);
     let deadline = Instant::now() + PATIENCE;
+    let mut seen = Vec::new();
     loop {
-        let line = rx
-            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
-            .unwrap_or_else(|_| {
-                let _ = child.kill();
-                let _ = child.wait();
-                panic!("camd did not report its HTTP address")
-            });
-        let Ok(json) = serde_json::from_str::<serde_json::Value>(&line) else {
-            continue;
+        // Disconnected: camd closed its stderr (it exited); timeout: it is stuck.
+        let Ok(line) = rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) else {
+            let _ = child.kill();
+            let _ = child.wait();
+            return Err(seen.join("\n"));
         };
-        if let Some(addr) = json.get("addr").and_then(|a| a.as_str()) {
-            return Camd {
+        let addr = serde_json::from_str::<serde_json::Value>(&line)
+            .ok()
+            .and_then(|json| json.get("addr").and_then(|a| a.as_str()?.parse().ok()));
+        if let Some(addr) = addr {
+            return Ok(Camd {
                 child,
-                addr: addr.parse().expect("addr"),
+                addr,
                 log: rx,
                 _control_dir: control_dir,
-            };
+            });
+        }
+        seen.push(line);
+    }
+}
+
+/// A base port from which `count` consecutive loopback ports were free a moment ago.
+pub fn free_port_range(count: u16) -> u16 {
+    for _ in 0..100 {
+        let first = free_port();
+        let Some(last) = first.checked_add(count.saturating_sub(1)) else {
+            continue;
+        };
+        let rest: std::io::Result<Vec<_>> = (first + 1..=last)
+            .map(|port| std::net::TcpListener::bind(("127.0.0.1", port)))
+            .collect();
+        if rest.is_ok() {
+            return first;
         }
     }
+    panic!("no {count} consecutive free loopback ports");
+}
+
+/// camd with `args`, `--ports ports` and Elphel imgsrv listeners (`--imgsrv-base`, one per
+/// port) on ports that were free; returns it and the imgsrv base port. Another process may
+/// take a free port before camd binds it, so a start that fails on the imgsrv listeners is
+/// tried again on other ports, a few times.
+pub fn start_with_imgsrv(args: &[&str], ports: u16) -> (Camd, u16) {
+    let ports_arg = ports.to_string();
+    let mut failures = Vec::new();
+    for _ in 0..5 {
+        let base = free_port_range(ports);
+        let base_arg = base.to_string();
+        let mut all = args.to_vec();
+        all.extend(["--ports", &ports_arg, "--imgsrv-base", &base_arg]);
+        match try_start_with_env(&all, &[]) {
+            Ok(camd) => return (camd, base),
+            Err(log) if log.contains("cannot open imgsrv listeners") => failures.push(log),
+            Err(log) => panic!("camd did not start; it logged:\n{log}"),
+        }
+    }
+    panic!(
+        "the imgsrv ports were taken at each of 5 starts:\n{}",
+        failures.join("\n")
+    );
 }
 
 fn forward_lines(stderr: ChildStderr, tx: mpsc::Sender<String>) {
@@ -143,25 +193,74 @@ impl HttpReply {
     }
 }
 
-/// A plain HTTP/1.1 request with `Connection: close`.
+/// Whether `error` means the peer has closed the connection: EPIPE on a write after its close,
+/// ECONNRESET on a write or read when it closed with our data unread. A server that may end a
+/// connection early (a refusal, an error answer before the request was read to its end) shows
+/// up either way, or as a plain end of stream; all of them are its close.
+pub fn closed_by_peer(error: &std::io::Error) -> bool {
+    use std::io::ErrorKind::{BrokenPipe, ConnectionAborted, ConnectionReset};
+    matches!(
+        error.kind(),
+        BrokenPipe | ConnectionReset | ConnectionAborted
+    )
+}
+
+/// Writes all of `bytes` to a peer that may close early: `Ok(false)` if it had closed (what it
+/// sent before closing is still there to read).
+pub fn write_unless_closed(writer: &mut impl Write, bytes: &[u8]) -> std::io::Result<bool> {
+    match writer.write_all(bytes) {
+        Ok(()) => Ok(true),
+        Err(e) if closed_by_peer(&e) => Ok(false),
+        Err(e) => Err(e),
+    }
+}
+
+/// Everything the peer sends until it closes; a reset after its last bytes ends the read as a
+/// close does (a server that closes with part of our request unread resets the connection).
+pub fn read_until_closed(reader: &mut impl Read) -> std::io::Result<Vec<u8>> {
+    let mut received = Vec::new();
+    match reader.read_to_end(&mut received) {
+        Ok(_) => Ok(received),
+        Err(e) if closed_by_peer(&e) => Ok(received),
+        Err(e) => Err(e),
+    }
+}
+
+/// A plain HTTP/1.1 request with `Connection: close`. The server may answer before it has
+/// read the whole request (a 401 before the body) and close: its answer is read all the same.
 pub fn http(addr: SocketAddr, method: &str, path: &str, body: Option<&[u8]>) -> HttpReply {
+    http_with_headers(addr, method, path, &[], body)
+}
+
+/// [`http`] with extra request headers (name, value).
+pub fn http_with_headers(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: Option<&[u8]>,
+) -> HttpReply {
     let mut stream = TcpStream::connect(addr).expect("connect");
     stream.set_read_timeout(Some(PATIENCE)).unwrap();
-    let mut request = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
-    if let Some(body) = body {
-        request.push_str(&format!(
-            "Content-Type: application/json\r\nContent-Length: {}\r\n",
-            body.len()
-        ));
+    let mut request =
+        format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n").into_bytes();
+    for (name, value) in headers {
+        request.extend_from_slice(format!("{name}: {value}\r\n").as_bytes());
     }
-    request.push_str("\r\n");
-    stream.write_all(request.as_bytes()).unwrap();
     if let Some(body) = body {
-        stream.write_all(body).unwrap();
+        request.extend_from_slice(
+            format!(
+                "Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+                body.len()
+            )
+            .as_bytes(),
+        );
+        request.extend_from_slice(body);
+    } else {
+        request.extend_from_slice(b"\r\n");
     }
-    let mut raw = Vec::new();
-    stream.read_to_end(&mut raw).expect("read reply");
-    parse_reply(&raw)
+    write_unless_closed(&mut stream, &request).expect("send the request");
+    parse_reply(&read_until_closed(&mut stream).expect("read reply"))
 }
 
 pub fn get(addr: SocketAddr, path: &str) -> HttpReply {

@@ -12,13 +12,14 @@ use super::compressor::{CompressorRegs, ImagePath};
 use super::i2cseq::I2cSeq;
 use super::irq::SimIrqLines;
 use super::sensor::Mt9p006;
+use super::{InspectionLimits, push_bounded, trim_to};
 use crate::frameno::FrameNo;
 use crate::hw::irq::IrqKind;
 use crate::hw::regmap::{
     self, CmdSeqMuxStatus, PORTS, SEQ_PAGES, cmdseq, cmprs, ext, global, sensor, status,
 };
 
-/// Register writes remembered for inspection.
+/// Register writes (and I²C transactions) remembered for inspection by default.
 pub const HISTORY_LEN: usize = 1 << 20;
 
 /// How a register write reached its target.
@@ -91,11 +92,11 @@ pub struct Fpga {
     regfile: Vec<u32>,
     /// The buffer a frame sync's command page is taken into (swapped with the page's).
     page_buffer: Vec<super::cmdseq::Command>,
-    /// Register writes and I²C deliveries kept for inspection (0: none).
-    pub history_len: usize,
     pub history: VecDeque<RegWrite>,
     /// I²C transactions as they completed on the buses.
     pub i2c_log: VecDeque<I2cDelivery>,
+    /// How long `history`, `i2c_log` and the sensors' captured settings are.
+    inspection: InspectionLimits,
     /// Wall-clock (or fixed, when stepped) microseconds at simulated time zero.
     epoch_us: u64,
     mux_seq: u32,
@@ -120,8 +121,8 @@ impl Fpga {
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
             page_buffer: Vec::new(),
-            history_len: HISTORY_LEN,
             i2c_log: VecDeque::new(),
+            inspection: InspectionLimits::default(),
             epoch_us,
             mux_seq: 0,
             irq,
@@ -225,19 +226,18 @@ impl Fpga {
             if tx.slave == crate::hw::mt9p006::I2C_ADDRESS {
                 p.sensor.i2c_write(p.frame, &tx.payload);
             }
-            if self.i2c_log.len() >= self.history_len {
-                self.i2c_log.pop_front();
-            }
-            if self.history_len > 0 {
-                self.i2c_log.push_back(I2cDelivery {
+            push_bounded(
+                &mut self.i2c_log,
+                self.inspection.i2c_transactions,
+                I2cDelivery {
                     time_ns: t,
                     port,
                     port_frame: p.frame,
                     i2c_frame: p.i2c.frame,
                     slave: tx.slave,
                     payload: tx.payload,
-                });
-            }
+                },
+            );
         }
         let p = &mut self.ports[port];
         p.i2c.try_start(t, p.frame);
@@ -246,18 +246,22 @@ impl Fpga {
     // ---- registers -----------------------------------------------------------------------
 
     fn record(&mut self, target: u32, data: u32, via: WriteVia) {
-        if self.history_len == 0 {
-            return;
-        }
-        if self.history.len() >= self.history_len {
-            self.history.pop_front();
-        }
-        self.history.push_back(RegWrite {
+        let write = RegWrite {
             time_ns: self.now_ns,
             target,
             data,
             via,
-        });
+        };
+        push_bounded(&mut self.history, self.inspection.register_writes, write);
+    }
+
+    pub fn set_inspection_limits(&mut self, limits: InspectionLimits) {
+        self.inspection = limits;
+        trim_to(&mut self.history, limits.register_writes);
+        trim_to(&mut self.i2c_log, limits.i2c_transactions);
+        for port in &mut self.ports {
+            port.sensor.set_captured_limit(limits.captured_frames);
+        }
     }
 
     /// A write to word address `word`, from the CPU or from a sequencer.

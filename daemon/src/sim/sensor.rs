@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::hw::mt9p006::{self, TriggerMode, reg};
 
-/// Frames of captured settings kept per sensor.
+/// Frames of captured settings kept per sensor by default.
 pub const CAPTURED_HISTORY: usize = 1 << 16;
 
 /// Sensor window in sensor pixels.
@@ -64,8 +64,8 @@ pub struct Mt9p006 {
     previous_shutter: u32,
     pending: VecDeque<PendingWrite>,
     captured: VecDeque<CapturedSettings>,
-    /// Frames of captured settings kept (at least the newest).
-    pub captured_len: usize,
+    /// Frames kept in `captured`.
+    captured_limit: usize,
     i2c_writes: u64,
 }
 
@@ -87,7 +87,7 @@ impl Mt9p006 {
             previous_shutter: shutter_width(&regs),
             pending: VecDeque::new(),
             captured: VecDeque::new(),
-            captured_len: CAPTURED_HISTORY,
+            captured_limit: CAPTURED_HISTORY,
             i2c_writes: 0,
         }
     }
@@ -161,10 +161,13 @@ impl Mt9p006 {
         self.previous_shutter = previous;
         self.apply_due(frame);
         let settings = self.settings(frame, time_ns);
-        if self.captured.len() >= self.captured_len.max(1) {
-            self.captured.pop_front();
-        }
-        self.captured.push_back(settings);
+        super::push_bounded(&mut self.captured, self.captured_limit, settings);
+    }
+
+    /// Keeps the settings of at most `frames` frames (the newest).
+    pub fn set_captured_limit(&mut self, frames: usize) {
+        self.captured_limit = frames;
+        super::trim_to(&mut self.captured, frames);
     }
 
     fn settings(&self, frame: FrameNo, time_ns: u64) -> CapturedSettings {
@@ -225,16 +228,6 @@ impl Mt9p006 {
             return None;
         }
         self.captured.get(self.captured.len() - 1 - back)
-    }
-
-    /// Keeps at most `frames` (at least one) captured frames, with room for them reserved.
-    pub fn limit_captured(&mut self, frames: usize) {
-        let frames = frames.max(1);
-        while self.captured.len() > frames {
-            self.captured.pop_front();
-        }
-        self.captured.shrink_to_fit();
-        self.captured.reserve_exact(frames - self.captured.len());
     }
 
     pub fn latest(&self) -> Option<&CapturedSettings> {
