@@ -1,6 +1,6 @@
 //! The control socket against the real binary (simulation): an exposure bracket lands on
 //! exactly its frames (frame metadata and the simulated sensor's own record agree), 10,000
-//! pipelined transactions on one connection, 100 concurrent clients, waits (and their
+//! pipelined transactions on one connection (and a mixed batch answered in order), 100 concurrent clients, waits (and their
 //! cancellation by disconnect), subscriptions (and `lagged` instead of unbounded buffering),
 //! multi-port transactions, TCP and HTTP with the token, the socket file's life cycle.
 
@@ -181,6 +181,74 @@ fn ten_thousand_pipelined_transactions_on_one_connection() {
     let mut client = rig.client();
     let status = call(&mut client, "status", Value::Null);
     assert!(u(&status["control"]["requests"]) >= N);
+}
+
+/// Requests sent in one write are served in order even though set and get are pipelined: a
+/// get sees the set before it, refusals and other ops keep their place, and a client that
+/// half-closes right after its last request still gets every answer.
+#[test]
+fn one_write_of_mixed_requests_is_answered_in_order() {
+    let rig = ControlRig::start(&["--ports", "1", "--fps", "30"], None);
+    let mut client = rig.client();
+    // Far enough ahead that the frame is still to come when the batch is served.
+    let frame = frame_now(&mut client, 0) + 12;
+    let batch = [
+        json!({"id": 1, "op": "set", "port": 0, "frame": frame, "params": {"EXPOS": 2345}}),
+        json!({"id": 2, "op": "get", "port": 0, "frame": frame, "names": ["EXPOS"]}),
+        json!({"id": 3, "op": "get", "port": 0, "frame": frame, "names": ["NO_SUCH_PARAM"]}),
+        json!({"id": 4, "op": "status"}),
+        json!({"id": 5, "op": "set", "port": 7, "frame": frame, "params": {"EXPOS": 1}}),
+        json!({"id": 6, "op": "set", "port": 0, "frame": frame, "params": {"EXPOS": 3456}}),
+        json!({"id": 7, "op": "get", "port": 0, "frame": frame, "names": ["EXPOS"]}),
+    ];
+    let mut text = String::new();
+    for (n, request) in batch.iter().enumerate() {
+        text.push_str(&format!("{request}\n"));
+        if n == 2 {
+            text.push_str("{not json\n");
+        }
+    }
+    let mut stream = UnixStream::connect(&rig.socket).expect("connect");
+    stream.set_read_timeout(Some(PATIENCE)).unwrap();
+    stream.write_all(text.as_bytes()).expect("write the batch");
+    stream
+        .shutdown(std::net::Shutdown::Write)
+        .expect("half-close");
+    let answers: Vec<Value> = BufReader::new(stream)
+        .lines()
+        .map(|line| serde_json::from_str(&line.expect("an answer line")).expect("JSON"))
+        .collect();
+    let summary: Vec<(Value, Value)> = answers
+        .iter()
+        .map(|a| (a["id"].clone(), a["ok"].clone()))
+        .collect();
+    let expected: Vec<(Value, Value)> = [
+        (json!(1), true),
+        (json!(2), true),
+        (json!(3), false),
+        (Value::Null, false),
+        (json!(4), true),
+        (json!(5), false),
+        (json!(6), true),
+        (json!(7), true),
+    ]
+    .into_iter()
+    .map(|(id, ok)| (id, json!(ok)))
+    .collect();
+    assert_eq!(summary, expected, "{answers:#?}");
+    assert_eq!(
+        answers[1]["result"]["values"]["EXPOS"], 2345,
+        "{}",
+        answers[1]
+    );
+    assert_eq!(answers[2]["error"], "unknown_parameter", "{}", answers[2]);
+    assert_eq!(answers[5]["error"], "no_such_port", "{}", answers[5]);
+    assert_eq!(
+        answers[7]["result"]["values"]["EXPOS"], 3456,
+        "{}",
+        answers[7]
+    );
+    assert_eq!(u(&answers[0]["result"]["frame"]), u64::from(frame));
 }
 
 #[test]

@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt};
 
-use camd::camera::{CameraSetup, FrameThread, NoHooks};
+use camd::camera::{CameraSetup, FrameThread, FrameThreadHooks};
 use camd::config::{ControlSettings, DEFAULT_CONTROL_CLIENTS, DEFAULT_EVENT_QUEUE};
 use camd::control::ControlServer;
 use camd::framepars::params::p;
@@ -37,6 +37,26 @@ use camd::sim::{ClockMode, SimConfig, Simulator};
 const FPS: f64 = 30.0;
 /// How far ahead each transaction aims: inside the ring, beyond the exposure's latency.
 const AHEAD: &str = "+6";
+
+/// SCHED_FIFO priority of the frame thread in the shipped configuration (systemd/camd.toml).
+const SHIPPED_FIFO_PRIORITY: u8 = 40;
+
+/// The frame thread scheduled as on the camera (SCHED_FIFO), where the system permits it.
+struct ShippedScheduling;
+
+impl FrameThreadHooks for ShippedScheduling {
+    fn enter(&mut self) {
+        let policy = camd::service::ThreadPolicy {
+            fifo_priority: Some(SHIPPED_FIFO_PRIORITY),
+            cpu: None,
+        };
+        let (_, result) = camd::service::realtime::apply_to_current_thread(&policy);
+        match result {
+            Ok(()) => println!("frame thread: SCHED_FIFO {SHIPPED_FIFO_PRIORITY}, as shipped"),
+            Err(e) => println!("frame thread: normal scheduling ({e})"),
+        }
+    }
+}
 
 struct Limits {
     rounds: usize,
@@ -236,7 +256,7 @@ fn main() {
     // No image thread here: the compressor stays off, the frame thread runs as usual.
     camera.initial.push((p::COMPRESSOR_RUN, 0));
     let (frame_thread, camera) =
-        FrameThread::start_with(simulator.hardware(), &camera, Box::new(NoHooks))
+        FrameThread::start_with(simulator.hardware(), &camera, Box::new(ShippedScheduling))
             .expect("frame thread");
 
     let runtime = tokio::runtime::Builder::new_multi_thread()

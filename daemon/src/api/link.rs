@@ -15,7 +15,7 @@ use thiserror::Error;
 use tokio::io::unix::AsyncFd;
 use tokio::task::JoinHandle;
 
-use crate::camera::{Camera, CameraBusy, Notify, ReplyPump, Request};
+use crate::camera::{Camera, CameraBusy, Notify, ReplyPump, Request, Ticket};
 
 /// How long a caller spins for an answer before it sleeps until woken.
 pub const SPIN: Duration = Duration::from_micros(30);
@@ -73,16 +73,26 @@ impl CameraLink {
 
     /// Posts `request` to the frame thread and returns its answer.
     pub async fn call(&self, request: Request) -> Result<Request, LinkError> {
-        let ticket = self.camera.post(request, Notify::Pump(self.pump.clone()))?;
-        if ticket.spin(SPIN) {
-            if let Some(answer) = ticket.try_take() {
-                return Ok(answer);
-            }
-        }
-        tokio::time::timeout(CALL_TIMEOUT, ticket)
-            .await
-            .map_err(|_| LinkError::NoAnswer)
+        answer(self.post(request)?).await
     }
+
+    /// Posts `request` to the frame thread; [`answer`] awaits what it answers. Posting several
+    /// before awaiting the first lets the frame thread serve them in one wake-up.
+    pub fn post(&self, request: Request) -> Result<Ticket, LinkError> {
+        Ok(self.camera.post(request, Notify::Pump(self.pump.clone()))?)
+    }
+}
+
+/// The frame thread's answer to a posted request: spun for briefly, then awaited.
+pub async fn answer(ticket: Ticket) -> Result<Request, LinkError> {
+    if ticket.spin(SPIN) {
+        if let Some(answer) = ticket.try_take() {
+            return Ok(answer);
+        }
+    }
+    tokio::time::timeout(CALL_TIMEOUT, ticket)
+        .await
+        .map_err(|_| LinkError::NoAnswer)
 }
 
 impl Drop for CameraLink {

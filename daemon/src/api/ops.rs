@@ -3,15 +3,16 @@
 //!
 //! They translate between the protocol's names and the camera's typed API — parameter names
 //! to ids, frame specs to frames, [`TxnError`]/[`GetError`] to stable error codes. Transactions
-//! and reads go to the frame thread as requests ([`CameraLink::call`]); waits and frame events
+//! and reads go to the frame thread as requests ([`post_set`], [`post_get`]: posted now,
+//! answered later, so a server may have several in hand); waits and frame events
 //! read the frame clocks and the past ring, which never hold the frame thread up.
 
 use serde_json::{Map, Value, json};
 
 use super::protocol::{FrameSpec, GetRequest, SetRequest, WaitRequest, code};
-use crate::api::link::{CameraLink, LinkError};
+use crate::api::link::{self, CameraLink, LinkError};
 use crate::camera::{
-    Camera, FrameAt, GetFailure, GetQuery, PortView, PortWrites, Request, SetError, SetTxn,
+    Camera, FrameAt, GetFailure, GetQuery, PortView, PortWrites, Request, SetError, SetTxn, Ticket,
 };
 use crate::frameno::FrameNo;
 use crate::framepars::params::{FUNCTIONS, ParamDef, ParamTable, Valid, p};
@@ -246,6 +247,34 @@ fn applied_json(port: usize, applied: Applied) -> Value {
 /// `set`: the transaction on each listed port — all of them or none. The frame thread checks
 /// every port's transaction before it applies any, with no frame sync processed in between.
 pub async fn set(link: &CameraLink, set: &SetRequest) -> Result<Value, OpError> {
+    post_set(link, set)?.answer().await
+}
+
+/// `get`: values of parameters at a frame (past frames from the past ring, the current and
+/// future frames from the ring and the pending queue).
+pub async fn get(link: &CameraLink, get: &GetRequest) -> Result<Value, OpError> {
+    post_get(link, get)?.answer().await
+}
+
+/// A `set` or `get` handed to the frame thread, its answer still to come. Requests posted one
+/// after another are served in that order.
+pub struct PostedOp {
+    ticket: Ticket,
+    kind: PostedKind,
+    /// Ports the camera runs (for the `no_such_port` answer).
+    ports: usize,
+}
+
+enum PostedKind {
+    Set,
+    Get {
+        port: usize,
+        defs: Vec<&'static ParamDef>,
+    },
+}
+
+/// Checks a `set` and posts its transaction; [`PostedOp::answer`] awaits the outcome.
+pub fn post_set(link: &CameraLink, set: &SetRequest) -> Result<PostedOp, OpError> {
     let writes = writes_of(set)?;
     let camera = link.camera();
     for &port in &set.ports {
@@ -265,32 +294,16 @@ pub async fn set(link: &CameraLink, set: &SetRequest) -> Result<Value, OpError> 
             .collect(),
         result: Ok(()),
     };
-    let Request::Set(txn) = link.call(Request::Set(txn)).await.map_err(link_error)? else {
-        return Err(OpError::new(
-            code::INTERNAL,
-            "the frame thread answered another request",
-        ));
-    };
-    match txn.result {
-        Ok(()) => {}
-        Err(SetError::NoSuchPort(port)) => return Err(no_such_port(port, camera.ports())),
-        Err(SetError::Txn { port, error }) => return Err(txn_error(port, error)),
-    }
-    let applied: Vec<(usize, Applied)> = txn
-        .ports
-        .iter()
-        .filter_map(|w| w.applied.map(|a| (w.port, a)))
-        .collect();
-    let first = applied.first().map(|&(_, a)| a.frame().get()).unwrap_or(0);
-    Ok(json!({
-        "frame": first,
-        "ports": applied.iter().map(|&(p, a)| applied_json(p, a)).collect::<Vec<_>>(),
-    }))
+    let ticket = link.post(Request::Set(txn)).map_err(link_error)?;
+    Ok(PostedOp {
+        ticket,
+        kind: PostedKind::Set,
+        ports: camera.ports(),
+    })
 }
 
-/// `get`: values of parameters at a frame (past frames from the past ring, the current and
-/// future frames from the ring and the pending queue).
-pub async fn get(link: &CameraLink, get: &GetRequest) -> Result<Value, OpError> {
+/// Checks a `get` and posts its read; [`PostedOp::answer`] awaits the values.
+pub fn post_get(link: &CameraLink, get: &GetRequest) -> Result<PostedOp, OpError> {
     let defs = resolve_names(&get.names)?;
     check_port(link.camera(), get.port)?;
     let at = match get.frame {
@@ -312,16 +325,62 @@ pub async fn get(link: &CameraLink, get: &GetRequest) -> Result<Value, OpError> 
         values: Vec::with_capacity(defs.len()),
         result: Err(GetFailure::NoSuchPort(get.port)),
     };
-    let Request::Get(query) = link.call(Request::Get(query)).await.map_err(link_error)? else {
-        return Err(OpError::new(
-            code::INTERNAL,
-            "the frame thread answered another request",
-        ));
-    };
+    let ticket = link.post(Request::Get(query)).map_err(link_error)?;
+    Ok(PostedOp {
+        ticket,
+        kind: PostedKind::Get {
+            port: get.port,
+            defs,
+        },
+        ports: link.camera().ports(),
+    })
+}
+
+impl PostedOp {
+    /// The operation's answer, once the frame thread has served it.
+    pub async fn answer(self) -> Result<Value, OpError> {
+        let answered = link::answer(self.ticket).await.map_err(link_error)?;
+        match (self.kind, answered) {
+            (PostedKind::Set, Request::Set(txn)) => set_answer(txn, self.ports),
+            (PostedKind::Get { port, defs }, Request::Get(query)) => {
+                get_answer(port, &defs, query, self.ports)
+            }
+            _ => Err(OpError::new(
+                code::INTERNAL,
+                "the frame thread answered another request",
+            )),
+        }
+    }
+}
+
+fn set_answer(txn: SetTxn, ports: usize) -> Result<Value, OpError> {
+    match txn.result {
+        Ok(()) => {}
+        Err(SetError::NoSuchPort(port)) => return Err(no_such_port(port, ports)),
+        Err(SetError::Txn { port, error }) => return Err(txn_error(port, error)),
+    }
+    let applied: Vec<(usize, Applied)> = txn
+        .ports
+        .iter()
+        .filter_map(|w| w.applied.map(|a| (w.port, a)))
+        .collect();
+    let first = applied.first().map(|&(_, a)| a.frame().get()).unwrap_or(0);
+    Ok(json!({
+        "frame": first,
+        "ports": applied.iter().map(|&(p, a)| applied_json(p, a)).collect::<Vec<_>>(),
+    }))
+}
+
+fn get_answer(
+    port: usize,
+    defs: &[&'static ParamDef],
+    query: GetQuery,
+    ports: usize,
+) -> Result<Value, OpError> {
     let got = match query.result {
         Ok(got) => got,
         Err(GetFailure::NoSuchPort(port)) => {
-            return Err(no_such_port(port, link.camera().ports()));
+            return Err(no_such_port(port, ports));
         }
         Err(GetFailure::TooFar {
             frame,
@@ -331,23 +390,22 @@ pub async fn get(link: &CameraLink, get: &GetRequest) -> Result<Value, OpError> 
             return Err(OpError::new(
                 code::TOO_EARLY,
                 format!(
-                    "port {}: frame {frame} is more than {max_ahead} frames after the current frame {current}",
-                    get.port
+                    "port {port}: frame {frame} is more than {max_ahead} frames after the current frame {current}"
                 ),
             )
             .with("frame", frame.get())
             .with("current", current.get())
             .with("max_ahead", max_ahead)
-            .with("port", get.port));
+            .with("port", port));
         }
-        Err(GetFailure::Get(e)) => return Err(get_error(get.port, e)),
+        Err(GetFailure::Get(e)) => return Err(get_error(port, e)),
     };
     let mut named = Map::new();
     for (def, value) in defs.iter().zip(query.values) {
         named.insert(def.name.clone(), Value::from(value));
     }
     let mut reply = json!({
-        "port": get.port,
+        "port": port,
         "frame": got.frame.get(),
         "current": got.current.get(),
         "values": named,

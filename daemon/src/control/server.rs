@@ -1,16 +1,23 @@
 //! One control connection: lines in, responses and events out.
 //!
-//! Each connection has a reader (this task: reads a line, answers it, reads the next), a writer
+//! Each connection has a reader (this task: reads lines and answers them in order), a writer
 //! task draining one bounded queue into the socket, the `wait`s it has started (each a task
 //! sending its answer when its frame comes) and its subscription's event tasks. When the
 //! client disconnects, the reader sees the end of the stream and drops all of them: pending
 //! waits are cancelled (their `FrameWait`s deregister), subscriptions stop.
+//!
+//! `set` and `get` are pipelined: while further complete request lines are already buffered,
+//! the reader posts each to the frame thread and reads on (up to [`PIPELINE_DEPTH`]), then
+//! collects the answers in request order — so a client that sends many requests without
+//! waiting has them served in one wake-up of the frame thread, not one each. Any other op, and
+//! a pause in the input, first sends every answer still owed.
 //!
 //! Nothing here can hold up the frame thread or another client: framepars calls are short
 //! (see [`crate::api::ops`]); answers wait for queue space — a client that does not read its
 //! answers only stops its own requests being read —, events never wait: when the queue is
 //! full they are counted and the client later gets one `lagged` event with the count.
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -21,7 +28,7 @@ use tokio::sync::mpsc::{self, error::TrySendError};
 use tokio::task::JoinSet;
 
 use super::Shared;
-use crate::api::ops::{self, OpError};
+use crate::api::ops::{self, OpError, PostedOp};
 use crate::api::protocol::{
     MAX_LINE_BYTES, Op, RequestId, SubscribeRequest, WaitRequest, code, parse_request,
 };
@@ -29,6 +36,9 @@ use crate::camera::Camera;
 use crate::frameno::FrameNo;
 use crate::framepars::params::ParamDef;
 
+/// `set`/`get` requests of one connection posted to the frame thread before their answers
+/// are collected.
+pub const PIPELINE_DEPTH: usize = 32;
 /// Waits one connection may have pending.
 pub const MAX_WAITS: usize = 256;
 /// A request line that has started must be complete within this time.
@@ -72,6 +82,13 @@ pub fn error_message(id: &RequestId, error: &OpError) -> Message {
     body.insert("ok".into(), Value::Bool(false));
     body.extend(error.body());
     message(&Value::Object(body))
+}
+
+fn reply_message(id: &RequestId, result: Result<Value, OpError>) -> Message {
+    match result {
+        Ok(value) => ok_message(id, value),
+        Err(error) => error_message(id, &error),
+    }
 }
 
 /// Compares without an early exit, so the time taken does not tell how much of a guess was
@@ -160,6 +177,7 @@ where
         shared,
         transport,
         out,
+        owed: VecDeque::with_capacity(PIPELINE_DEPTH),
         waits: JoinSet::new(),
         subscription: None,
     };
@@ -167,6 +185,13 @@ where
     let mut line = Vec::with_capacity(1024);
     // Set when the input is no longer a sequence of lines: said once, then the end.
     let framing_error = loop {
+        let more_buffered = reader.buffer().contains(&b'\n');
+        if !more_buffered || session.owed.len() >= PIPELINE_DEPTH {
+            // The client may be waiting for these before it sends more.
+            if !session.pay_owed().await {
+                break None;
+            }
+        }
         match read_line(&mut reader, &mut line).await {
             Ok(LineRead::Line) => {
                 if line.iter().all(u8::is_ascii_whitespace) {
@@ -196,8 +221,11 @@ where
             Ok(LineRead::Eof) | Err(_) => break None,
         }
     };
-    if let Some(error) = &framing_error {
-        session.send(error_message(&RequestId::none(), error)).await;
+    // A client that half-closes after its last request still reads the answers.
+    if session.pay_owed().await {
+        if let Some(error) = &framing_error {
+            session.send(error_message(&RequestId::none(), error)).await;
+        }
     }
     // Cancels the waits and the subscription; the writer ends once their queue handles are
     // gone and what is queued is written, and shuts the sending side.
@@ -211,10 +239,20 @@ where
     }
 }
 
+/// An answer the connection owes, in request order.
+enum Owed {
+    /// Posted to the frame thread, not yet answered.
+    Posted(RequestId, PostedOp),
+    /// Known already, but behind a posted one.
+    Ready(Message),
+}
+
 struct Session {
     shared: Arc<Shared>,
     transport: Transport,
     out: mpsc::Sender<Message>,
+    /// Answers owed, oldest first (at most [`PIPELINE_DEPTH`] posted).
+    owed: VecDeque<Owed>,
     waits: JoinSet<()>,
     /// Event tasks of the current subscription (dropping the set stops them).
     subscription: Option<JoinSet<()>>,
@@ -227,9 +265,49 @@ impl Session {
     }
 
     async fn reply(&self, id: &RequestId, result: Result<Value, OpError>) -> bool {
-        match result {
-            Ok(value) => self.send(ok_message(id, value)).await,
-            Err(error) => self.send(error_message(id, &error)).await,
+        self.send(reply_message(id, result)).await
+    }
+
+    /// Sends `message` now, or behind the answers still owed; false once the writer is gone.
+    async fn answer_in_order(&mut self, message: Message) -> bool {
+        if self.owed.is_empty() {
+            self.send(message).await
+        } else {
+            self.owed.push_back(Owed::Ready(message));
+            true
+        }
+    }
+
+    /// Sends every answer owed, in order, awaiting those the frame thread has not given yet;
+    /// false once the writer is gone. They go to the writer as one message: one hand-over
+    /// (and one wake-up of the writer) per batch, not one per answer.
+    async fn pay_owed(&mut self) -> bool {
+        let mut batch: Option<Message> = None;
+        while let Some(owed) = self.owed.pop_front() {
+            let message = match owed {
+                Owed::Posted(id, op) => reply_message(&id, op.answer().await),
+                Owed::Ready(message) => message,
+            };
+            match &mut batch {
+                None => batch = Some(message),
+                Some(batch) => batch.extend_from_slice(&message),
+            }
+        }
+        match batch {
+            Some(batch) => self.send(batch).await,
+            None => true,
+        }
+    }
+
+    /// A posted `set`/`get` joins the answers owed; one refused before posting is answered in
+    /// its turn.
+    async fn owe(&mut self, id: RequestId, posted: Result<PostedOp, OpError>) -> bool {
+        match posted {
+            Ok(op) => {
+                self.owed.push_back(Owed::Posted(id, op));
+                true
+            }
+            Err(error) => self.answer_in_order(error_message(&id, &error)).await,
         }
     }
 
@@ -253,17 +331,28 @@ impl Session {
             Ok(request) => request,
             Err(e) => {
                 let id = e.id.clone();
-                return self.send(error_message(&id, &OpError::from(e))).await;
+                return self
+                    .answer_in_order(error_message(&id, &OpError::from(e)))
+                    .await;
             }
         };
         let id = request.id;
         if let Err(e) = self.authorize(request.token.as_deref()) {
-            return self.send(error_message(&id, &e)).await;
+            return self.answer_in_order(error_message(&id, &e)).await;
         }
-        let link = &self.shared.link;
+        // Ops other than set/get see (and answer after) everything before them.
+        if !matches!(request.op, Op::Set(_) | Op::Get(_)) && !self.pay_owed().await {
+            return false;
+        }
         match request.op {
-            Op::Set(set) => self.reply(&id, ops::set(link, &set).await).await,
-            Op::Get(get) => self.reply(&id, ops::get(link, &get).await).await,
+            Op::Set(set) => {
+                let posted = ops::post_set(&self.shared.link, &set);
+                self.owe(id, posted).await
+            }
+            Op::Get(get) => {
+                let posted = ops::post_get(&self.shared.link, &get);
+                self.owe(id, posted).await
+            }
             Op::Params { all } => self.reply(&id, Ok(ops::param_table(all))).await,
             Op::Status {} => self.reply(&id, Ok(self.status())).await,
             Op::Wait(wait) => match self.start_wait(&id, &wait) {
