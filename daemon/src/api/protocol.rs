@@ -879,6 +879,17 @@ fn parse_id(value: Option<Value>) -> Result<RequestId, ProtocolError> {
     }
 }
 
+/// Whether a request's token is the configured one. Compares without an early exit, so the
+/// time taken does not tell how much of a guess was right.
+pub fn token_matches(expected: &str, given: &str) -> bool {
+    expected.len() == given.len()
+        && expected
+            .bytes()
+            .zip(given.bytes())
+            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
+            == 0
+}
+
 fn parse_token(value: Option<Value>) -> Result<Option<String>, ProtocolError> {
     match value {
         None => Ok(None),
@@ -1000,6 +1011,13 @@ pub fn parse_set_body(port: usize, body: &[u8]) -> Result<SetRequest, ProtocolEr
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tokens_compare_exactly() {
+        assert!(token_matches("secret-token-123", "secret-token-123"));
+        assert!(!token_matches("secret-token-123", "secret-token-124"));
+        assert!(!token_matches("secret-token-123", "secret"));
+    }
 
     fn parse(text: &str) -> Result<Request, ProtocolError> {
         parse_request(text.as_bytes())

@@ -31,6 +31,7 @@ use super::Shared;
 use crate::api::ops::{self, OpError, PostedOp};
 use crate::api::protocol::{
     MAX_LINE_BYTES, Op, RequestId, SubscribeRequest, WaitRequest, code, parse_request,
+    token_matches,
 };
 use crate::camera::Camera;
 use crate::frameno::FrameNo;
@@ -89,17 +90,6 @@ fn reply_message(id: &RequestId, result: Result<Value, OpError>) -> Message {
         Ok(value) => ok_message(id, value),
         Err(error) => error_message(id, &error),
     }
-}
-
-/// Compares without an early exit, so the time taken does not tell how much of a guess was
-/// right.
-fn token_matches(expected: &str, given: &str) -> bool {
-    expected.len() == given.len()
-        && expected
-            .bytes()
-            .zip(given.bytes())
-            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-            == 0
 }
 
 enum LineRead {
@@ -663,13 +653,6 @@ async fn image_events(sink: Arc<EventSink>, images: Arc<crate::images::ImageServ
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tokens_compare_exactly() {
-        assert!(token_matches("secret-token-123", "secret-token-123"));
-        assert!(!token_matches("secret-token-123", "secret-token-124"));
-        assert!(!token_matches("secret-token-123", "secret"));
-    }
 
     #[tokio::test]
     async fn lines_are_bounded_and_split() {

@@ -129,15 +129,6 @@ fn text<'a>(pairs: &'a Map<String, Value>, key: &str) -> Option<&'a str> {
     pairs.get(key).and_then(Value::as_str)
 }
 
-fn token_matches(expected: &str, given: &str) -> bool {
-    expected.len() == given.len()
-        && expected
-            .bytes()
-            .zip(given.bytes())
-            .fold(0u8, |acc, (a, b)| acc | (a ^ b))
-            == 0
-}
-
 fn authorize(api: Option<&ParamsApi>, request: &Request<Incoming>) -> Result<(), OpError> {
     let Some(expected) = api.and_then(|a| a.token.as_deref()) else {
         return Ok(());
@@ -151,7 +142,7 @@ fn authorize(api: Option<&ParamsApi>, request: &Request<Incoming>) -> Result<(),
             scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
         });
     match given {
-        Some(token) if token_matches(expected, token) => Ok(()),
+        Some(token) if protocol::token_matches(expected, token) => Ok(()),
         Some(_) => Err(OpError::new(code::UNAUTHORIZED, "wrong bearer token")),
         None => Err(OpError::new(
             code::UNAUTHORIZED,

@@ -594,6 +594,19 @@ pub fn encode(
     color: ColorMode,
     quality: u8,
 ) -> Result<Vec<u8>, String> {
+    encode_with(&mut Vec::new(), image, width, height, color, quality)
+}
+
+/// [`encode`] with the encoder's whole output (headers and scan) built in `out`, a buffer the
+/// caller keeps from frame to frame: only the scan, of its own size, is newly allocated.
+fn encode_with(
+    out: &mut Vec<u8>,
+    image: &[u8],
+    width: usize,
+    height: usize,
+    color: ColorMode,
+    quality: u8,
+) -> Result<Vec<u8>, String> {
     use jpeg_encoder::{
         ChromaSubsamplingMethod, ColorType, Encoder, QuantizationTableType, SamplingFactor,
     };
@@ -601,8 +614,9 @@ pub fn encode(
         u16::try_from(width).map_err(|_| "width exceeds 65535")?,
         u16::try_from(height).map_err(|_| "height exceeds 65535")?,
     );
-    let mut out = Vec::with_capacity(width * height / 2);
-    let mut encoder = Encoder::new(&mut out, quality);
+    out.clear();
+    out.reserve(width * height / 2);
+    let mut encoder = Encoder::new(&mut *out, quality);
     let table = |chroma| {
         QuantizationTableType::Custom(Box::new(quant_table(quality, chroma).map(u16::from)))
     };
@@ -618,7 +632,7 @@ pub fn encode(
     encoder
         .encode(image, w, h, color_type)
         .map_err(|e| format!("JPEG encoder: {e}"))?;
-    let data = entropy_data(&out).ok_or("JPEG encoder output has no scan")?;
+    let data = entropy_data(out).ok_or("JPEG encoder output has no scan")?;
     Ok(data.to_vec())
 }
 
@@ -632,7 +646,10 @@ fn run_worker(
     let mut cache = RadianceCache::default();
     let noise = Noise::default();
     let gamma = Gamma::default();
-    let (mut raw, mut bayer8, mut input) = (Vec::new(), Vec::new(), Vec::new());
+    // Kept from frame to frame: the frame's buffers are large, and allocating them anew for
+    // every frame leaves the allocator's heap fragmented (the daemon's memory creeps up).
+    let (mut raw, mut bayer8, mut input, mut jpeg_out) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     while let Ok(job) = jobs.recv() {
         let source = setup.source();
         let readout: Readout = readout_for(&job.settings);
@@ -674,14 +691,14 @@ fn run_worker(
             }
             ColorMode::Mono => {
                 demosaic(&bayer8, w, h, shift, &mut input);
-                let grey: Vec<u8> = input
-                    .chunks_exact(3)
-                    .map(|p| {
-                        ((299 * p[0] as u32 + 587 * p[1] as u32 + 114 * p[2] as u32 + 500) / 1000)
-                            as u8
-                    })
-                    .collect();
-                input = grey;
+                // In place: pixel i is written after pixel i's three bytes (at 3i) are read.
+                let pixels = input.len() / 3;
+                for i in 0..pixels {
+                    let (r, g, b) = (input[3 * i], input[3 * i + 1], input[3 * i + 2]);
+                    input[i] =
+                        ((299 * r as u32 + 587 * g as u32 + 114 * b as u32 + 500) / 1000) as u8;
+                }
+                input.truncate(pixels);
                 (w, h)
             }
             ColorMode::Jp4 => {
@@ -695,7 +712,14 @@ fn run_worker(
                 (pw, ph)
             }
         };
-        let encoded = encode(&input, ew, eh, job.format.color, job.format.quality);
+        let encoded = encode_with(
+            &mut jpeg_out,
+            &input,
+            ew,
+            eh,
+            job.format.color,
+            job.format.quality,
+        );
         let keep = setup.keep_sources() > 0;
         let result = encoded.map(|data| JobResult {
             frame: job.frame,
