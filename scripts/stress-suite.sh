@@ -38,6 +38,8 @@ done
 [ -n "$logs" ] || logs="${CARGO_TARGET_DIR:-target}/stress-suite/$(date +%Y%m%d-%H%M%S)"
 mkdir -p "$logs"
 
+# The suite's own tools (ffmpeg, chromedriver, plyfile, …), as the README's test command does.
+bash scripts/install-test-deps.sh
 if [ "$load_cpus" -gt 0 ] && ! command -v stress-ng >/dev/null 2>&1; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get install -y -qq stress-ng >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq stress-ng; }

@@ -120,7 +120,8 @@ impl Fpga {
                 .collect(),
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
-            page_buffer: Vec::new(),
+            // Swapped with the page being sent: as large as a page can be (see `CmdSeq`).
+            page_buffer: Vec::with_capacity(crate::hw::regmap::SEQ_SLOTS),
             i2c_log: VecDeque::new(),
             inspection: InspectionLimits::default(),
             epoch_us,
@@ -224,20 +225,23 @@ impl Fpga {
         let p = &mut self.ports[port];
         if let Some(tx) = p.i2c.complete() {
             if tx.slave == crate::hw::mt9p006::I2C_ADDRESS {
-                p.sensor.i2c_write(p.frame, &tx.payload);
+                p.sensor.i2c_write(p.frame, tx.payload.as_slice());
             }
-            push_bounded(
-                &mut self.i2c_log,
-                self.inspection.i2c_transactions,
-                I2cDelivery {
+            if self.inspection.i2c_transactions > 0 {
+                let delivery = I2cDelivery {
                     time_ns: t,
                     port,
                     port_frame: p.frame,
                     i2c_frame: p.i2c.frame,
                     slave: tx.slave,
-                    payload: tx.payload,
-                },
-            );
+                    payload: tx.payload.as_slice().to_vec(),
+                };
+                push_bounded(
+                    &mut self.i2c_log,
+                    self.inspection.i2c_transactions,
+                    delivery,
+                );
+            }
         }
         let p = &mut self.ports[port];
         p.i2c.try_start(t, p.frame);

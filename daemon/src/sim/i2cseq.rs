@@ -13,8 +13,33 @@ use crate::hw::regmap::{SEQ_PAGES, SEQ_SLOTS, SeqErrors};
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Transaction {
     pub slave: u8,
-    pub payload: Vec<u8>,
+    pub payload: Payload,
     pub duration_ns: u64,
+}
+
+/// Most bytes one transaction carries (the table entry's count is 4 bits).
+pub const MAX_PAYLOAD: usize = 15;
+
+/// The bytes of one transaction, held inline: decoding may run inside camd's frame thread's
+/// register write (a write that missed its page goes out at once), where the model must not
+/// allocate any more than the FPGA does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Payload {
+    bytes: [u8; MAX_PAYLOAD],
+    len: u8,
+}
+
+impl Payload {
+    fn push(&mut self, byte: u8) {
+        if let Some(slot) = self.bytes.get_mut(self.len as usize) {
+            *slot = byte;
+            self.len += 1;
+        }
+    }
+
+    pub fn as_slice(&self) -> &[u8] {
+        &self.bytes[..self.len as usize]
+    }
 }
 
 pub struct I2cSeq {
@@ -50,8 +75,10 @@ impl I2cSeq {
             pages: (0..SEQ_PAGES)
                 .map(|_| Vec::with_capacity(SEQ_SLOTS))
                 .collect(),
-            asap: VecDeque::new(),
-            sending: VecDeque::new(),
+            // The FPGA's queues are fixed memories: sized once, so that a write that just
+            // missed its page (queued at once, on camd's frame thread) allocates nothing.
+            asap: VecDeque::with_capacity(SEQ_SLOTS),
+            sending: VecDeque::with_capacity(SEQ_PAGES as usize * SEQ_SLOTS),
             frame: FrameNo(0),
             running: false,
             in_flight: None,
@@ -128,7 +155,7 @@ impl I2cSeq {
                 continue;
             }
             let n = entry.payload_bytes as usize;
-            let mut payload = Vec::with_capacity(n);
+            let mut payload = Payload::default();
             let in_first = n.min(i2c::FIRST_WORD_BYTES as usize);
             for k in (0..in_first).rev() {
                 payload.push((first >> (8 * k)) as u8);
