@@ -166,6 +166,7 @@ impl App {
     /// Starts everything, in order; the first failure stops what was started and is the
     /// error.
     pub fn new(settings: Settings) -> Result<App, AppError> {
+        crate::service::bound_heap();
         let (hardware, simulator) = open_backend(&settings)?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)

@@ -214,6 +214,25 @@ impl ServiceManager {
     }
 }
 
+/// Allocator arenas the heap is spread over (glibc: 8 per core by default).
+pub const MALLOC_ARENAS: i32 = 2;
+/// Allocations from this size get a mapping of their own, returned to the system when freed.
+pub const MALLOC_MMAP_THRESHOLD: i32 = 256 << 10;
+
+/// Bounds the heap of a daemon that runs for months. With glibc's defaults each of camd's
+/// threads may get an arena of its own that keeps its high-water mark, and the mmap threshold
+/// rises to the largest block freed so far, moving large buffers into those arenas: resident
+/// memory creeps up for hours after start-up. Two arenas (one per core of the camera) and a
+/// fixed threshold keep it flat. Call before any thread starts; other C libraries: nothing.
+pub fn bound_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; called before other threads exist.
+    unsafe {
+        nix::libc::mallopt(nix::libc::M_ARENA_MAX, MALLOC_ARENAS);
+        nix::libc::mallopt(nix::libc::M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD);
+    }
+}
+
 /// Locks the process's memory if the settings ask for it; one warning line when not permitted.
 pub fn lock_memory_if_requested(settings: &RealtimeSettings) {
     if !settings.mlockall {
