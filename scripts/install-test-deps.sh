@@ -8,6 +8,12 @@ done
 # The live page is tested in headless Chromium through chromedriver (tests/http_page.rs).
 command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 command -v chromedriver >/dev/null 2>&1 || need_apt+=(chromium-driver)
+# RTSP is played by GStreamer's rtspsrc (plugins-good) with its JPEG decoder (plugins-good's
+# jpegdec needs plugins-base's app/video libraries) in tests/rtsp_players.rs.
+command -v gst-launch-1.0 >/dev/null 2>&1 || need_apt+=(gstreamer1.0-tools)
+for plugin in gstreamer1.0-plugins-base gstreamer1.0-plugins-good; do
+  dpkg -s "$plugin" >/dev/null 2>&1 || need_apt+=("$plugin")
+done
 if [ ${#need_apt[@]} -gt 0 ]; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq

@@ -140,7 +140,7 @@ fn camd_command_from(program: &Path, control: &str, args: &[&str]) -> Command {
     let mut command = Command::new(program);
     command
         .args(["--sim", "--log-format", "json", "--ports", "2"])
-        .args(["--control", control])
+        .args(["--control", control, "--rtsp", "127.0.0.1:0"])
         .args(args)
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
@@ -536,6 +536,8 @@ fn socket_activation_serves_http_on_the_passed_listener() {
             "LISTEN_PID=$$ LISTEN_FDS=1 LISTEN_FDNAMES=http exec \"$0\" \"$@\"",
             CAMD,
             "--sim",
+            "--rtsp",
+            "127.0.0.1:0",
             "--ports",
             "1",
             "--control",

@@ -4,8 +4,8 @@
 //!
 //! Start-up order: the backend (simulator or hardware), the async runtime, the frame thread
 //! (and its camera handle), the image thread, live tile processing, the listeners (HTTP,
-//! imgsrv, control), the service manager's READY and watchdog. Shutdown: stop accepting and
-//! close connections (HTTP, then control), stop the image thread and tile processing, tell the
+//! imgsrv, control, RTSP), the service manager's READY and watchdog. Shutdown: stop accepting and
+//! close connections (HTTP, RTSP, then control), stop the image thread and tile processing, tell the
 //! service manager, stop the frame thread last (the servers may wait on it until then).
 
 use std::net::SocketAddr;
@@ -61,6 +61,8 @@ pub enum AppError {
     Imgsrv { base: u16, source: std::io::Error },
     #[error("{0}")]
     Control(ControlError),
+    #[error("{0}")]
+    Rtsp(crate::rtsp::RtspError),
     #[error("HTTP server: {0}")]
     Http(std::io::Error),
     #[error("frame thread: {0}")]
@@ -111,6 +113,7 @@ pub struct App {
     images: crate::images::ImagePathHandle,
     live: Arc<LiveProcessor>,
     control: ControlServer,
+    rtsp: Option<crate::rtsp::RtspServer>,
     http: Option<JoinHandle<std::io::Result<()>>>,
     /// What the HTTP task returned, if it ended before the shutdown.
     served: Option<Result<std::io::Result<()>, tokio::task::JoinError>>,
@@ -233,6 +236,23 @@ impl App {
             ))
             .map_err(AppError::Control)?;
         tracing::info!(socket = %control.socket_path().display(), tcp = ?control.tcp_addr(), "control server listening");
+        let rtsp = match &settings.rtsp {
+            Some(rtsp_settings) => {
+                let listener = runtime
+                    .block_on(crate::rtsp::bind(rtsp_settings.listen))
+                    .map_err(AppError::Rtsp)?;
+                let server = crate::rtsp::RtspServer::start(
+                    listener,
+                    rtsp_settings.clone(),
+                    images.service.clone(),
+                )
+                .map_err(AppError::Http)?;
+                tracing::info!(rtsp = %server.local_addr(), "RTSP server listening");
+                Some(server)
+            }
+            None => None,
+        };
+        let rtsp_addr = rtsp.as_ref().map(crate::rtsp::RtspServer::local_addr);
         // Installed before camd reports itself ready: a stop request right after READY=1 (or
         // the "listening" log line) must shut down in order, not kill.
         let signals = stop_signals();
@@ -256,6 +276,7 @@ impl App {
             ports = settings.ports,
             fps = settings.fps,
             addr = %local,
+            rtsp = rtsp_addr.map(|a| a.to_string()),
             "camd running; HTTP server listening"
         );
         service.ready(&format!(
@@ -276,6 +297,7 @@ impl App {
             images,
             live,
             control,
+            rtsp,
             http: Some(http),
             served: None,
             stop_http,
@@ -336,6 +358,7 @@ impl App {
             images,
             live,
             control,
+            rtsp,
             http,
             served,
             stop_http,
@@ -352,6 +375,10 @@ impl App {
                 (None, None) => Ok(Ok(())),
             };
             tracing::info!("HTTP server stopped");
+            if let Some(rtsp) = rtsp {
+                rtsp.stop().await;
+                tracing::info!("RTSP server stopped");
+            }
             control.stop().await;
             tracing::info!("control server stopped");
             served

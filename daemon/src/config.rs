@@ -12,6 +12,8 @@ use crate::hw::regmap::PORTS;
 use crate::hw::{BackendKind, HwDescription, IrqKind, MapSource};
 
 pub const DEFAULT_HTTP: &str = "127.0.0.1:8393";
+/// The RTSP listener unless configured (`--rtsp off` or `[rtsp] enabled = false`: none).
+pub const DEFAULT_RTSP: &str = "127.0.0.1:8554";
 pub const DEFAULT_FPS: f64 = 30.0;
 /// Highest frame rate the sync generator can be programmed for (period ≥ 256 × 10 ns) is far
 /// above this; the limit keeps a typo from turning the frame thread into a busy loop.
@@ -55,6 +57,8 @@ pub struct ConfigFile {
     pub http: HttpSection,
     #[serde(default)]
     pub control: ControlSection,
+    #[serde(default)]
+    pub rtsp: RtspSection,
     #[serde(default)]
     pub log: LogSection,
     #[serde(default)]
@@ -163,6 +167,62 @@ pub struct HttpSection {
     /// HTTP listen address); none if unset.
     pub imgsrv_base: Option<u16>,
 }
+
+/// `[rtsp]`: the RTSP server (see `rtsp`).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtspSection {
+    pub enabled: Option<bool>,
+    pub listen: Option<String>,
+    /// Sessions set up at once, all clients together.
+    pub max_sessions: Option<usize>,
+    /// Seconds a UDP session lives without a request or RTCP report.
+    pub session_timeout: Option<u64>,
+}
+
+impl RtspSection {
+    /// The server's settings, or `None` when it is off (`--rtsp off`, `enabled = false`).
+    fn resolve(&self, flag: Option<String>) -> Result<Option<RtspSettings>, ConfigError> {
+        let text = match flag {
+            Some(flag) if flag == "off" => return Ok(None),
+            Some(flag) => flag,
+            None if self.enabled == Some(false) => return Ok(None),
+            None => self
+                .listen
+                .clone()
+                .unwrap_or_else(|| DEFAULT_RTSP.to_string()),
+        };
+        let listen = text.parse().map_err(|_| {
+            ConfigError::Invalid(format!(
+                "RTSP address '{text}' is not an IP:port (e.g. {DEFAULT_RTSP}) or 'off'"
+            ))
+        })?;
+        let max_sessions = self
+            .max_sessions
+            .unwrap_or(crate::rtsp::DEFAULT_MAX_SESSIONS);
+        if !(1..=crate::rtsp::MAX_SESSIONS_LIMIT).contains(&max_sessions) {
+            return Err(ConfigError::Invalid(format!(
+                "[rtsp] max_sessions must be 1..={}, got {max_sessions}",
+                crate::rtsp::MAX_SESSIONS_LIMIT
+            )));
+        }
+        let timeout = self
+            .session_timeout
+            .unwrap_or(crate::rtsp::DEFAULT_SESSION_TIMEOUT.as_secs());
+        if !(1..=3600).contains(&timeout) {
+            return Err(ConfigError::Invalid(format!(
+                "[rtsp] session_timeout must be 1..=3600 seconds, got {timeout}"
+            )));
+        }
+        Ok(Some(RtspSettings {
+            listen,
+            max_sessions,
+            session_timeout: std::time::Duration::from_secs(timeout),
+        }))
+    }
+}
+
+pub use crate::rtsp::RtspSettings;
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -462,6 +522,8 @@ impl ConfigFile {
 pub struct Overrides {
     pub backend: Option<BackendKind>,
     pub http: Option<String>,
+    /// `--rtsp ADDR|off`.
+    pub rtsp: Option<String>,
     pub control: Option<PathBuf>,
     pub ports: Option<usize>,
     pub fps: Option<f64>,
@@ -480,6 +542,8 @@ pub struct Settings {
     pub ports: usize,
     pub fps: f64,
     pub http: SocketAddr,
+    /// The RTSP server, unless it is off.
+    pub rtsp: Option<RtspSettings>,
     pub control: PathBuf,
     pub control_server: ControlSettings,
     pub log_format: LogFormat,
@@ -597,6 +661,15 @@ impl Settings {
             )));
         }
         let realtime = file.realtime.resolve()?;
+        let rtsp = file.rtsp.resolve(flags.rtsp)?;
+        if rtsp
+            .as_ref()
+            .is_some_and(|r| r.listen == http && http.port() != 0)
+        {
+            return Err(ConfigError::Invalid(format!(
+                "the RTSP and HTTP servers cannot both listen on {http}"
+            )));
+        }
         let control_server = file.control.resolve()?;
         let imgsrv_base = flags.imgsrv_base.or(file.http.imgsrv_base);
         if let Some(base) = imgsrv_base {
@@ -644,6 +717,7 @@ impl Settings {
             ports,
             fps,
             http,
+            rtsp,
             control: flags
                 .control
                 .or(file.control.socket)

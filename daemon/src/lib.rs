@@ -27,6 +27,7 @@ pub mod http;
 pub mod hw;
 pub mod images;
 pub mod rtqueue;
+pub mod rtsp;
 pub mod seqlock;
 pub mod sequencer;
 pub mod service;

@@ -29,9 +29,10 @@ struct Cli {
     /// TOML configuration file.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// HTTP listen address.
     #[arg(long, value_name = "ADDR", help = format!("HTTP listen address [default: {}]", camd::config::DEFAULT_HTTP))]
     http: Option<String>,
+    #[arg(long, value_name = "ADDR|off", help = format!("RTSP listen address, or off [default: {}]", camd::config::DEFAULT_RTSP))]
+    rtsp: Option<String>,
     /// Control socket path.
     #[arg(long, value_name = "PATH")]
     control: Option<PathBuf>,
@@ -86,6 +87,7 @@ impl Cli {
         Overrides {
             backend,
             http: self.http,
+            rtsp: self.rtsp,
             control: self.control,
             ports: self.ports.map(usize::from),
             fps: self.fps,

@@ -58,6 +58,8 @@ pub fn free_port() -> u16 {
 pub struct Camd {
     pub child: Child,
     pub addr: SocketAddr,
+    /// The RTSP server's address (`--rtsp 127.0.0.1:0` unless the test passed `--rtsp`).
+    pub rtsp: Option<SocketAddr>,
     /// Log lines after the "listening" line, as they arrive.
     pub log: mpsc::Receiver<String>,
     /// The directory of this instance's own control socket (tests run in parallel, so none
@@ -89,6 +91,10 @@ pub fn try_start_with_env(args: &[&str], env: &[(&str, &str)]) -> Result<Camd, S
     for (key, value) in env {
         command.env(key, value);
     }
+    // Tests run in parallel: none may take the default RTSP port.
+    if !args.contains(&"--rtsp") {
+        command.args(["--rtsp", "127.0.0.1:0"]);
+    }
     let control_dir = (!args.contains(&"--control")).then(|| {
         let dir = tempfile::tempdir().expect("temporary directory");
         command
@@ -109,13 +115,14 @@ pub fn try_start_with_env(args: &[&str], env: &[(&str, &str)]) -> Result<Camd, S
             let _ = child.wait();
             return Err(seen.join("\n"));
         };
-        let addr = serde_json::from_str::<serde_json::Value>(&line)
-            .ok()
-            .and_then(|json| json.get("addr").and_then(|a| a.as_str()?.parse().ok()));
-        if let Some(addr) = addr {
+        let json = serde_json::from_str::<serde_json::Value>(&line).ok();
+        let field =
+            |name: &str| -> Option<SocketAddr> { json.as_ref()?.get(name)?.as_str()?.parse().ok() };
+        if let Some(addr) = field("addr") {
             return Ok(Camd {
                 child,
                 addr,
+                rtsp: field("rtsp"),
                 log: rx,
                 _control_dir: control_dir,
             });

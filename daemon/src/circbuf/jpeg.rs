@@ -37,19 +37,33 @@ fn segment(out: &mut Vec<u8>, marker: u8, body: &[u8]) {
     out.extend_from_slice(body);
 }
 
+/// The luminance then the chrominance quantisation table the compressor used at `quality`,
+/// 64 bytes each in zig-zag order (the order of a DQT segment and of RFC 2435's in-band tables).
+pub fn quant_tables_zigzag(quality: u8) -> [u8; 128] {
+    let mut out = [0u8; 128];
+    for (half, chroma) in out.chunks_mut(64).zip([false, true]) {
+        let table = quant_table(quality, chroma);
+        for (dst, &n) in half.iter_mut().zip(ZIGZAG.iter()) {
+            *dst = table[n as usize];
+        }
+    }
+    out
+}
+
 /// Everything between SOI (and Exif, if any) and the entropy-coded data: DQT, SOF0, DHT, SOS.
 pub fn tables(key: HeaderKey) -> Vec<u8> {
     let colour = key.color == ColorMode::Jpeg;
     let mut out = Vec::with_capacity(700);
     // DQT: 8-bit tables, zig-zag order.
+    let zigzag = quant_tables_zigzag(key.quality);
     let mut dqt = Vec::with_capacity(130);
-    for (id, chroma) in [(0u8, false), (1, true)]
-        .into_iter()
+    for (id, table) in zigzag
+        .chunks(64)
+        .enumerate()
         .take(if colour { 2 } else { 1 })
     {
-        let table = quant_table(key.quality, chroma);
-        dqt.push(id);
-        dqt.extend(ZIGZAG.iter().map(|&n| table[n as usize]));
+        dqt.push(id as u8);
+        dqt.extend_from_slice(table);
     }
     segment(&mut out, 0xdb, &dqt);
     // SOF0: baseline, 8-bit precision.

@@ -1,0 +1,194 @@
+//! camd's RTSP streams played by real players: GStreamer's `rtspsrc` over TCP and UDP at the
+//! sensor's full 2592×1936 (above RTP/JPEG's 2040-pixel header limit: the size comes from the
+//! SDP), and ffmpeg over TCP at 1920×1088 set through the control socket, whose decoded frames
+//! are exactly the decodes of the same frames' `/img` (the same JPEG bytes travel both ways).
+//! Under emulation (armv7 in qemu) the frames are smaller and fewer: what is checked is the
+//! same.
+
+mod common;
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+use common::control::{ControlRig, call, poll_per_frame};
+use serde_json::json;
+
+const EMULATED: bool = cfg!(target_arch = "arm");
+
+/// Runs `program` with `args` under coreutils' `timeout` (a player that hangs fails the test
+/// instead of hanging it); its status, stdout and stderr.
+fn run_bounded(program: &str, args: &[String], stdin: Option<&[u8]>) -> (bool, String, String) {
+    let limit = common::PATIENCE.as_secs().to_string();
+    let mut child = Command::new("timeout")
+        .arg(&limit)
+        .arg(program)
+        .args(args)
+        .stdin(if stdin.is_some() {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{program} runs (scripts/install-test-deps.sh): {e}"));
+    if let Some(bytes) = stdin {
+        let mut pipe = child.stdin.take().unwrap();
+        let bytes = bytes.to_vec();
+        std::thread::spawn(move || {
+            let _ = pipe.write_all(&bytes);
+        });
+    }
+    let out = child.wait_with_output().expect("player output");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// GStreamer plays `frames` frames of `url` over `protocol` and decodes them; the decoder's
+/// output caps.
+fn gstreamer_plays(url: &str, protocol: &str, frames: u32) -> String {
+    let pipeline = format!(
+        "rtspsrc location={url} protocols={protocol} ! rtpjpegdepay ! jpegdec ! identity eos-after={frames} ! fakesink"
+    );
+    let mut args = vec!["-v".to_string()];
+    args.extend(pipeline.split(' ').map(str::to_string));
+    let (ok, stdout, stderr) = run_bounded("gst-launch-1.0", &args, None);
+    assert!(ok, "gst-launch over {protocol} failed:\n{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("Got EOS"),
+        "GStreamer did not receive {frames} frames over {protocol}:\n{stdout}"
+    );
+    stdout
+        .lines()
+        .find(|l| l.contains("GstJpegDec") && l.contains(".GstPad:src: caps"))
+        .unwrap_or_else(|| panic!("no decoder caps over {protocol}:\n{stdout}"))
+        .to_string()
+}
+
+#[test]
+fn gstreamer_plays_the_full_sensor_over_tcp_and_udp() {
+    let (width, height, decimation) = if EMULATED {
+        (640, 480, 4)
+    } else {
+        (2592, 1936, 1)
+    };
+    let config = format!(
+        "[params]\nWOI_LEFT = 0\nWOI_TOP = 0\nWOI_WIDTH = 2592\nWOI_HEIGHT = 1936\nDCM_HOR = {decimation}\nDCM_VERT = {decimation}\n"
+    );
+    let fps = common::sim_fps(30.0).to_string();
+    let rig = ControlRig::start(&["--ports", "1", "--fps", &fps], Some(&config));
+    let meta = common::first_frame_meta(rig.camd.addr, 0);
+    assert_eq!(
+        (meta["width"].as_u64(), meta["height"].as_u64()),
+        (Some(width), Some(height))
+    );
+    let rtsp = rig.camd.rtsp.expect("camd reported its RTSP address");
+    let url = format!("rtsp://{rtsp}/ports/0");
+    let frames = if EMULATED { 5 } else { 30 };
+    for protocol in ["tcp", "udp"] {
+        let caps = gstreamer_plays(&url, protocol, frames);
+        assert!(
+            caps.contains(&format!("width=(int){width}, height=(int){height}")),
+            "{protocol}: {caps}"
+        );
+    }
+}
+
+/// The frames ffmpeg decodes from `input` (its arguments before the output), as MD5s of the
+/// decoded pictures in order.
+fn ffmpeg_frame_md5s(input: &[String], stdin: Option<&[u8]>) -> Vec<String> {
+    let mut args: Vec<String> = ["-hide_banner", "-loglevel", "error"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.extend_from_slice(input);
+    args.extend(["-f", "framemd5", "-"].iter().map(|s| s.to_string()));
+    let (ok, stdout, stderr) = run_bounded("ffmpeg", &args, stdin);
+    assert!(ok, "ffmpeg failed: {stderr}");
+    stdout
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter_map(|l| l.rsplit(',').next().map(|h| h.trim().to_string()))
+        .filter(|h| h.len() == 32)
+        .collect()
+}
+
+#[test]
+fn ffmpeg_decodes_the_frames_http_serves_at_a_window_set_over_the_control_socket() {
+    let (width, height) = if EMULATED { (640, 480) } else { (1920, 1088) };
+    let fps = common::sim_fps(30.0).to_string();
+    let rig = ControlRig::start(&["--ports", "1", "--fps", &fps], None);
+    let mut client = rig.client();
+    let set = call(
+        &mut client,
+        "set",
+        json!({"ports": [0], "params": {
+            "WOI_LEFT": 0, "WOI_TOP": 0, "WOI_WIDTH": width, "WOI_HEIGHT": height,
+            "DCM_HOR": 1, "DCM_VERT": 1
+        }}),
+    );
+    assert!(set["frame"].is_u64(), "{set}");
+    // Until the newest compressed frame has the new window.
+    let addr = rig.camd.addr;
+    poll_per_frame(&mut client, "a frame of the new window", |_| {
+        let meta = common::get(addr, "/ports/0/meta").json();
+        (meta["width"].as_u64() == Some(width) && meta["height"].as_u64() == Some(height))
+            .then_some(())
+    });
+    let rtsp = rig.camd.rtsp.expect("camd reported its RTSP address");
+    let frames = if EMULATED { 5 } else { 30 };
+    let streamed = ffmpeg_frame_md5s(
+        &[
+            "-rtsp_transport".into(),
+            "tcp".into(),
+            "-i".into(),
+            format!("rtsp://{rtsp}/ports/0"),
+            "-frames:v".into(),
+            frames.to_string(),
+        ],
+        None,
+    );
+    assert_eq!(streamed.len(), frames, "frames decoded from the stream");
+
+    // The same decoder on the frames still in the ring, fetched by number over HTTP.
+    let newest = common::get(rig.camd.addr, "/ports/0/meta").json()["frame"]
+        .as_u64()
+        .expect("newest frame") as u32;
+    let mut jpegs = Vec::new();
+    let mut numbers = Vec::new();
+    for n in newest.saturating_sub(4 * frames as u32 + 60)..=newest {
+        let reply = common::get(rig.camd.addr, &format!("/ports/0/img?frame={n}"));
+        if reply.status == 200 && reply.header("Content-Type") == Some("image/jpeg") {
+            numbers.push(n);
+            jpegs.extend_from_slice(&reply.body);
+        }
+    }
+    let served = ffmpeg_frame_md5s(
+        &["-f".into(), "jpeg_pipe".into(), "-i".into(), "-".into()],
+        Some(&jpegs),
+    );
+    assert_eq!(served.len(), numbers.len(), "one decode per /img");
+    let by_md5: HashMap<&str, u32> = served
+        .iter()
+        .zip(&numbers)
+        .map(|(h, &n)| (h.as_str(), n))
+        .collect();
+    let mut previous = None;
+    for (i, md5) in streamed.iter().enumerate() {
+        let n = by_md5.get(md5.as_str()).unwrap_or_else(|| {
+            panic!(
+                "streamed frame {i} decodes to no /img of frames {}..={newest}",
+                numbers.first().unwrap_or(&0)
+            )
+        });
+        assert!(
+            previous.is_none_or(|p| p < *n),
+            "frames in order: {previous:?} then {n}"
+        );
+        previous = Some(*n);
+    }
+}
