@@ -116,9 +116,11 @@ fn wait_for(driver: &Driver, session: &str, script: &str, done: impl Fn(&Value) 
 
 const VIEWS: &str = "return [...document.querySelectorAll('section.port')].map(s => {
     const img = s.querySelector('img.view');
+    const rtsp = s.querySelector('a.rtsp');
     return { width: img.naturalWidth, frame: Number(img.dataset.frame || -1),
              exposure: s.querySelector('.exposure').textContent,
-             error: s.querySelector('.error').textContent };
+             error: s.querySelector('.error').textContent,
+             rtsp: rtsp ? rtsp.textContent : null };
 });";
 
 /// Mean R, G, B of the image the browser shows for port 0, and the frame it says that is.
@@ -179,6 +181,15 @@ fn a_browser_shows_every_port_live_with_the_cameras_pixels_and_the_depth_map() {
             "{view}"
         );
         assert_eq!(view["error"], "", "{view}");
+    }
+    // Each port's RTSP URL, to open in a player.
+    let rtsp = camd.rtsp.expect("camd reported its RTSP address");
+    for (port, view) in first.as_array().unwrap().iter().enumerate() {
+        assert_eq!(
+            view["rtsp"],
+            format!("rtsp://127.0.0.1:{}/ports/{port}", rtsp.port()),
+            "{view}"
+        );
     }
     // And they are live: every port moves on to later frames.
     let started: Vec<i64> = first

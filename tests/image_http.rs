@@ -106,6 +106,7 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
         images: Some(images.service.clone()),
         params_api: None,
         dsi: None,
+        rtsp_port: None,
     });
     let listener = runtime
         .block_on(camd::http::bind("127.0.0.1:0".parse().unwrap()))

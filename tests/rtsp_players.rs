@@ -15,6 +15,8 @@ use common::control::{ControlRig, call, poll_per_frame};
 use serde_json::json;
 
 const EMULATED: bool = cfg!(target_arch = "arm");
+/// Frames fetched over HTTP and decoded per ffmpeg run.
+const BATCH: u32 = 60;
 
 /// Runs `program` with `args` under coreutils' `timeout` (a player that hangs fails the test
 /// instead of hanging it); its status, stdout and stderr.
@@ -121,7 +123,11 @@ fn ffmpeg_frame_md5s(input: &[String], stdin: Option<&[u8]>) -> Vec<String> {
 fn ffmpeg_decodes_the_frames_http_serves_at_a_window_set_over_the_control_socket() {
     let (width, height) = if EMULATED { (640, 480) } else { (1920, 1088) };
     let fps = common::sim_fps(30.0).to_string();
-    let rig = ControlRig::start(&["--ports", "1", "--fps", &fps], None);
+    // A deep ring (≈ 25 s of these frames) keeps every frame the player saw for the look-up.
+    let rig = ControlRig::start(
+        &["--ports", "1", "--fps", &fps],
+        Some("[sim]\ncircbuf_bytes = 268435456\n"),
+    );
     let mut client = rig.client();
     let set = call(
         &mut client,
@@ -154,35 +160,47 @@ fn ffmpeg_decodes_the_frames_http_serves_at_a_window_set_over_the_control_socket
     );
     assert_eq!(streamed.len(), frames, "frames decoded from the stream");
 
-    // The same decoder on the frames still in the ring, fetched by number over HTTP.
+    // The same decoder on the frames in the ring, fetched by number over HTTP, newest first
+    // in batches until every streamed frame is found (a slow player skips frames, so what it
+    // decoded may reach back further than its frame count).
     let newest = common::get(rig.camd.addr, "/ports/0/meta").json()["frame"]
         .as_u64()
         .expect("newest frame") as u32;
-    let mut jpegs = Vec::new();
-    let mut numbers = Vec::new();
-    for n in newest.saturating_sub(4 * frames as u32 + 60)..=newest {
-        let reply = common::get(rig.camd.addr, &format!("/ports/0/img?frame={n}"));
-        if reply.status == 200 && reply.header("Content-Type") == Some("image/jpeg") {
-            numbers.push(n);
-            jpegs.extend_from_slice(&reply.body);
+    let mut by_md5: HashMap<String, u32> = HashMap::new();
+    let mut next = newest;
+    let mut gone = false;
+    while !gone && !streamed.iter().all(|m| by_md5.contains_key(m)) {
+        let (mut jpegs, mut numbers) = (Vec::new(), Vec::new());
+        for n in (next.saturating_sub(BATCH - 1)..=next).rev() {
+            let reply = common::get(rig.camd.addr, &format!("/ports/0/img?frame={n}"));
+            if reply.status == 200 && reply.header("Content-Type") == Some("image/jpeg") {
+                numbers.push(n);
+                jpegs.extend_from_slice(&reply.body);
+            } else if reply.json()["error"] == "overwritten" {
+                gone = true;
+                break;
+            }
         }
+        match next.checked_sub(BATCH) {
+            Some(earlier) => next = earlier,
+            None => gone = true,
+        }
+        if numbers.is_empty() {
+            continue;
+        }
+        let served = ffmpeg_frame_md5s(
+            &["-f".into(), "jpeg_pipe".into(), "-i".into(), "-".into()],
+            Some(&jpegs),
+        );
+        assert_eq!(served.len(), numbers.len(), "one decode per /img");
+        by_md5.extend(served.into_iter().zip(numbers));
     }
-    let served = ffmpeg_frame_md5s(
-        &["-f".into(), "jpeg_pipe".into(), "-i".into(), "-".into()],
-        Some(&jpegs),
-    );
-    assert_eq!(served.len(), numbers.len(), "one decode per /img");
-    let by_md5: HashMap<&str, u32> = served
-        .iter()
-        .zip(&numbers)
-        .map(|(h, &n)| (h.as_str(), n))
-        .collect();
     let mut previous = None;
     for (i, md5) in streamed.iter().enumerate() {
-        let n = by_md5.get(md5.as_str()).unwrap_or_else(|| {
+        let n = by_md5.get(md5).unwrap_or_else(|| {
             panic!(
-                "streamed frame {i} decodes to no /img of frames {}..={newest}",
-                numbers.first().unwrap_or(&0)
+                "streamed frame {i} decodes to no /img of the {} frames up to {newest} still in the ring",
+                by_md5.len()
             )
         });
         assert!(

@@ -265,6 +265,7 @@ impl App {
                 sim: simulator.clone(),
             })),
             dsi: Some(dsi),
+            rtsp_port: rtsp_addr.map(|a| a.port()),
         });
         endpoints.insert(0, crate::http::Endpoint::api(listener, state));
         let (stop_http, http_stopped) = oneshot::channel::<()>();

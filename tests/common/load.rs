@@ -176,6 +176,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         images: None,
         params_api: Some(Arc::new(camd::http::params::ParamsApi::default())),
         dsi: None,
+        rtsp_port: None,
     });
     let (stop_http, http_stopped) = tokio::sync::oneshot::channel::<()>();
     let http = runtime.spawn(camd::http::serve(

@@ -59,6 +59,9 @@ pub struct HttpState {
     pub params_api: Option<Arc<params::ParamsApi>>,
     /// The DSI routes (`/api/v1/dsi/...`); `None` without live tile processing.
     pub dsi: Option<Arc<dsi::DsiService>>,
+    /// The RTSP server's TCP port, for the status (`rtsp_port`) and the live page's URLs;
+    /// `None` when RTSP is off.
+    pub rtsp_port: Option<u16>,
 }
 
 pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
@@ -134,12 +137,17 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
     match (request.method(), path) {
         (&Method::GET, "/api/v1/status") => {
             let report = state.camera.camera().status().report();
-            match (&state.dsi, serde_json::to_value(&report)) {
-                (Some(service), Ok(serde_json::Value::Object(mut map))) => {
-                    map.insert(
-                        "tileproc".into(),
-                        serde_json::to_value(service.live.report()).unwrap_or_default(),
-                    );
+            match serde_json::to_value(&report) {
+                Ok(serde_json::Value::Object(mut map)) => {
+                    if let Some(service) = &state.dsi {
+                        map.insert(
+                            "tileproc".into(),
+                            serde_json::to_value(service.live.report()).unwrap_or_default(),
+                        );
+                    }
+                    if let Some(port) = state.rtsp_port {
+                        map.insert("rtsp_port".into(), port.into());
+                    }
                     json_response(StatusCode::OK, &map)
                 }
                 _ => json_response(StatusCode::OK, &report),
