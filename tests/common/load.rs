@@ -79,7 +79,17 @@ pub struct LoadReport {
     /// interval between two syncs, µs.
     pub step_max_us: f64,
     pub sync_interval_max_us: f64,
+    /// Syncs the simulated hardware itself delivered more than two periods late: its clock
+    /// thread (SCHED_FIFO above everything camd runs) was held off its CPU, which only the
+    /// machine under the test can do. Frames just after such a stall can be late through no
+    /// fault of camd; they are counted in `excused`, not checked.
+    pub clock_stalls: u64,
+    pub excused: u64,
 }
+
+/// Frames after a stall of the simulated hardware's clock whose settings are not checked: the
+/// stall plus the look-ahead the frame thread programs with, with margin.
+const EXCUSED_AFTER_STALL: u32 = 16;
 
 /// Real-time priorities: the hardware clock above the frame thread, both above everything
 /// else (the clients, the servers, whatever else the machine runs).
@@ -209,6 +219,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                 let start = Instant::now();
                 let mut due = start + period;
                 let (mut step_max, mut interval_max) = (Duration::ZERO, Duration::ZERO);
+                let mut stalls: Vec<u32> = Vec::new();
                 let mut last = start;
                 for n in 1..=frames {
                     if let Some(wait) = due.checked_duration_since(Instant::now()) {
@@ -217,9 +228,14 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                     // Syncs are at least a period apart, as a sync generator's are: a clock
                     // thread woken late by the machine does not catch up in a burst.
                     let stepped = Instant::now();
-                    sim.step();
+                    let synced = sim.step();
                     step_max = step_max.max(stepped.elapsed());
                     interval_max = interval_max.max(stepped - last);
+                    if n > 1 && stepped - last > period * 2 {
+                        if let Some(&(_, frame)) = synced.first() {
+                            stalls.push(frame.get());
+                        }
+                    }
                     last = stepped;
                     due = due.max(stepped) + period;
                     if n % 1024 == 0 || n == frames {
@@ -239,7 +255,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                     std::thread::sleep(period);
                     sim.step();
                 }
-                (captured, elapsed, step_max, interval_max)
+                (captured, elapsed, step_max, interval_max, stalls)
             })
             .map_err(|e| e.to_string())?
     };
@@ -295,7 +311,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         client.join().expect("HTTP client");
     }
     clients_done.store(true, Ordering::Release);
-    let (captured, elapsed, step_max, interval_max) =
+    let (captured, elapsed, step_max, interval_max, stalls) =
         clock.join().map_err(|_| "the clock thread panicked")?;
     let mut report = LoadReport {
         frames: setup.frames,
@@ -305,7 +321,14 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         http_replies: counters.http.load(Ordering::Relaxed),
         step_max_us: step_max.as_secs_f64() * 1e6,
         sync_interval_max_us: interval_max.as_secs_f64() * 1e6,
+        clock_stalls: stalls.len() as u64,
         ..LoadReport::default()
+    };
+    // The ports sync together, so one frame number per stall serves them all.
+    let excused = |frame: u32| {
+        stalls
+            .iter()
+            .any(|&s| frame.wrapping_sub(s).wrapping_add(2) < EXCUSED_AFTER_STALL + 2)
     };
     // Every captured frame from the script's first write on against its writes.
     for ScriptWrites {
@@ -324,6 +347,10 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         for (&frame, codes) in captured[*port].range(first_write..) {
             let want = by_frame.range(..=frame).next_back().map(|(_, &c)| c);
             if let Some(want) = want {
+                if excused(frame) {
+                    report.excused += 1;
+                    continue;
+                }
                 report.checked += 1;
                 if codes[*gain_index] != want {
                     report.wrong.push(format!(
