@@ -1,7 +1,7 @@
 //! A Rust RTSP client, `retina` (Moonfire NVR's), plays all four ports at once over TCP:
 //! every frame it depacketizes carries the RTP timestamp of the camera's own timestamp of that
 //! frame (its frame sync at 90 kHz, as `/ports/N/meta` reports it), the four ports share one
-//! timeline, and the RTCP sender reports map capture time (NTP) to that timeline.
+//! timeline (their RTP times on one grid of frame periods), and the RTCP sender reports map capture time (NTP) to that timeline.
 
 mod common;
 
@@ -145,13 +145,16 @@ fn retina_plays_four_ports_whose_rtp_timestamps_are_the_frames_timestamps() {
             );
         }
     }
-    // One timeline: the ports' frames were taken within a second of each other.
+    // One timeline: the ports sync together, so every port's RTP times lie on port 0's grid of
+    // frame periods (within the µs rounding of the timestamps), wherever each session started.
+    let period = (90_000.0 / common::sim_fps(30.0)).round() as i64;
     let firsts: Vec<u32> = received.iter().map(|r| r.frames[0]).collect();
     for (port, first) in firsts.iter().enumerate() {
-        let apart = first.wrapping_sub(firsts[0]) as i32;
+        let apart = first.wrapping_sub(firsts[0]) as i32 as i64;
+        let off_grid = apart.rem_euclid(period);
         assert!(
-            apart.unsigned_abs() < 90_000,
-            "port {port} starts {apart} ticks from port 0: {firsts:?}"
+            off_grid <= 2 || off_grid >= period - 2,
+            "port {port} is {apart} ticks from port 0, not a whole number of {period}-tick periods: {firsts:?}"
         );
     }
     assert!(camd.terminate().success());
