@@ -217,13 +217,23 @@ async fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
         let shared = shared.clone();
         let id = next_id;
         tokio::spawn(async move {
+            // Gives the place back however the connection ends (a panic included).
+            let _open = OpenConnection(shared.clone());
             if open >= MAX_CONNECTIONS {
                 session::refuse(socket).await;
             } else {
-                session::serve(shared.clone(), socket, peer, id).await;
+                session::serve(shared, socket, peer, id).await;
             }
-            shared.connections.fetch_sub(1, Ordering::AcqRel);
         });
+    }
+}
+
+/// One of the connections counted in [`Shared::connections`], for as long as it lives.
+struct OpenConnection(Arc<Shared>);
+
+impl Drop for OpenConnection {
+    fn drop(&mut self) {
+        self.0.connections.fetch_sub(1, Ordering::AcqRel);
     }
 }
 

@@ -436,7 +436,9 @@ impl Connection {
         };
         if let Some(id) = &existing {
             let sessions = self.shared.sessions();
-            let entry = &sessions[id];
+            let Some(entry) = sessions.get(id) else {
+                return Answer::error(StatusCode::SessionNotFound, "Session Not Found");
+            };
             if entry.port != port {
                 return Answer::error(
                     StatusCode::AggregateOperationNotAllowed,
@@ -500,9 +502,10 @@ impl Connection {
         let mut sessions = self.shared.sessions();
         let id = match existing {
             Some(id) => {
-                let entry = sessions
-                    .get_mut(&id)
-                    .expect("checked above under the same lock");
+                // Checked under an earlier lock: a TEARDOWN elsewhere may have ended it since.
+                let Some(entry) = sessions.get_mut(&id) else {
+                    return Answer::error(StatusCode::SessionNotFound, "Session Not Found");
+                };
                 entry.delivery = delivery;
                 entry.udp = udp;
                 id
@@ -533,7 +536,7 @@ impl Connection {
                 id
             }
         };
-        let ssrc = sessions[&id].ssrc;
+        let ssrc = sessions.get(&id).map_or(0, |entry| entry.ssrc);
         drop(sessions);
         Answer::ok()
             .header(
@@ -553,7 +556,10 @@ impl Connection {
             Err(answer) => return answer,
         };
         let mut sessions = self.shared.sessions();
-        let entry = sessions.get_mut(&id).expect("named_session checked it");
+        // named_session looked under an earlier lock: a TEARDOWN elsewhere may have ended it.
+        let Some(entry) = sessions.get_mut(&id) else {
+            return Answer::error(StatusCode::SessionNotFound, "Session Not Found");
+        };
         if entry.port != port {
             return Answer::error(
                 StatusCode::MethodNotValidInThisState,
