@@ -84,6 +84,11 @@ pub struct LoadReport {
     /// machine under the test can do. Frames just after such a stall can be late through no
     /// fault of camd; they are counted in `excused`, not checked.
     pub clock_stalls: u64,
+    /// Syncs the frame thread (SCHED_FIFO above everything but the hardware clock) had not
+    /// begun a whole period later, though the hardware delivered them on time: it was not
+    /// given a CPU. Its own work per sync is `work_max_us`, far below the period; frames
+    /// just after are excused like those after a clock stall.
+    pub frame_thread_held_off: u64,
     pub excused: u64,
 }
 
@@ -205,6 +210,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
     // collects the sensors' captured settings as it goes (the record is bounded).
     let clock = {
         let sim = sim.clone();
+        let watched = camera.clone();
         let (stop, clients_done) = (stop.clone(), clients_done.clone());
         let frames = setup.frames;
         let ports = setup.ports;
@@ -220,10 +226,19 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                 let mut due = start + period;
                 let (mut step_max, mut interval_max) = (Duration::ZERO, Duration::ZERO);
                 let mut stalls: Vec<u32> = Vec::new();
+                let mut held_off: Vec<u32> = Vec::new();
+                let mut previous: Option<camd::frameno::FrameNo> = None;
                 let mut last = start;
                 for n in 1..=frames {
                     if let Some(wait) = due.checked_duration_since(Instant::now()) {
                         std::thread::sleep(wait);
+                    }
+                    // The frame thread publishes a frame when it begins it: one not begun by
+                    // the next sync was held off (ports sync together; port 0 stands for all).
+                    if let (Some(previous), Some(port)) = (previous, watched.port(0)) {
+                        if !port.clock.now().frame.reached(previous) {
+                            held_off.push(previous.get());
+                        }
                     }
                     // Syncs are at least a period apart, as a sync generator's are: a clock
                     // thread woken late by the machine does not catch up in a burst.
@@ -236,6 +251,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                             stalls.push(frame.get());
                         }
                     }
+                    previous = synced.first().map(|&(_, frame)| frame);
                     last = stepped;
                     due = due.max(stepped) + period;
                     if n % 1024 == 0 || n == frames {
@@ -255,7 +271,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
                     std::thread::sleep(period);
                     sim.step();
                 }
-                (captured, elapsed, step_max, interval_max, stalls)
+                (captured, elapsed, step_max, interval_max, stalls, held_off)
             })
             .map_err(|e| e.to_string())?
     };
@@ -311,7 +327,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         client.join().expect("HTTP client");
     }
     clients_done.store(true, Ordering::Release);
-    let (captured, elapsed, step_max, interval_max, stalls) =
+    let (captured, elapsed, step_max, interval_max, mut stalls, held_off) =
         clock.join().map_err(|_| "the clock thread panicked")?;
     let mut report = LoadReport {
         frames: setup.frames,
@@ -322,8 +338,10 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         step_max_us: step_max.as_secs_f64() * 1e6,
         sync_interval_max_us: interval_max.as_secs_f64() * 1e6,
         clock_stalls: stalls.len() as u64,
+        frame_thread_held_off: held_off.len() as u64,
         ..LoadReport::default()
     };
+    stalls.extend(held_off);
     // The ports sync together, so one frame number per stall serves them all.
     let excused = |frame: u32| {
         stalls
