@@ -122,7 +122,27 @@ fn ffmpeg_frame_md5s(input: &[String], stdin: Option<&[u8]>) -> Vec<String> {
 #[test]
 fn ffmpeg_decodes_the_frames_http_serves_at_a_window_set_over_the_control_socket() {
     let (width, height) = if EMULATED { (640, 480) } else { (1920, 1088) };
-    let fps = common::sim_fps(30.0).to_string();
+    let early = ffmpeg_decodes_what_http_serves(width, height, 30.0);
+    assert_eq!(early["mismatched"], 0, "{early}");
+}
+
+/// Small frames at a low rate: the simulated compressor's pixel work keeps up even in the
+/// test build, so its chunks land during readout and the stream sends them as they do.
+#[test]
+fn frames_sent_while_the_compressor_writes_them_are_the_frames_http_serves() {
+    let early = ffmpeg_decodes_what_http_serves(640, 480, 10.0);
+    assert_eq!(early["mismatched"], 0, "{early}");
+    // Under emulation the pixel work is slower than any frame period: frames land whole.
+    if !EMULATED {
+        assert!(early["completed"].as_u64() > Some(0), "{early}");
+    }
+}
+
+/// Sets port 0's window over the control socket, plays it with ffmpeg over RTSP and checks
+/// each decoded frame against the decode of `/img` of some frame in the ring, in order;
+/// returns the status's count of frames sent while compressing.
+fn ffmpeg_decodes_what_http_serves(width: u64, height: u64, fps: f64) -> serde_json::Value {
+    let fps = common::sim_fps(fps).to_string();
     // A deep ring (≈ 25 s of these frames) keeps every frame the player saw for the look-up.
     let rig = ControlRig::start(
         &["--ports", "1", "--fps", &fps],
@@ -159,6 +179,10 @@ fn ffmpeg_decodes_the_frames_http_serves_at_a_window_set_over_the_control_socket
         None,
     );
     assert_eq!(streamed.len(), frames, "frames decoded from the stream");
+    // Frames that went out while the compressor wrote them were each finished only after
+    // their snapshot proved what was sent early right.
+    let early = common::get(rig.camd.addr, "/api/v1/status").json()["early_frames"].clone();
+    eprintln!("{width}×{height}: frames sent while compressing: {early}");
 
     // The same decoder on the frames in the ring, fetched by number over HTTP, newest first
     // in batches until every streamed frame is found (a slow player skips frames, so what it
@@ -209,4 +233,5 @@ fn ffmpeg_decodes_the_frames_http_serves_at_a_window_set_over_the_control_socket
         );
         previous = Some(*n);
     }
+    early
 }

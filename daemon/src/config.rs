@@ -178,6 +178,8 @@ pub struct RtspSection {
     pub max_sessions: Option<usize>,
     /// Seconds a UDP session lives without a request or RTCP report.
     pub session_timeout: Option<u64>,
+    /// Send each frame while the compressor writes it (default), or only once complete.
+    pub while_compressing: Option<bool>,
 }
 
 impl RtspSection {
@@ -218,6 +220,7 @@ impl RtspSection {
             listen,
             max_sessions,
             session_timeout: std::time::Duration::from_secs(timeout),
+            while_compressing: self.while_compressing.unwrap_or(true),
         }))
     }
 }

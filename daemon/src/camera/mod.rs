@@ -418,4 +418,22 @@ impl crate::circbuf::meta::FrameMetaProvider for FrameParamsMeta {
             },
         })
     }
+
+    fn frame_format(&self, port: usize, frame: u32) -> Option<crate::circbuf::meta::FrameFormat> {
+        let past = self.0.port(port)?.past.get(FrameNo(frame)).ok()?;
+        let v = |id| past.get(id).unwrap_or(0);
+        let color = match v(p::COLOR) {
+            crate::framepars::params::COLOR_JPEG => crate::hw::cmprs::ColorMode::Jpeg,
+            crate::framepars::params::COLOR_MONO => crate::hw::cmprs::ColorMode::Mono,
+            crate::framepars::params::COLOR_JP4 => crate::hw::cmprs::ColorMode::Jp4,
+            _ => return None,
+        };
+        Some(crate::circbuf::meta::FrameFormat {
+            width: u16::try_from(v(p::ACTUAL_WIDTH)).ok()?,
+            height: u16::try_from(v(p::ACTUAL_HEIGHT)).ok()?,
+            quality: u8::try_from(v(p::QUALITY)).ok()?,
+            color,
+            timestamp_us: past.timestamp_us,
+        })
+    }
 }

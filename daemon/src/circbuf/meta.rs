@@ -7,6 +7,8 @@
 
 use serde::Serialize;
 
+use crate::hw::cmprs::ColorMode;
+
 /// Sensor settings in effect for one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FrameSettings {
@@ -28,10 +30,28 @@ pub struct WindowSettings {
     pub decimation_y: u32,
 }
 
+/// What a frame's compressed image is, known from the frame parameters before the
+/// compressor completes its record (the record's header says the same once it is written).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameFormat {
+    pub width: u16,
+    pub height: u16,
+    pub quality: u8,
+    pub color: ColorMode,
+    /// Frame-sync timestamp (camera clock, µs): the record's trailer carries the same.
+    pub timestamp_us: u64,
+}
+
 /// Answers "what were the settings of frame N of port P".
 pub trait FrameMetaProvider: Send + Sync {
     /// `None` if the frame is unknown (too old, or not yet captured).
     fn frame_settings(&self, port: usize, frame: u32) -> Option<FrameSettings>;
+
+    /// The image format frame N of port P is compressed to, once its sync has passed; `None`
+    /// if unknown.
+    fn frame_format(&self, _port: usize, _frame: u32) -> Option<FrameFormat> {
+        None
+    }
 }
 
 /// No settings known.

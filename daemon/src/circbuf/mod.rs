@@ -36,7 +36,7 @@ use crate::hw::cmprs::{
     ALIGN, FrameHeader, FrameTrailer, HEADER_BYTES, MAX_DATA_BYTES, SIGNATURE, TRAILER_BYTES,
     record_bytes,
 };
-use crate::hw::regmap::{cmprs, status};
+use crate::hw::regmap::{cmprs, ext, status};
 use crate::hw::{Hardware, SharedBuffer};
 
 /// Why a frame pointer does not lead to a deliverable frame.
@@ -104,6 +104,23 @@ pub struct Pointers {
     pub status: cmprs::Status,
 }
 
+/// A frame the compressor is writing, as its registers report it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Progress {
+    pub frame: u32,
+    /// Ring offset of its record's header (the end of the record before it).
+    pub offset: usize,
+    /// Bytes of its entropy-coded data in the ring so far.
+    pub landed: usize,
+}
+
+impl Progress {
+    /// Ring offset of the first data byte (may be past the end: reduce modulo the ring).
+    pub fn data_offset(&self) -> usize {
+        self.offset + HEADER_BYTES
+    }
+}
+
 /// Reads one port's ring. Cheap to clone (views of the same memory).
 #[derive(Debug, Clone)]
 pub struct CircbufReader {
@@ -143,6 +160,37 @@ impl CircbufReader {
             frames: self.regs.read_word(status::cmprs_frames(self.port))?,
             status: cmprs::Status(self.regs.read_word(status::cmprs(self.port))?),
         })
+    }
+
+    /// The frame the compressor is writing and how much of its data has landed; `None` while
+    /// it is idle. The busy bit and the frame number are read before and after the two
+    /// pointers, and must not have changed: then both pointers belong to that frame (a frame
+    /// that completed in between reads as idle; the next one reads as another number).
+    pub fn progress(&self) -> Result<Option<Progress>, FrameError> {
+        let base = ext::port_base(self.port);
+        let compressing = || -> Result<Option<u32>, FrameError> {
+            let status = cmprs::Status(self.regs.read_word(status::cmprs(self.port))?);
+            if !status.busy() {
+                return Ok(None);
+            }
+            Ok(Some(self.regs.read_word(base + ext::CMPRS_FRAME)?))
+        };
+        let Some(frame) = compressing()? else {
+            return Ok(None);
+        };
+        let start = self.regs.read_word(status::cmprs_pointer(self.port))? as usize * ALIGN;
+        let chunk = self.regs.read_word(base + ext::CHUNK_POINTER)? as usize * ALIGN;
+        if compressing()? != Some(frame) || self.ring.is_empty() {
+            return Ok(None);
+        }
+        let len = self.ring.len();
+        let offset = start % len;
+        let written = (chunk % len + len - offset) % len;
+        Ok(Some(Progress {
+            frame,
+            offset,
+            landed: written.saturating_sub(HEADER_BYTES),
+        }))
     }
 
     fn wrap(&self, offset: usize) -> usize {

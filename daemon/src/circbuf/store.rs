@@ -27,7 +27,7 @@ use serde::Serialize;
 
 use super::histogram::Histogram;
 use super::jpeg::{self, EOI, ExifFields, HeaderKey};
-use super::meta::{FrameMetaProvider, FrameSettings};
+use super::meta::{FrameFormat, FrameMetaProvider, FrameSettings};
 use super::sendable::SpareFile;
 use super::{CircbufReader, FrameError, FrameInfo, Pointers};
 use crate::frameno::FrameNo;
@@ -418,6 +418,9 @@ impl MetaSlot {
 impl FrameMetaProvider for MetaSlot {
     fn frame_settings(&self, port: usize, frame: u32) -> Option<FrameSettings> {
         self.get().frame_settings(port, frame)
+    }
+    fn frame_format(&self, port: usize, frame: u32) -> Option<FrameFormat> {
+        self.get().frame_format(port, frame)
     }
 }
 

@@ -148,6 +148,12 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
                     if let Some(port) = state.rtsp_port {
                         map.insert("rtsp_port".into(), port.into());
                     }
+                    if let Some(images) = &state.images {
+                        map.insert(
+                            "early_frames".into(),
+                            serde_json::to_value(images.early.stats.counts()).unwrap_or_default(),
+                        );
+                    }
                     json_response(StatusCode::OK, &map)
                 }
                 _ => json_response(StatusCode::OK, &report),

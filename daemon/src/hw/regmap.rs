@@ -282,6 +282,14 @@ pub mod ext {
     /// Count of frame syncs at which the I²C sequencer could not advance because the previous
     /// page was still being sent (bus time overrun). Writing clears it.
     pub const I2C_LATE: u32 = 0x6;
+    /// Chunk pointer, 32-byte units: how far the compressor's DMA has written the frame it is
+    /// compressing (x393 shows this in its AFIMUX status word in the "current pointer" report
+    /// mode, instead of the end-of-frame pointer; camd has both at once). Equal to the
+    /// end-of-frame pointer (status `cmprs_pointer`) while the compressor is idle. Read-only.
+    pub const CHUNK_POINTER: u32 = 0x7;
+    /// Full 32-bit number of the frame the compressor started last: the frame it is writing
+    /// while the compressor status says busy. Read-only.
+    pub const CMPRS_FRAME: u32 = 0x8;
 }
 
 /// The tile processor (camd extension at word 0xe80; x393 has none publicly): registers, the

@@ -4,6 +4,8 @@
 //! from an overwritten one). HTTP, the control socket's image events and the coming RTSP and
 //! recording subsystems all read frames through it; each maps [`LocateError`] to its own wire.
 
+pub mod early;
+
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -53,6 +55,8 @@ pub struct ImageService {
     pub hub: Arc<ImageHub>,
     pub stores: Arc<Vec<Arc<PortStore>>>,
     pub meta: Arc<MetaSlot>,
+    /// Frames while they are compressed, for consumers that send them early.
+    pub early: Arc<early::EarlyHub>,
     /// Nominal frame period, for wait timeouts.
     pub frame_period: Duration,
 }
@@ -65,6 +69,7 @@ pub struct ImagePathHandle {
 
 impl ImagePathHandle {
     pub fn stop(self) {
+        self.service.early.stop();
         self.thread.stop();
     }
 }
@@ -79,10 +84,12 @@ impl ImageService {
     ) -> Result<ImagePathHandle, crate::hw::IrqError> {
         let hub = Arc::new(ImageHub::new(ports));
         let thread = ImageThread::start(hardware, ports, meta.clone(), hub.clone())?;
+        let early = early::EarlyHub::start(hardware, ports, meta.clone());
         let service = Arc::new(ImageService {
             hub,
             stores: thread.stores.clone(),
             meta,
+            early,
             frame_period,
         });
         Ok(ImagePathHandle { service, thread })

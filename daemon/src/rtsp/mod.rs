@@ -2,20 +2,23 @@
 //! RTP/JPEG (RFC 2435) over TCP (interleaved) or UDP unicast, with RTCP sender reports that
 //! map the camera's capture time to the RTP clock.
 //!
-//! A sibling of `http/` over the image domain: a stream follows the port's newest frame on the
-//! image path's `watch` (the same fan-out MJPEG reads), so the frame and image threads never
-//! wait on an RTSP client. Each stream's queue to its TCP connection holds whole frames and is
-//! bounded: a slow client skips whole frames, never single packets.
+//! A sibling of `http/` over the image domain: a stream follows the port's frames as they land
+//! (`images::early`) and as they complete (the image path's `watch`, the same fan-out MJPEG
+//! reads), so the frame and image threads never wait on an RTSP client. Each connection's
+//! queue is bounded and a frame starts only when it has room: a slow client skips whole
+//! frames, never single packets.
 //!
 //! - [`rtp`]: the RTP/JPEG packetizer and the RTCP packets;
 //! - [`session`]: one client connection — requests parsed with `rtsp-types`, answered in
 //!   order, media interleaved on the same connection;
 //! - [`stream`]: one playing stream — frames → packets → the connection or UDP sockets;
+//! - [`wire`]: what a client's bytes mean (the next message, URL, session, transport), pure;
 //! - this file: settings, the listener, the session table, limits and time-outs.
 
 pub mod rtp;
 pub(crate) mod session;
 pub(crate) mod stream;
+pub mod wire;
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -45,6 +48,9 @@ pub struct RtspSettings {
     pub max_sessions: usize,
     /// A UDP session without a request or an RTCP report for this long ends.
     pub session_timeout: Duration,
+    /// Frames go out while the compressor writes them (`images::early`), finished once
+    /// complete; `false`: each frame goes whole once complete.
+    pub while_compressing: bool,
 }
 
 #[derive(Debug, Error)]

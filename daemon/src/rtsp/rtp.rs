@@ -33,15 +33,13 @@ const MAX_SCAN_BYTES: usize = 1 << 24;
 /// Seconds from the NTP epoch (1900) to the Unix epoch (1970).
 const NTP_UNIX_OFFSET: u64 = 2_208_988_800;
 
-/// One frame as RTP/JPEG carries it.
+/// What every packet of a frame says about it (RFC 2435's main JPEG header and tables).
 #[derive(Debug, Clone, Copy)]
-pub struct JpegFrame<'a> {
+pub struct JpegHead<'a> {
     pub width: u16,
     pub height: u16,
     /// Luminance then chrominance quantisation table, 64 bytes each, zig-zag order.
     pub qtables: &'a [u8; 128],
-    /// The entropy-coded scan: no marker before it, no EOI after it.
-    pub scan: &'a [u8],
     pub rtp_time: u32,
 }
 
@@ -131,15 +129,35 @@ impl RtpSender {
         self.seq
     }
 
-    /// Appends `frame`'s packets to `out`.
+    /// Appends the packets of a whole frame: `scan` is its entropy-coded data (no marker
+    /// before it, no EOI after it).
     pub fn packetize(
         &mut self,
-        frame: &JpegFrame<'_>,
+        head: &JpegHead<'_>,
+        scan: &[u8],
         framing: Framing,
         out: &mut Packets,
     ) -> Result<(), PacketizeError> {
-        if frame.scan.len() >= MAX_SCAN_BYTES {
-            return Err(PacketizeError::TooLarge(frame.scan.len()));
+        self.packetize_part(head, 0, scan, true, framing, out)
+            .map(|_| ())
+    }
+
+    /// Appends packets for `data`, the frame's scan bytes from fragment offset `offset` on
+    /// (a frame sent while it is compressed goes in several calls, in order). With `last`, all
+    /// of `data` goes and the final packet has the marker bit; otherwise only full packets, and
+    /// the rest (less than one packet) waits for the next call. Returns the bytes sent.
+    pub fn packetize_part(
+        &mut self,
+        head: &JpegHead<'_>,
+        offset: usize,
+        data: &[u8],
+        last: bool,
+        framing: Framing,
+        out: &mut Packets,
+    ) -> Result<usize, PacketizeError> {
+        let end = offset + data.len();
+        if end >= MAX_SCAN_BYTES {
+            return Err(PacketizeError::TooLarge(end));
         }
         let size_byte = |d: u16| {
             if d > MAX_HEADER_DIMENSION {
@@ -148,48 +166,51 @@ impl RtpSender {
                 d.div_ceil(8) as u8
             }
         };
-        let (width, height) = (size_byte(frame.width), size_byte(frame.height));
-        let mut offset = 0usize;
-        // An empty scan still makes one (marked) packet: the receiver sees the frame end.
+        let (width, height) = (size_byte(head.width), size_byte(head.height));
+        let mut at = offset;
         loop {
-            let tables = if offset == 0 {
-                QTABLE_HEADER + frame.qtables.len()
+            let tables = if at == 0 {
+                QTABLE_HEADER + head.qtables.len()
             } else {
                 0
             };
             let room = MAX_PAYLOAD - JPEG_HEADER - tables;
-            let take = room.min(frame.scan.len() - offset);
-            let last = offset + take == frame.scan.len();
+            let take = room.min(end - at);
+            let marker = last && at + take == end;
+            // Without `last`, a packet goes only if it is full; with it, an empty scan still
+            // makes one (marked) packet, so the receiver sees the frame end.
+            if !last && take < room {
+                return Ok(at - offset);
+            }
             let payload = JPEG_HEADER + tables + take;
             out.begin(framing, RTP_HEADER + payload);
             // RTP: V=2, no padding, extension or CSRC; marker on the frame's last packet.
             out.bytes.push(0x80);
-            out.bytes.push(PAYLOAD_TYPE | if last { 0x80 } else { 0 });
+            out.bytes.push(PAYLOAD_TYPE | if marker { 0x80 } else { 0 });
             out.bytes.extend_from_slice(&self.seq.to_be_bytes());
-            out.bytes.extend_from_slice(&frame.rtp_time.to_be_bytes());
+            out.bytes.extend_from_slice(&head.rtp_time.to_be_bytes());
             out.bytes.extend_from_slice(&self.ssrc.to_be_bytes());
             // JPEG header: type-specific 0, 24-bit fragment offset, type, Q, width, height.
             out.bytes.push(0);
-            out.bytes
-                .extend_from_slice(&(offset as u32).to_be_bytes()[1..]);
+            out.bytes.extend_from_slice(&(at as u32).to_be_bytes()[1..]);
             out.bytes
                 .extend_from_slice(&[JPEG_TYPE_420, Q_IN_BAND, width, height]);
             if tables > 0 {
                 // Quantisation table header: MBZ, precision 0 (8-bit tables), length.
                 out.bytes.extend_from_slice(&[0, 0]);
                 out.bytes
-                    .extend_from_slice(&(frame.qtables.len() as u16).to_be_bytes());
-                out.bytes.extend_from_slice(frame.qtables);
+                    .extend_from_slice(&(head.qtables.len() as u16).to_be_bytes());
+                out.bytes.extend_from_slice(head.qtables);
             }
             out.bytes
-                .extend_from_slice(&frame.scan[offset..offset + take]);
+                .extend_from_slice(&data[at - offset..at - offset + take]);
             out.end();
             self.seq = self.seq.wrapping_add(1);
             self.packets_sent = self.packets_sent.wrapping_add(1);
             self.octets_sent = self.octets_sent.wrapping_add(payload as u32);
-            offset += take;
-            if last {
-                return Ok(());
+            at += take;
+            if marker || (!last && at == end) {
+                return Ok(at - offset);
             }
         }
     }
@@ -253,7 +274,7 @@ pub fn ntp_timestamp(time_us: u64) -> u64 {
 mod tests {
     use super::*;
 
-    fn frame(scan: &[u8], width: u16, height: u16) -> (JpegFrame<'_>, &'static [u8; 128]) {
+    fn frame(width: u16, height: u16) -> (JpegHead<'static>, &'static [u8; 128]) {
         static TABLES: [u8; 128] = {
             let mut t = [0u8; 128];
             let mut i = 0;
@@ -264,11 +285,10 @@ mod tests {
             t
         };
         (
-            JpegFrame {
+            JpegHead {
                 width,
                 height,
                 qtables: &TABLES,
-                scan,
                 rtp_time: 0x1234_5678,
             },
             &TABLES,
@@ -302,10 +322,12 @@ mod tests {
     #[test]
     fn a_frame_is_split_into_mtu_sized_fragments_with_tables_first_and_marker_last() {
         let scan: Vec<u8> = (0..10_000u32).map(|i| (i * 7) as u8).collect();
-        let (f, tables) = frame(&scan, 1920, 1088);
+        let (f, tables) = frame(1920, 1088);
         let mut sender = RtpSender::new(0xdead_beef, 65_530);
         let mut out = Packets::default();
-        sender.packetize(&f, Framing::Datagram, &mut out).unwrap();
+        sender
+            .packetize(&f, &scan, Framing::Datagram, &mut out)
+            .unwrap();
         let (offsets, markers, got_tables, got_scan) = depayload(&out);
         assert_eq!(got_scan, scan);
         assert_eq!(&got_tables[..], &tables[..]);
@@ -328,10 +350,10 @@ mod tests {
     #[test]
     fn sizes_above_2040_pixels_say_zero_and_interleaving_frames_each_packet() {
         let scan = vec![0x55u8; 3000];
-        let (f, _) = frame(&scan, 2592, 1936);
+        let (f, _) = frame(2592, 1936);
         let mut out = Packets::default();
         RtpSender::new(1, 0)
-            .packetize(&f, Framing::Interleaved(4), &mut out)
+            .packetize(&f, &scan, Framing::Interleaved(4), &mut out)
             .unwrap();
         let stream = out.as_stream();
         let mut at = 0;
@@ -350,19 +372,52 @@ mod tests {
 
     #[test]
     fn an_empty_scan_is_one_marked_packet_and_an_oversized_one_is_refused() {
-        let (f, _) = frame(&[], 64, 64);
+        let (f, _) = frame(64, 64);
         let mut out = Packets::default();
         RtpSender::new(1, 0)
-            .packetize(&f, Framing::Datagram, &mut out)
+            .packetize(&f, &[], Framing::Datagram, &mut out)
             .unwrap();
         assert_eq!(out.len(), 1);
         assert!(out.iter().next().unwrap()[1] & 0x80 != 0);
         let big = vec![0u8; MAX_SCAN_BYTES];
-        let (f, _) = frame(&big, 64, 64);
         assert_eq!(
-            RtpSender::new(1, 0).packetize(&f, Framing::Datagram, &mut Packets::default()),
+            RtpSender::new(1, 0).packetize(&f, &big, Framing::Datagram, &mut Packets::default()),
             Err(PacketizeError::TooLarge(MAX_SCAN_BYTES))
         );
+    }
+
+    #[test]
+    fn a_frame_sent_in_parts_is_the_frame_sent_whole() {
+        let scan: Vec<u8> = (0..50_000u32).map(|i| (i * 13 + 5) as u8).collect();
+        let (f, _) = frame(1920, 1088);
+        let mut whole = Packets::default();
+        RtpSender::new(7, 100)
+            .packetize(&f, &scan, Framing::Datagram, &mut whole)
+            .unwrap();
+        // Pieces as the compressor's chunks land: ragged sizes, the unsent rest carried on.
+        let mut sender = RtpSender::new(7, 100);
+        let mut parts = Packets::default();
+        let (mut sent, mut landed) = (0usize, 0usize);
+        for piece in [1, 900, 1267, 6000, 13, 20_000, 9_000] {
+            landed += piece;
+            sent += sender
+                .packetize_part(
+                    &f,
+                    sent,
+                    &scan[sent..landed],
+                    false,
+                    Framing::Datagram,
+                    &mut parts,
+                )
+                .unwrap();
+            assert!(landed - sent < MAX_PAYLOAD, "at most a packet's room waits");
+        }
+        sender
+            .packetize_part(&f, sent, &scan[sent..], true, Framing::Datagram, &mut parts)
+            .unwrap();
+        let whole: Vec<&[u8]> = whole.iter().collect();
+        let parts: Vec<&[u8]> = parts.iter().collect();
+        assert_eq!(parts, whole);
     }
 
     #[test]

@@ -6,15 +6,15 @@
 //! presentation; its media go interleaved on the connection that set it up, or by UDP to the
 //! connection's peer (never to another host: `destination` is ignored). Bad input gets its
 //! status and the connection stays open, except for what cannot be resynchronised (a message
-//! that does not parse, one larger than [`MAX_REQUEST_BYTES`]): 400, then close.
+//! that does not parse, one larger than [`wire::MAX_REQUEST_BYTES`]): 400, then close.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use bytes::{Buf, BytesMut};
-use rtsp_types::headers::{self, HeaderName, Transport, Transports};
-use rtsp_types::{Message, Method, ParseError, Request, Response, StatusCode, Url, Version};
+use rtsp_types::headers::{self, HeaderName};
+use rtsp_types::{Method, Request, Response, StatusCode, Version};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio::net::tcp::OwnedWriteHalf;
@@ -22,15 +22,13 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::rtp::{RtpSender, rtp_time};
 use super::stream::{self, Sink, Stream, UdpPair};
+use super::wire::{self, Input, Wanted, session_of, target_of};
 use super::{Delivery, SessionEntry, Shared};
 use crate::hw::cmprs::ColorMode;
 use crate::images::Located;
 
-/// Largest request (headers and body) a connection buffers.
-pub const MAX_REQUEST_BYTES: usize = 16 << 10;
-/// An interleaved message from the client: `$`, channel, 16-bit length, data.
-const MAX_INTERLEAVED_BYTES: usize = 4 + u16::MAX as usize;
-/// Whole frames (or reports) waiting for a connection's socket, all its sessions together.
+/// Messages (whole frames, the parts of a frame sent while it lands, reports) waiting for a
+/// connection's socket, all its sessions together.
 pub const MEDIA_QUEUE: usize = 2;
 /// A client that takes longer than this to accept a write is gone.
 const WRITE_TIMEOUT: Duration = Duration::from_secs(10);
@@ -107,31 +105,6 @@ impl Answer {
     }
 }
 
-/// What a request names: a port's presentation, or its stream.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Target {
-    port: usize,
-}
-
-/// `/ports/N`, `/ports/N/` or `/ports/N/stream=0`.
-fn target_of(url: Option<&Url>) -> Option<Target> {
-    let path = url?.path();
-    let rest = path.strip_prefix("/ports/")?;
-    let (number, tail) = rest.split_once('/').unwrap_or((rest, ""));
-    if !matches!(tail, "" | "stream=0") || number.is_empty() || number.len() > 2 {
-        return None;
-    }
-    let port = number.parse().ok()?;
-    Some(Target { port })
-}
-
-/// The session id a request names (`Session: id[;timeout=…]`).
-fn session_of(request: &Request<Vec<u8>>) -> Option<String> {
-    let value = request.header(&headers::SESSION)?.as_str();
-    let id = value.split(';').next().unwrap_or("").trim();
-    Some(id.to_string())
-}
-
 fn random_session_id() -> String {
     format!("{:016x}", rand::random::<u64>())
 }
@@ -154,40 +127,6 @@ fn sdp(port: usize, local: SocketAddr, width: u16, height: u16, fps: f64, versio
          a=x-dimensions:{width},{height}\r\n\
          a=control:stream=0\r\n"
     )
-}
-
-/// The transport a SETUP asked for that camd can give.
-enum Wanted {
-    Interleaved(Option<u8>),
-    Udp { rtp: u16, rtcp: u16 },
-}
-
-fn choose_transport(transports: &Transports) -> Option<Wanted> {
-    transports.iter().find_map(|t| {
-        let Transport::Rtp(rtp) = t else { return None };
-        if rtp.profile != headers::RtpProfile::Avp || rtp.params.multicast {
-            return None;
-        }
-        match rtp.lower_transport {
-            Some(headers::RtpLowerTransport::Tcp) => match rtp.params.interleaved {
-                Some((channel, _)) if channel < u8::MAX => Some(Wanted::Interleaved(Some(channel))),
-                Some(_) => None,
-                None => Some(Wanted::Interleaved(None)),
-            },
-            Some(headers::RtpLowerTransport::Udp) | None => {
-                let (rtp_port, rtcp_port) = rtp.params.client_port?;
-                if rtp_port == 0 {
-                    return None;
-                }
-                let rtcp = rtcp_port.unwrap_or(rtp_port.checked_add(1)?);
-                Some(Wanted::Udp {
-                    rtp: rtp_port,
-                    rtcp,
-                })
-            }
-            Some(_) => None,
-        }
-    })
 }
 
 struct Connection {
@@ -234,20 +173,9 @@ pub async fn serve(shared: Arc<Shared>, socket: TcpStream, peer: SocketAddr, id:
                     break;
                 }
                 loop {
-                    match Message::<Vec<u8>>::parse(&input[..]) {
-                        Ok((message, used)) => {
+                    match wire::next_input(&input[..]) {
+                        Input::Request { request, cseq, used } => {
                             input.advance(used);
-                            // Interleaved data from the client is its RTCP: read and dropped.
-                            let Message::Request(request) = message else { continue };
-                            if used > MAX_REQUEST_BYTES {
-                                let answer = too_large();
-                                let _ = send(&mut writer, &answer.encode(None)).await;
-                                break 'connection;
-                            }
-                            let cseq = request
-                                .header(&headers::CSEQ)
-                                .map(|v| v.as_str().trim().to_string())
-                                .filter(|v| !v.is_empty() && v.len() <= 10 && v.bytes().all(|b| b.is_ascii_digit()));
                             let mut answer = match &cseq {
                                 Some(_) => connection.handle(&request).await,
                                 None => Answer::error(StatusCode::BadRequest, "Bad Request: no valid CSeq"),
@@ -262,21 +190,10 @@ pub async fn serve(shared: Arc<Shared>, socket: TcpStream, peer: SocketAddr, id:
                                 break 'connection;
                             }
                         }
-                        Err(ParseError::Incomplete(_)) => {
-                            let limit = if input.first() == Some(&b'$') {
-                                MAX_INTERLEAVED_BYTES
-                            } else {
-                                MAX_REQUEST_BYTES
-                            };
-                            if input.len() > limit {
-                                let answer = too_large();
-                                let _ = send(&mut writer, &answer.encode(None)).await;
-                                break 'connection;
-                            }
-                            break;
-                        }
-                        Err(ParseError::Error) => {
-                            let answer = Answer::error(StatusCode::BadRequest, "Bad Request: not an RTSP message");
+                        Input::Interleaved { used } => input.advance(used),
+                        Input::Incomplete => break,
+                        Input::Invalid(error) => {
+                            let answer = Answer::error(StatusCode::BadRequest, error.to_string());
                             let _ = send(&mut writer, &answer.encode(None)).await;
                             break 'connection;
                         }
@@ -286,13 +203,6 @@ pub async fn serve(shared: Arc<Shared>, socket: TcpStream, peer: SocketAddr, id:
         }
     }
     connection.end();
-}
-
-fn too_large() -> Answer {
-    Answer::error(
-        StatusCode::BadRequest,
-        format!("Bad Request: larger than {MAX_REQUEST_BYTES} bytes"),
-    )
 }
 
 async fn send(writer: &mut OwnedWriteHalf, bytes: &[u8]) -> std::io::Result<()> {
@@ -416,11 +326,7 @@ impl Connection {
             Ok(port) => port,
             Err(answer) => return answer,
         };
-        let wanted = match request.typed_header::<Transports>() {
-            Ok(Some(transports)) => choose_transport(&transports),
-            Ok(None) | Err(_) => None,
-        };
-        let Some(wanted) = wanted else {
+        let Some(wanted) = wire::wanted_transport(request) else {
             return Answer::error(
                 StatusCode::UnsupportedTransport,
                 "Unsupported Transport: camd offers RTP/AVP/TCP;interleaved and RTP/AVP;unicast;client_port",
@@ -615,6 +521,11 @@ impl Connection {
         let Some(frames) = self.shared.images.hub.subscribe(port) else {
             return Answer::error(StatusCode::NotFound, "Not Found");
         };
+        let landing = if self.shared.settings.while_compressing {
+            self.shared.images.early.subscribe(port)
+        } else {
+            None
+        };
         let (stop, stopped) = oneshot::channel();
         entry.playing = Some(stop);
         answer.then = Some(Box::new(Stream {
@@ -622,6 +533,7 @@ impl Connection {
             session: id,
             port,
             frames,
+            landing,
             sender: RtpSender::new(entry.ssrc, entry.next_seq),
             sink,
             cname: format!("port{port}@camd"),
@@ -692,57 +604,6 @@ impl Connection {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn url(s: &str) -> Url {
-        Url::parse(s).unwrap()
-    }
-
-    #[test]
-    fn presentation_urls_name_a_port() {
-        for (path, port) in [
-            ("rtsp://h:8554/ports/0", Some(0)),
-            ("rtsp://h:8554/ports/3/", Some(3)),
-            ("rtsp://h/ports/1/stream=0", Some(1)),
-            ("rtsp://h/ports/1/stream=1", None),
-            ("rtsp://h/ports/", None),
-            ("rtsp://h/ports/x", None),
-            ("rtsp://h/ports/123", None),
-            ("rtsp://h/img", None),
-        ] {
-            assert_eq!(target_of(Some(&url(path))).map(|t| t.port), port, "{path}");
-        }
-        assert_eq!(target_of(None), None);
-    }
-
-    #[test]
-    fn transports_are_chosen_as_offered() {
-        let parse = |s: &str| -> Transports {
-            let request = Request::builder(Method::Setup, Version::V1_0)
-                .header(headers::TRANSPORT, s)
-                .empty();
-            request.typed_header::<Transports>().unwrap().unwrap()
-        };
-        assert!(matches!(
-            choose_transport(&parse("RTP/AVP/TCP;unicast;interleaved=4-5")),
-            Some(Wanted::Interleaved(Some(4)))
-        ));
-        assert!(matches!(
-            choose_transport(&parse("RTP/AVP;unicast;client_port=5000-5001")),
-            Some(Wanted::Udp {
-                rtp: 5000,
-                rtcp: 5001
-            })
-        ));
-        // Multicast is not offered; the next choice is taken.
-        assert!(matches!(
-            choose_transport(&parse(
-                "RTP/AVP;multicast;port=5000-5001,RTP/AVP/TCP;interleaved=0-1"
-            )),
-            Some(Wanted::Interleaved(Some(0)))
-        ));
-        assert!(choose_transport(&parse("RTP/AVP;unicast")).is_none());
-        assert!(choose_transport(&parse("RTP/SAVP;unicast;client_port=5000-5001")).is_none());
-    }
 
     #[test]
     fn the_sdp_describes_one_jpeg_stream() {

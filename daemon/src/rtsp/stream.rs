@@ -1,11 +1,14 @@
-//! One playing stream: follows its port's newest frame, packetizes each as RTP/JPEG, and hands
-//! the packets to its connection (interleaved) or sends them from its UDP sockets; an RTCP
-//! sender report every [`REPORT_EVERY`], and BYE when the stream ends.
+//! One playing stream: sends each frame of its port as RTP/JPEG — while the compressor writes
+//! it (the follower's landed data, `images::early`), finished from the validated snapshot —
+//! or whole once complete; hands the packets to its connection (interleaved) or sends them
+//! from its UDP sockets; an RTCP sender report every [`REPORT_EVERY`], and BYE when the
+//! stream ends.
 //!
-//! A frame is handed to an interleaved connection only if its queue has room for it
-//! (`try_reserve` before packetizing): a client that reads slowly skips whole frames and the
-//! sequence numbers it sees have no gaps. Only colour JPEG travels (RFC 2435 has no mono or
-//! JP4): a port switched to another mode ends its streams with BYE.
+//! A frame starts only if the connection's queue has room: a client that reads slowly skips
+//! whole frames, and the sequence numbers it sees have no gaps. A frame started early whose
+//! snapshot differs from what was sent (or never comes) ends without its marker packet: the
+//! receiver drops it, nothing wrong is ever shown. Only colour JPEG travels (RFC 2435 has no
+//! mono or JP4): a port switched to another mode ends its streams with BYE.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -15,11 +18,13 @@ use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, oneshot};
 
 use super::Shared;
-use super::rtp::{Framing, JpegFrame, Packets, RtpSender, rtp_time};
+use super::rtp::{Framing, JpegHead, Packets, RtpSender, rtp_time};
 use crate::circbuf::jpeg::{EOI, quant_tables_zigzag};
 use crate::circbuf::store::FrameSnapshot;
+use crate::frameno::FrameNo;
 use crate::hw::cmprs::ColorMode;
 use crate::images::NewestFrame;
+use crate::images::early::{EarlyFrame, LandingFrames};
 
 /// How often a stream sends an RTCP sender report (RFC 3550's 5 s minimum interval).
 pub const REPORT_EVERY: Duration = Duration::from_secs(5);
@@ -96,6 +101,8 @@ pub struct Stream {
     pub session: String,
     pub port: usize,
     pub frames: NewestFrame,
+    /// The port's frames while they land, if this stream sends while compressing.
+    pub landing: Option<LandingFrames>,
     pub sender: RtpSender,
     pub sink: Sink,
     pub cname: String,
@@ -111,16 +118,95 @@ enum End {
     NoMoreFrames,
 }
 
-/// The RTP/JPEG view of a snapshot: its scan (entropy-coded data without EOI) and size.
-fn jpeg_frame<'a>(snap: &'a FrameSnapshot, qtables: &'a [u8; 128]) -> JpegFrame<'a> {
+/// A frame's entropy-coded data without its EOI: what RTP/JPEG carries.
+fn scan_of(snap: &FrameSnapshot) -> &[u8] {
     let data = &snap.data[..];
-    let scan = data.strip_suffix(&EOI).unwrap_or(data);
-    JpegFrame {
-        width: snap.key.width,
-        height: snap.key.height,
-        qtables,
-        scan,
-        rtp_time: rtp_time(snap.info.timestamp_us),
+    data.strip_suffix(&EOI).unwrap_or(data)
+}
+
+/// A frame being sent while it lands.
+struct Sending {
+    /// The newest view of it.
+    early: Arc<EarlyFrame>,
+    qtables: [u8; 128],
+    /// Scan bytes already in packets.
+    sent: usize,
+}
+
+impl Sending {
+    fn new(early: Arc<EarlyFrame>) -> Self {
+        Sending {
+            qtables: quant_tables_zigzag(early.format.quality),
+            early,
+            sent: 0,
+        }
+    }
+    fn head(&self) -> JpegHead<'_> {
+        JpegHead {
+            width: self.early.format.width,
+            height: self.early.format.height,
+            qtables: &self.qtables,
+            rtp_time: rtp_time(self.early.format.timestamp_us),
+        }
+    }
+}
+
+/// What woke a stream.
+enum Event {
+    /// More of a frame landed.
+    Landed(Arc<EarlyFrame>),
+    /// A frame is complete (validated snapshot).
+    Complete(Arc<FrameSnapshot>),
+}
+
+/// How each frame went, for the log.
+#[derive(Debug, Default)]
+struct Counts {
+    /// Sent while compressing, finished from the snapshot.
+    early: u64,
+    /// Sent whole once complete.
+    whole: u64,
+    /// Started early, not finished (its snapshot differed or never came): the receiver drops it.
+    unfinished: u64,
+    /// Not sent: the client had not taken the frames before.
+    skipped: u64,
+}
+
+/// The next frame landing, or never if the stream does not send while compressing.
+async fn landed(landing: &mut Option<LandingFrames>) -> Option<Arc<EarlyFrame>> {
+    match landing {
+        Some(rx) => {
+            if rx.changed().await.is_err() {
+                // The follower is gone: wait for complete frames only.
+                *landing = None;
+                return None;
+            }
+            rx.borrow_and_update().clone()
+        }
+        None => std::future::pending().await,
+    }
+}
+
+impl Sink {
+    /// Whether a new frame may start: nothing of the frames before waits in the queue.
+    fn has_room(&self) -> bool {
+        match self {
+            Sink::Interleaved { queue, .. } => queue.capacity() > 0,
+            Sink::Udp { .. } => true,
+        }
+    }
+
+    /// Hands packets on; false if the client is gone.
+    async fn deliver(&self, packets: Packets) -> bool {
+        match self {
+            // The frame was admitted when the queue had room: its parts wait for the
+            // connection's writer (which gives up on a client that takes nothing for 10 s).
+            Sink::Interleaved { queue, .. } => queue.send(packets.into_stream()).await.is_ok(),
+            Sink::Udp { sockets, client } => {
+                send_paced(&sockets.rtp, client.0, &packets).await;
+                true
+            }
+        }
     }
 }
 
@@ -130,22 +216,32 @@ pub async fn run(mut stream: Stream) {
     stream.frames.mark_changed();
     let mut next_report = Instant::now();
     let mut last_frame: Option<(u64, u32)> = None;
-    let mut skipped = 0u64;
+    let mut counts = Counts::default();
+    let mut sending: Option<Sending> = None;
+    // The newest complete frame seen, and a frame refused when it began landing (its
+    // completion is refused too: the client sees whole frames or none).
+    let mut completed: Option<FrameNo> = None;
+    let mut refused: Option<u32> = None;
     let mut rtcp_in = [0u8; 1500];
+    let framing = stream.sink.framing(false);
     let end = loop {
         let rtcp_socket = match &stream.sink {
             Sink::Udp { sockets, .. } => Some(&sockets.rtcp),
             Sink::Interleaved { .. } => None,
         };
-        let snap = tokio::select! {
+        let event = tokio::select! {
             biased;
             _ = &mut stream.stop => break End::Stopped,
             changed = stream.frames.changed() => {
                 if changed.is_err() {
                     break End::NoMoreFrames;
                 }
-                stream.frames.borrow_and_update().clone()
+                match stream.frames.borrow_and_update().clone() {
+                    Some(snap) => Event::Complete(snap),
+                    None => continue,
+                }
             }
+            Some(early) = landed(&mut stream.landing) => Event::Landed(early),
             // Receiver reports keep a UDP session alive; their content is not used.
             Ok(_) = async { rtcp_socket.unwrap().recv(&mut rtcp_in).await }, if rtcp_socket.is_some() => {
                 if let Some(entry) = stream.shared.sessions().get_mut(&stream.session) {
@@ -154,57 +250,126 @@ pub async fn run(mut stream: Stream) {
                 continue;
             }
         };
-        let Some(snap) = snap else { continue };
-        if snap.key.color != ColorMode::Jpeg {
-            break End::NotColour(snap.key.color);
-        }
-        let qtables = quant_tables_zigzag(snap.key.quality);
-        let frame = jpeg_frame(&snap, &qtables);
-        let framing = stream.sink.framing(false);
-        let sent = match &stream.sink {
-            Sink::Interleaved { queue, .. } => {
-                let permit = match queue.try_reserve() {
-                    Ok(permit) => permit,
-                    Err(mpsc::error::TrySendError::Full(())) => {
-                        skipped += 1;
+        let (head_frame, packets, finished) = match event {
+            Event::Landed(early) => {
+                if completed.is_some_and(|c| c.reached(FrameNo(early.frame))) {
+                    continue; // a view of a frame already complete
+                }
+                match &mut sending {
+                    Some(s) if s.early.frame == early.frame => s.early = early,
+                    _ => {
+                        if sending.take().is_some() {
+                            counts.unfinished += 1;
+                        }
+                        if refused == Some(early.frame) {
+                            continue;
+                        }
+                        if !stream.sink.has_room() {
+                            counts.skipped += 1;
+                            refused = Some(early.frame);
+                            continue;
+                        }
+                        sending = Some(Sending::new(early));
+                    }
+                }
+                let Some(s) = sending.as_mut() else { continue };
+                let mut data = Vec::new();
+                s.early.copy_from(s.sent, &mut data);
+                let mut packets = Packets::default();
+                match stream.sender.packetize_part(
+                    &s.head(),
+                    s.sent,
+                    &data,
+                    false,
+                    framing,
+                    &mut packets,
+                ) {
+                    Ok(n) => s.sent += n,
+                    Err(_) => {
+                        // Too large for RTP/JPEG: refused once complete, too.
+                        sending = None;
                         continue;
                     }
-                    Err(mpsc::error::TrySendError::Closed(())) => break End::ClientGone,
-                };
-                let mut packets = Packets::default();
-                let packetized = stream.sender.packetize(&frame, framing, &mut packets);
-                if packetized.is_ok() {
-                    permit.send(packets.into_stream());
                 }
-                packetized.is_ok()
+                (s.early.frame, packets, None)
             }
-            Sink::Udp { sockets, client } => {
-                let mut packets = Packets::default();
-                let packetized = stream.sender.packetize(&frame, framing, &mut packets);
-                if packetized.is_ok() {
-                    send_paced(&sockets.rtp, client.0, &packets).await;
+            Event::Complete(snap) => {
+                if snap.key.color != ColorMode::Jpeg {
+                    break End::NotColour(snap.key.color);
                 }
-                packetized.is_ok()
+                completed = Some(FrameNo(snap.frame()));
+                // Where this frame's packets start: after what went out early, or at 0.
+                let from = match sending.take() {
+                    Some(s) if s.early.frame == snap.frame() => {
+                        if !s.early.completed_by(&snap) {
+                            counts.unfinished += 1;
+                            continue;
+                        }
+                        Some(s.sent)
+                    }
+                    Some(s) if FrameNo(snap.frame()).is_before(FrameNo(s.early.frame)) => {
+                        // A later frame is already on its way; this one cannot go between.
+                        sending = Some(s);
+                        counts.skipped += 1;
+                        continue;
+                    }
+                    Some(_) => {
+                        counts.unfinished += 1;
+                        None
+                    }
+                    None => None,
+                };
+                let from = match from {
+                    Some(from) => from,
+                    None if refused == Some(snap.frame()) => continue,
+                    None if !stream.sink.has_room() => {
+                        counts.skipped += 1;
+                        continue;
+                    }
+                    None => 0,
+                };
+                let qtables = quant_tables_zigzag(snap.key.quality);
+                let head = JpegHead {
+                    width: snap.key.width,
+                    height: snap.key.height,
+                    qtables: &qtables,
+                    rtp_time: rtp_time(snap.info.timestamp_us),
+                };
+                let scan = scan_of(&snap);
+                let mut packets = Packets::default();
+                if let Err(e) = stream.sender.packetize_part(
+                    &head,
+                    from,
+                    &scan[from.min(scan.len())..],
+                    true,
+                    framing,
+                    &mut packets,
+                ) {
+                    tracing::warn!(port = stream.port, frame = snap.frame(), error = %e, "frame not sent");
+                    continue;
+                }
+                if from > 0 {
+                    counts.early += 1;
+                } else {
+                    counts.whole += 1;
+                }
+                let time = (snap.info.timestamp_us, head.rtp_time);
+                (snap.frame(), packets, Some(time))
             }
         };
-        if !sent {
-            tracing::warn!(
-                port = stream.port,
-                frame = snap.frame(),
-                "frame too large for RTP/JPEG"
-            );
-            continue;
+        if !packets.is_empty() && !stream.sink.deliver(packets).await {
+            break End::ClientGone;
         }
-        last_frame = Some((snap.info.timestamp_us, frame.rtp_time));
+        let Some(time) = finished else { continue };
+        tracing::trace!(port = stream.port, frame = head_frame, "frame sent");
+        last_frame = Some(time);
         // A PLAY after PAUSE goes on from the next sequence number.
         if let Some(entry) = stream.shared.sessions().get_mut(&stream.session) {
             entry.next_seq = stream.sender.next_seq();
         }
         if Instant::now() >= next_report {
             next_report = Instant::now() + REPORT_EVERY;
-            if let Some((time_us, rtp)) = last_frame {
-                send_report(&stream, time_us, rtp, false).await;
-            }
+            send_report(&stream, time.0, time.1, false).await;
         }
     };
     if end != End::ClientGone {
@@ -221,7 +386,10 @@ pub async fn run(mut stream: Stream) {
         port = stream.port,
         session = %stream.session,
         reason = ?end,
-        skipped_frames = skipped,
+        frames_early = counts.early,
+        frames_whole = counts.whole,
+        frames_unfinished = counts.unfinished,
+        skipped_frames = counts.skipped,
         packets = stream.sender.packets_sent,
         "RTSP stream ended"
     );

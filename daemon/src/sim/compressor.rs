@@ -14,7 +14,9 @@
 //! and its result is needed only at the first data chunk. With the stepped clock the model
 //! waits for the worker there (deterministic); free-running, a chunk whose data is not ready
 //! yet is postponed (the frame completes late, as on an overloaded machine), and a frame sync
-//! that finds the compressor still busy skips that frame.
+//! that finds the compressor still busy skips that frame. A frame whose data came late still
+//! lands in chunks, from then on over the compressor's own time (a third of the readout) as
+//! far as 0.9 of the frame period allows.
 
 use std::collections::VecDeque;
 use std::sync::atomic::{Ordering, fence};
@@ -37,7 +39,7 @@ use crate::hw::cmprs::{
 };
 use crate::hw::irq::IrqKind;
 use crate::hw::regmap::cmprs::{self, Format, RunMode, Status};
-use crate::hw::regmap::{PORTS, status};
+use crate::hw::regmap::{PORTS, ext, status};
 
 /// Data chunks per frame (the DMA pointer advances this many times during readout).
 const CHUNKS: u32 = 8;
@@ -149,6 +151,10 @@ struct Active {
     first_chunk_ns: u64,
     done_ns: u64,
     next_ns: u64,
+    /// The compressor's own time for the whole frame once all rows are in memory (it runs
+    /// 3× faster than readout), and the latest it completes (0.9 of the frame period).
+    compress_ns: u64,
+    limit_ns: u64,
     mirror_h: bool,
     mirror_v: bool,
 }
@@ -167,6 +173,8 @@ pub struct Channel {
     write_pointer: usize,
     frames: u32,
     last_frame: u32,
+    /// The frame started last (x393 latches it at the sync that starts the frame).
+    started_frame: u32,
     skipped: u32,
     active: Option<Active>,
 }
@@ -194,6 +202,7 @@ impl Channel {
             write_pointer: 0,
             frames: 0,
             last_frame: 0,
+            started_frame: 0,
             skipped: 0,
             active: None,
         }
@@ -323,6 +332,22 @@ impl ImagePath {
         None
     }
 
+    /// The camd extension words of a port's compressor progress: the chunk pointer and the
+    /// frame started last (`regmap::ext::{CHUNK_POINTER, CMPRS_FRAME}`).
+    pub fn read_progress(&self, port: usize, reg: u32) -> Option<u32> {
+        let ch = self.channels.get(port)?.as_ref()?;
+        match reg {
+            ext::CHUNK_POINTER => {
+                let landed = ch.active.as_ref().map_or(ch.write_pointer, |a| {
+                    (a.start + HEADER_BYTES + a.written) % ch.ring.len().max(1)
+                });
+                Some((landed / ALIGN) as u32)
+            }
+            ext::CMPRS_FRAME => Some(ch.started_frame),
+            _ => None,
+        }
+    }
+
     /// Frame sync of `port`: start compressing `frame` if the compressor runs.
     pub fn frame_sync(
         &mut self,
@@ -352,10 +377,12 @@ impl ImagePath {
         };
         let row_ns = settings.row_time_ns.max(1);
         let rows = readout_for(settings).height as u64;
-        let mut done_ns = t + rows * row_ns + 20 * row_ns / 3;
-        if period_ns > 0 {
-            done_ns = done_ns.min(t + period_ns * 9 / 10);
-        }
+        let limit_ns = if period_ns > 0 {
+            t + period_ns * 9 / 10
+        } else {
+            u64::MAX
+        };
+        let done_ns = (t + rows * row_ns + 20 * row_ns / 3).min(limit_ns);
         let first_chunk_ns = (t + 20 * row_ns).min(done_ns);
         let job = Job {
             frame: settings.frame.get(),
@@ -369,6 +396,7 @@ impl ImagePath {
         // The DMA starts here: the record's header area no longer holds the old frame.
         let start = ch.write_pointer;
         ring_write(&ch.ring, start, &[0u8; HEADER_BYTES]);
+        ch.started_frame = settings.frame.get();
         ch.active = Some(Active {
             frame: settings.frame.get(),
             format,
@@ -380,6 +408,8 @@ impl ImagePath {
             first_chunk_ns,
             done_ns,
             next_ns: first_chunk_ns,
+            compress_ns: rows * row_ns / 3,
+            limit_ns,
             mirror_h: settings.mirror_h,
             mirror_v: settings.mirror_v,
         });
@@ -420,7 +450,18 @@ impl ImagePath {
                     }
                 };
                 match received {
-                    Ok(Some(result)) => active.result = Some(Ok(result)),
+                    Ok(Some(result)) => {
+                        active.result = Some(Ok(result));
+                        if t > active.first_chunk_ns {
+                            // A late worker: the compressor starts now, with every row in
+                            // memory, and lands its chunks over its own time (as far as the
+                            // frame period allows) — still progressively, only later.
+                            active.first_chunk_ns = t;
+                            active.next_ns = t;
+                            let own = (t + active.compress_ns).min(active.limit_ns);
+                            active.done_ns = active.done_ns.max(own).max(t);
+                        }
+                    }
                     Ok(None) => {
                         // Late worker: look again shortly; the frame completes late.
                         active.next_ns = t + RETRY_NS;

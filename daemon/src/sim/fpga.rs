@@ -421,6 +421,11 @@ impl Fpga {
                 ext::CMDSEQ_ERRORS => return p.cmdseq.errors.0,
                 ext::I2C_ERRORS => return p.i2c.errors.0,
                 ext::I2C_LATE => return p.i2c.late_advances,
+                ext::CHUNK_POINTER | ext::CMPRS_FRAME => {
+                    if let Some(value) = self.image.read_progress(port, reg) {
+                        return value;
+                    }
+                }
                 _ => {}
             }
         }
