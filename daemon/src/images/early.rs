@@ -3,7 +3,7 @@
 //! instead of after the compressor-done interrupt.
 //!
 //! The follower is one thread (`camd-early`) that runs only while some stream subscribes. Every
-//! [`POLL`] it reads, for each followed port, the compressor's progress (busy bit, frame
+//! [`POLL`] (250 µs) it reads, for each followed port, the compressor's progress (busy bit, frame
 //! number, end-of-frame and chunk pointers: [`CircbufReader::progress`]) and copies the newly
 //! landed bytes out of the ring into a [`Piece`]; each port's [`EarlyFrame`] (the pieces so
 //! far, with the format the frame parameters give for that frame) goes out on a `watch`.
@@ -30,10 +30,10 @@ use crate::circbuf::store::{FrameSnapshot, MetaSlot};
 use crate::hw::Hardware;
 use crate::hw::cmprs::ColorMode;
 
-/// How often the follower reads the chunk pointers. The compressor lands a frame in 8 chunks
-/// during readout (a few ms apart), so at 1 ms only the last chunk is still unsent when the
-/// frame completes.
-pub const POLL: Duration = Duration::from_millis(1);
+/// How often the follower reads the chunk pointers. The compressor lands a frame in chunks
+/// during readout (32 in the simulation, a few hundred µs apart at 1080p), so when the frame
+/// completes only its last chunk and at most this much of what landed before are unsent.
+pub const POLL: Duration = Duration::from_micros(250);
 /// How long the follower sleeps between looks for subscribers while nobody follows.
 const IDLE: Duration = Duration::from_millis(200);
 

@@ -41,8 +41,10 @@ use crate::hw::irq::IrqKind;
 use crate::hw::regmap::cmprs::{self, Format, RunMode, Status};
 use crate::hw::regmap::{PORTS, ext, status};
 
-/// Data chunks per frame (the DMA pointer advances this many times during readout).
-const CHUNKS: u32 = 8;
+/// Data chunks per frame (the DMA pointer advances this many times during readout). x393's
+/// pointer moves in 32-byte steps as its DMA writes; 32 steps keep the model cheap while the
+/// data still lands about as continuously as a reader following it can see.
+const CHUNKS: u32 = 32;
 /// Free-running: how long a chunk waits before looking again for late worker output.
 const RETRY_NS: u64 = 1_000_000;
 
