@@ -505,14 +505,18 @@ impl ConfigFile {
         })
     }
 
-    /// Parses TOML text; the error is one line (toml's own report spans several).
+    /// Parses TOML text; the error is one line (toml's own report spans several) that quotes the
+    /// offending line.
     pub fn parse(text: &str) -> Result<Self, String> {
         toml::from_str(text).map_err(|e| {
             let message = e.message().trim().to_string();
             match e.span() {
                 Some(span) => {
-                    let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
-                    format!("line {line}: {message}")
+                    let start = span.start.min(text.len());
+                    let line = text[..start].matches('\n').count() + 1;
+                    // Quote the offending line: toml's type errors name the value, not the key.
+                    let quoted = text.lines().nth(line - 1).unwrap_or("").trim();
+                    format!("line {line}: {message} (in `{quoted}`)")
                 }
                 None => message,
             }
@@ -822,6 +826,33 @@ mod tests {
     fn resolve_text(text: &str) -> Result<Settings, String> {
         let file = ConfigFile::parse(text)?;
         Settings::resolve(file, Overrides::default()).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn rtsp_settings_are_checked() {
+        let default = resolve_text("").unwrap().rtsp.expect("on by default");
+        assert!(default.while_compressing);
+        assert_eq!(default.max_sessions, crate::rtsp::DEFAULT_MAX_SESSIONS);
+        let set = resolve_text("[rtsp]\nwhile_compressing = false\nmax_sessions = 8\n")
+            .unwrap()
+            .rtsp
+            .unwrap();
+        assert_eq!((set.while_compressing, set.max_sessions), (false, 8));
+        assert!(
+            resolve_text("[rtsp]\nenabled = false\n")
+                .unwrap()
+                .rtsp
+                .is_none()
+        );
+        for (text, says) in [
+            ("[rtsp]\nwhile_compressing = \"yes\"\n", "while_compressing"),
+            ("[rtsp]\nmax_sessions = 0\n", "max_sessions"),
+            ("[rtsp]\nsession_timeout = 0\n", "session_timeout"),
+            ("[rtsp]\nlisten = \"nowhere\"\n", "nowhere"),
+        ] {
+            let err = resolve_text(text).unwrap_err();
+            assert!(err.contains(says) && !err.contains('\n'), "{text}: {err}");
+        }
     }
 
     #[test]
