@@ -11,12 +11,15 @@
 # Needs root (ip netns), tc, python3 and, for the peer, Debian's python3-gi with
 # gir1.2-gst-rtsp-server-1.0. Not part of CI; figures go in docs/benchmarks.md.
 #
-#   scripts/bench-latency.sh [--fps N] [--frames N] [--cases "rtsp-early mjpeg ..."]
+#   scripts/bench-latency.sh [--fps N (6)] [--frames N (300)] [--cases "rtsp-early mjpeg ..."]
+#
+# 6 fps is the highest rate at which the simulation's CPU JPEG encoder (≈ 100 ms a frame at
+# 1920×1088) still lands every frame progressively.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-fps=60
-frames=600
+fps=6
+frames=300
 cases="rtsp-early rtsp-done mjpeg gst-peer"
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -87,12 +90,12 @@ EOF
   pids+=($!)
   for _ in $(seq 100); do
     if ip netns exec "$cli" curl -sf "http://$cam_ip:8393/ports/0/meta" -o "$work/meta.json"; then
-      # The simulated compressor's pixel work stands in for the FPGA's logic: at nice 10 (as
-      # the simulated tile processor's) it does not take the CPU from camd's threads or the
-      # peer's, which on the camera it never would.
+      # The simulated compressor's pixel work stands in for the FPGA's logic: under
+      # SCHED_IDLE it runs only on CPU time nobody else wants, so it never delays camd's
+      # threads or the peer's, as the FPGA never would.
       for task in /proc/"${pids[-1]}"/task/*; do
         if grep -q '^sim-cmprs' "$task/comm" 2>/dev/null; then
-          renice -n 10 -p "${task##*/}" > /dev/null
+          chrt --idle -p 0 "${task##*/}"
         fi
       done
       return 0

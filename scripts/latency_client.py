@@ -24,6 +24,8 @@ import sys
 import time
 from urllib.parse import urlparse
 
+import mjpeg_parts
+
 KEY_BYTES = 48
 
 
@@ -178,44 +180,12 @@ def rtsp_latencies(args):
 
 
 def mjpeg_latencies(args):
-    u = urlparse(args.url)
-    sock = socket.create_connection((u.hostname, u.port or 80), timeout=10)
-    # HTTP/1.0: the parts come close-delimited, not in chunked framing.
-    target = u.path + (f"?{u.query}" if u.query else "")
-    sock.sendall(f"GET {target} HTTP/1.0\r\nHost: {u.hostname}\r\n\r\n".encode())
-    buf = bytearray()
     pairs = []
-    seen = 0
-
-    def fill():
-        chunk = sock.recv(1 << 20)
-        if not chunk:
-            raise SystemExit("the server closed the connection")
-        buf.extend(chunk)
-
-    while b"\r\n\r\n" not in buf:
-        fill()
-    del buf[: buf.find(b"\r\n\r\n") + 4]
-    while len(pairs) < args.frames:
-        start = buf.find(b"Content-Type: image/jpeg")
-        while start < 0 or buf.find(b"\r\n\r\n", start) < 0:
-            fill()
-            start = buf.find(b"Content-Type: image/jpeg")
-        head_end = buf.find(b"\r\n\r\n", start)
-        headers = {}
-        for line in buf[start:head_end].decode().split("\r\n"):
-            name, _, value = line.partition(":")
-            headers[name.strip().lower()] = value.strip()
-        length = int(headers["content-length"])
-        body_start = head_end + 4
-        while len(buf) < body_start + length:
-            fill()
-        arrived = now_us()
-        del buf[: body_start + length]
-        seen += 1
+    for seen, (headers, _, arrived) in enumerate(mjpeg_parts.parts(args.url), 1):
         if seen > args.skip:
             pairs.append((int(headers["x-compressed-us"]), arrived))
-    sock.close()
+        if len(pairs) >= args.frames:
+            break
     return pairs
 
 

@@ -11,16 +11,16 @@ received was compressed.
 """
 
 import argparse
-import socket
 import sys
 import threading
-from urllib.parse import urlparse
 
 import gi
 
 gi.require_version("Gst", "1.0")
 gi.require_version("GstRtspServer", "1.0")
 from gi.repository import GLib, Gst, GstRtspServer  # noqa: E402
+
+import mjpeg_parts  # noqa: E402
 
 KEY_BYTES = 48
 
@@ -43,42 +43,13 @@ class Source:
     """camd's MJPEG parts, pushed into whichever appsrc is playing."""
 
     def __init__(self, url, log):
-        self.url = urlparse(url)
+        self.url = url
         self.log = open(log, "w", buffering=1)
         self.appsrc = None
         self.lock = threading.Lock()
 
     def run(self):
-        sock = socket.create_connection((self.url.hostname, self.url.port), timeout=30)
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.sendall(f"GET {self.url.path} HTTP/1.0\r\nHost: x\r\n\r\n".encode())
-        buf = bytearray()
-
-        def fill():
-            chunk = sock.recv(1 << 20)
-            if not chunk:
-                raise SystemExit("camd closed the MJPEG stream")
-            buf.extend(chunk)
-
-        while b"\r\n\r\n" not in buf:
-            fill()
-        del buf[: buf.find(b"\r\n\r\n") + 4]
-        while True:
-            start = buf.find(b"Content-Type: image/jpeg")
-            while start < 0 or buf.find(b"\r\n\r\n", start) < 0:
-                fill()
-                start = buf.find(b"Content-Type: image/jpeg")
-            head_end = buf.find(b"\r\n\r\n", start)
-            headers = {}
-            for line in buf[start:head_end].decode().split("\r\n"):
-                name, _, value = line.partition(":")
-                headers[name.strip().lower()] = value.strip()
-            length = int(headers["content-length"])
-            body = head_end + 4
-            while len(buf) < body + length:
-                fill()
-            jpeg = bytes(buf[body : body + length])
-            del buf[: body + length]
+        for headers, jpeg, _ in mjpeg_parts.parts(self.url):
             scan = scan_start(jpeg)
             if scan is None:
                 continue
