@@ -25,5 +25,7 @@ command -v systemd-analyze >/dev/null 2>&1 || { export DEBIAN_FRONTEND=nonintera
 python3 -m oelint_adv --version 2>/dev/null | grep -q '9.11.2' || python3 -m pip install --quiet --disable-pip-version-check 'oelint-adv==9.11.2'
 # DSI point clouds are parsed with a real PLY reader in tests/tileproc_live.rs.
 python3 -c 'import plyfile' 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check 'plyfile==1.1.2'
+# ROS 2 messages are checked against rosbags' CDR and type hashes (tests/ros2_cdr.rs).
+python3 -c 'import rosbags' 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check 'rosbags==0.11.9'
 rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy

@@ -11,6 +11,8 @@
 //! - [`camera`]: the assembled camera and its frame thread;
 //! - [`http`]: the HTTP server;
 //! - [`control`]: the control socket (frame-accurate scripting; `camctl` is its client);
+//! - [`rtsp`]: the RTSP server;
+//! - [`ros2`]: ROS 2 messages and rmw_zenoh's naming (pure encoding);
 //! - [`config`]: the TOML file and command-line settings;
 //! - [`service`]: systemd integration (sd_notify, watchdog, socket activation) and real-time setup.
 
@@ -26,6 +28,7 @@ pub mod framepars;
 pub mod http;
 pub mod hw;
 pub mod images;
+pub mod ros2;
 pub mod rtqueue;
 pub mod rtsp;
 pub mod seqlock;
