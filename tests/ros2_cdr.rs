@@ -6,10 +6,11 @@
 use std::path::Path;
 use std::process::Command;
 
+use camd::formats::ply::Vertex;
 use camd::ros2::msgs::{
-    CameraInfo, CompressedImage, DisparityImage, Header, Image, Message, PointCloud2, PointField,
-    RegionOfInterest, Time, datatype,
+    CameraInfo, CompressedImage, DisparityImage, Header, Image, Message, RegionOfInterest, Time,
 };
+use camd::ros2::points::{encode_points, point_cloud};
 use serde_json::{Value, json};
 
 fn header_json(h: &Header) -> Value {
@@ -123,41 +124,32 @@ fn rosbags_encodes_and_decodes_what_camd_encodes() {
                "roi": roi_json(&m.roi)}),
     );
 
-    let fields: Vec<PointField> = ["x", "y", "z", "rgb", "strength"]
-        .into_iter()
-        .enumerate()
-        .map(|(i, name)| PointField {
-            name,
-            offset: 4 * i as u32,
-            datatype: datatype::FLOAT32,
-            count: 1,
-        })
-        .collect();
-    let points = floats(&[
-        0.5, -0.25, 3.0, 1.5, 0.75, //
-        1.0, 0.125, 7.5, 2.5, 0.5, //
-        -2.0, 1.0, 12.0, 0.0, 0.25,
-    ]);
-    let m = PointCloud2 {
-        header: rig,
-        height: 1,
-        width: 3,
-        fields: &fields,
-        is_bigendian: false,
-        point_step: 20,
-        row_step: 60,
-        data: &points,
-        is_dense: false,
-    };
+    // The cloud as camd lays it out (camd::ros2::points), over points as the DSI's PLY has them.
+    let vertices = [
+        ([0.5, -0.25, 3.0], [255, 128, 1], 12.5, 0.75),
+        ([1.0, 0.125, 7.5], [10, 20, 30], 4.25, 0.5),
+        ([-2.0, 1.0, 12.0], [0, 0, 0], 2.5, 0.25),
+    ]
+    .map(|(position, colour, disparity, strength)| Vertex {
+        position,
+        colour,
+        tile: [0, 0],
+        disparity,
+        strength,
+    });
+    let mut points = Vec::new();
+    encode_points(&vertices, &mut points);
+    let m = point_cloud(rig, &points);
+    let fields = m.fields;
     write_case(
         dir.path(),
         "point_cloud",
         &m,
-        json!({"header": header_json(&m.header), "height": 1, "width": 3,
+        json!({"header": header_json(&m.header), "height": m.height, "width": m.width,
                "fields": fields.iter().map(|f| json!({"name": f.name, "offset": f.offset,
                    "datatype": f.datatype, "count": f.count})).collect::<Vec<_>>(),
-               "is_bigendian": false, "point_step": 20, "row_step": 60, "data": m.data,
-               "is_dense": false}),
+               "is_bigendian": m.is_bigendian, "point_step": m.point_step,
+               "row_step": m.row_step, "data": m.data, "is_dense": m.is_dense}),
     );
 
     let disparities = floats(&[0.0, 1.5, 2.25, 63.5, 8.0, 0.0625]);
