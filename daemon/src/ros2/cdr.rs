@@ -27,16 +27,6 @@ impl<'a> CdrWriter<'a> {
         CdrWriter { out }
     }
 
-    /// Bytes written so far, the header included.
-    pub fn len(&self) -> usize {
-        self.out.len()
-    }
-
-    /// Whether only the header has been written.
-    pub fn is_empty(&self) -> bool {
-        self.out.len() == ENCAPSULATION.len()
-    }
-
     fn align(&mut self, size: usize) {
         let at = self.out.len() - ENCAPSULATION.len();
         let pad = (size - at % size) % size;
