@@ -27,5 +27,8 @@ python3 -m oelint_adv --version 2>/dev/null | grep -q '9.11.2' || python3 -m pip
 python3 -c 'import plyfile' 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check 'plyfile==1.1.2'
 # ROS 2 messages are checked against rosbags' CDR and type hashes (tests/ros2_cdr.rs).
 python3 -c 'import rosbags' 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check 'rosbags==0.11.9'
+# camd's Zenoh topics and control queryable are exercised by Zenoh's own Python client
+# (tests/zenoh_ros2.rs); its version is the zenoh crate's.
+python3 -c 'import importlib.metadata as m, sys; sys.exit(m.version("eclipse-zenoh") != "1.10.2")' 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check 'eclipse-zenoh==1.10.2'
 rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy

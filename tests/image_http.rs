@@ -107,6 +107,7 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
         params_api: None,
         dsi: None,
         rtsp_port: None,
+        status_sections: Vec::new(),
     });
     let listener = runtime
         .block_on(camd::http::bind("127.0.0.1:0".parse().unwrap()))

@@ -8,8 +8,6 @@
 mod common;
 
 use std::collections::HashMap;
-use std::io::Write;
-use std::process::{Command, Stdio};
 
 use common::control::{ControlRig, call, poll_per_frame};
 use serde_json::json;
@@ -17,38 +15,6 @@ use serde_json::json;
 const EMULATED: bool = cfg!(target_arch = "arm");
 /// Frames fetched over HTTP and decoded per ffmpeg run.
 const BATCH: u32 = 60;
-
-/// Runs `program` with `args` under coreutils' `timeout` (a player that hangs fails the test
-/// instead of hanging it); its status, stdout and stderr.
-fn run_bounded(program: &str, args: &[String], stdin: Option<&[u8]>) -> (bool, String, String) {
-    let limit = common::PATIENCE.as_secs().to_string();
-    let mut child = Command::new("timeout")
-        .arg(&limit)
-        .arg(program)
-        .args(args)
-        .stdin(if stdin.is_some() {
-            Stdio::piped()
-        } else {
-            Stdio::null()
-        })
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("{program} runs (scripts/install-test-deps.sh): {e}"));
-    if let Some(bytes) = stdin {
-        let mut pipe = child.stdin.take().unwrap();
-        let bytes = bytes.to_vec();
-        std::thread::spawn(move || {
-            let _ = pipe.write_all(&bytes);
-        });
-    }
-    let out = child.wait_with_output().expect("player output");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 /// GStreamer plays `frames` frames of `url` over `protocol` and decodes them; the decoder's
 /// output caps.
@@ -58,7 +24,7 @@ fn gstreamer_plays(url: &str, protocol: &str, frames: u32) -> String {
     );
     let mut args = vec!["-v".to_string()];
     args.extend(pipeline.split(' ').map(str::to_string));
-    let (ok, stdout, stderr) = run_bounded("gst-launch-1.0", &args, None);
+    let (ok, stdout, stderr) = common::run_bounded("gst-launch-1.0", &args, None);
     assert!(ok, "gst-launch over {protocol} failed:\n{stdout}\n{stderr}");
     assert!(
         stdout.contains("Got EOS"),
@@ -109,7 +75,7 @@ fn ffmpeg_frame_md5s(input: &[String], stdin: Option<&[u8]>) -> Vec<String> {
         .collect();
     args.extend_from_slice(input);
     args.extend(["-f", "framemd5", "-"].iter().map(|s| s.to_string()));
-    let (ok, stdout, stderr) = run_bounded("ffmpeg", &args, stdin);
+    let (ok, stdout, stderr) = common::run_bounded("ffmpeg", &args, stdin);
     assert!(ok, "ffmpeg failed: {stderr}");
     stdout
         .lines()

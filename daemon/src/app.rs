@@ -4,8 +4,8 @@
 //!
 //! Start-up order: the backend (simulator or hardware), the async runtime, the frame thread
 //! (and its camera handle), the image thread, live tile processing, the listeners (HTTP,
-//! imgsrv, control, RTSP), the service manager's READY and watchdog. Shutdown: stop accepting and
-//! close connections (HTTP, RTSP, then control), stop the image thread and tile processing, tell the
+//! imgsrv, control, RTSP, Zenoh), the service manager's READY and watchdog. Shutdown: stop
+//! accepting and close connections (HTTP, RTSP, Zenoh, then control), stop the image thread and tile processing, tell the
 //! service manager, stop the frame thread last (the servers may wait on it until then).
 
 use std::net::SocketAddr;
@@ -63,6 +63,8 @@ pub enum AppError {
     Control(ControlError),
     #[error("{0}")]
     Rtsp(crate::rtsp::RtspError),
+    #[error("{0}")]
+    Zenoh(crate::zenoh_bus::ZenohError),
     #[error("HTTP server: {0}")]
     Http(std::io::Error),
     #[error("frame thread: {0}")]
@@ -114,6 +116,7 @@ pub struct App {
     live: Arc<LiveProcessor>,
     control: ControlServer,
     rtsp: Option<crate::rtsp::RtspServer>,
+    zenoh: Option<Arc<crate::zenoh_bus::ZenohBus>>,
     http: Option<JoinHandle<std::io::Result<()>>>,
     /// What the HTTP task returned, if it ended before the shutdown.
     served: Option<Result<std::io::Result<()>, tokio::task::JoinError>>,
@@ -253,6 +256,31 @@ impl App {
             None => None,
         };
         let rtsp_addr = rtsp.as_ref().map(crate::rtsp::RtspServer::local_addr);
+        let zenoh = match &settings.zenoh {
+            Some(zenoh_settings) => {
+                let sources = crate::zenoh_bus::Sources {
+                    images: images.service.clone(),
+                    live: Some(live.clone()),
+                    rig: crate::tileproc::geometry::Rig::default_quad(),
+                    link: link.clone(),
+                    token: settings.control_server.token.clone(),
+                };
+                let bus = runtime
+                    .block_on(crate::zenoh_bus::ZenohBus::start(
+                        zenoh_settings.clone(),
+                        sources,
+                        runtime.handle().clone(),
+                    ))
+                    .map_err(AppError::Zenoh)?;
+                Some(Arc::new(bus))
+            }
+            None => None,
+        };
+        let mut status_sections: Vec<(&'static str, Arc<dyn crate::api::StatusSource>)> =
+            Vec::new();
+        if let Some(bus) = &zenoh {
+            status_sections.push(("zenoh", bus.clone()));
+        }
         // Installed before camd reports itself ready: a stop request right after READY=1 (or
         // the "listening" log line) must shut down in order, not kill.
         let signals = stop_signals();
@@ -266,6 +294,7 @@ impl App {
             })),
             dsi: Some(dsi),
             rtsp_port: rtsp_addr.map(|a| a.port()),
+            status_sections,
         });
         endpoints.insert(0, crate::http::Endpoint::api(listener, state));
         let (stop_http, http_stopped) = oneshot::channel::<()>();
@@ -299,6 +328,7 @@ impl App {
             live,
             control,
             rtsp,
+            zenoh,
             http: Some(http),
             served: None,
             stop_http,
@@ -360,6 +390,7 @@ impl App {
             live,
             control,
             rtsp,
+            zenoh,
             http,
             served,
             stop_http,
@@ -379,6 +410,10 @@ impl App {
             if let Some(rtsp) = rtsp {
                 rtsp.stop().await;
                 tracing::info!("RTSP server stopped");
+            }
+            if let Some(zenoh) = zenoh {
+                zenoh.stop().await;
+                tracing::info!("Zenoh session closed");
             }
             control.stop().await;
             tracing::info!("control server stopped");

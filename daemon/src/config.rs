@@ -60,6 +60,8 @@ pub struct ConfigFile {
     #[serde(default)]
     pub rtsp: RtspSection,
     #[serde(default)]
+    pub zenoh: ZenohSection,
+    #[serde(default)]
     pub log: LogSection,
     #[serde(default)]
     pub sim: SimSection,
@@ -226,6 +228,201 @@ impl RtspSection {
 }
 
 pub use crate::rtsp::RtspSettings;
+
+/// `[zenoh]`: ROS 2 topics and the control queryable on Zenoh (see `zenoh_bus`); off unless
+/// `enabled = true` or `--zenoh`.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSection {
+    pub enabled: Option<bool>,
+    /// `client` (of a router, e.g. the robot's `rmw_zenohd`; the default) or `peer`.
+    pub mode: Option<String>,
+    /// Endpoints to connect to, e.g. `["tcp/192.168.0.1:7447"]`.
+    pub connect: Option<Vec<String>>,
+    /// Endpoints to listen on (peer mode), e.g. `["tcp/0.0.0.0:7447"]`.
+    pub listen: Option<Vec<String>>,
+    pub multicast_scouting: Option<bool>,
+    /// ROS domain id (0..=232).
+    pub domain: Option<u32>,
+    /// ROS namespace of the node and its topics (default `/camd`).
+    pub namespace: Option<String>,
+    /// ROS node name (default `camd`).
+    pub node: Option<String>,
+    /// Topics to publish: any of `image`, `camera_info`, `disparity`, `points` (default all).
+    pub topics: Option<Vec<String>>,
+    /// Images per second and port at most (default: every frame).
+    pub image_rate: Option<f64>,
+    /// DSIs per second at most (default: every DSI).
+    pub dsi_rate: Option<f64>,
+    /// Points weaker than this are left out of `points` (default: the DSI's threshold).
+    pub min_strength: Option<f32>,
+    /// The control queryable (default on; writes need `[control] token`).
+    pub control: Option<bool>,
+}
+
+pub use crate::zenoh_bus::ZenohSettings;
+
+/// A ROS name segment: a letter or `_`, then letters, digits and `_`.
+fn ros_name_ok(name: &str) -> bool {
+    let mut chars = name.chars();
+    chars
+        .next()
+        .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_')
+}
+
+/// A Zenoh endpoint camd can use: `tcp/HOST:PORT` (camd's Zenoh has the TCP link only).
+fn zenoh_endpoint(text: &str, key: &str) -> Result<String, ConfigError> {
+    let bad = |why: &str| {
+        ConfigError::Invalid(format!(
+            "[zenoh] {key}: '{text}' {why} (e.g. tcp/192.168.0.1:7447)"
+        ))
+    };
+    let Some(address) = text.strip_prefix("tcp/") else {
+        return Err(bad("is not a tcp/ endpoint (camd's Zenoh speaks TCP only)"));
+    };
+    let Some((host, port)) = address.rsplit_once(':') else {
+        return Err(bad("has no :port"));
+    };
+    if host.is_empty() || port.parse::<u16>().is_err() {
+        return Err(bad("is not tcp/HOST:PORT"));
+    }
+    text.parse::<zenoh::config::EndPoint>()
+        .map_err(|e| bad(&format!("is not a Zenoh endpoint: {e}")))?;
+    Ok(text.to_string())
+}
+
+impl ZenohSection {
+    /// The settings, or `None` when off. `flag`: `--zenoh on|off|ENDPOINT` (an endpoint turns
+    /// it on as a client of that router).
+    fn resolve(&self, flag: Option<String>) -> Result<Option<ZenohSettings>, ConfigError> {
+        use crate::zenoh_bus::{Mode, TopicChoice};
+        let mut connect = self.connect.clone().unwrap_or_default();
+        let mut mode = match self.mode.as_deref() {
+            None | Some("client") => Mode::Client,
+            Some("peer") => Mode::Peer,
+            Some(other) => {
+                return Err(ConfigError::Invalid(format!(
+                    "[zenoh] mode must be \"client\" or \"peer\", got '{other}'"
+                )));
+            }
+        };
+        match flag.as_deref() {
+            Some("off") => return Ok(None),
+            Some("on") => {}
+            Some(endpoint) => {
+                connect = vec![endpoint.to_string()];
+                mode = Mode::Client;
+            }
+            None if self.enabled != Some(true) => return Ok(None),
+            None => {}
+        }
+        let connect = connect
+            .iter()
+            .map(|e| zenoh_endpoint(e, "connect"))
+            .collect::<Result<Vec<_>, _>>()?;
+        let listen = self
+            .listen
+            .clone()
+            .unwrap_or_default()
+            .iter()
+            .map(|e| zenoh_endpoint(e, "listen"))
+            .collect::<Result<Vec<_>, _>>()?;
+        match mode {
+            Mode::Client if connect.is_empty() => {
+                return Err(ConfigError::Invalid(
+                    "[zenoh] a client needs connect = [\"tcp/ROUTER:7447\"] (or --zenoh tcp/ROUTER:7447)".into(),
+                ));
+            }
+            Mode::Client if !listen.is_empty() => {
+                return Err(ConfigError::Invalid(
+                    "[zenoh] listen is for mode = \"peer\"; a client only connects".into(),
+                ));
+            }
+            Mode::Peer if connect.is_empty() && listen.is_empty() => {
+                return Err(ConfigError::Invalid(
+                    "[zenoh] a peer needs listen or connect endpoints (multicast scouting is off)"
+                        .into(),
+                ));
+            }
+            _ => {}
+        }
+        let domain = self.domain.unwrap_or(0);
+        if domain > 232 {
+            return Err(ConfigError::Invalid(format!(
+                "[zenoh] domain must be 0..=232 (a ROS domain id), got {domain}"
+            )));
+        }
+        let namespace = self.namespace.clone().unwrap_or_else(|| "/camd".into());
+        let segments_ok = namespace == "/"
+            || (namespace.starts_with('/') && namespace[1..].split('/').all(ros_name_ok));
+        if !segments_ok {
+            return Err(ConfigError::Invalid(format!(
+                "[zenoh] namespace '{namespace}' is not a ROS namespace (e.g. /camd or /rig1/front)"
+            )));
+        }
+        let node = self.node.clone().unwrap_or_else(|| "camd".into());
+        if !ros_name_ok(&node) {
+            return Err(ConfigError::Invalid(format!(
+                "[zenoh] node '{node}' is not a ROS node name (letters, digits, _)"
+            )));
+        }
+        let topics = match &self.topics {
+            None => TopicChoice::ALL,
+            Some(names) => {
+                let mut choice = TopicChoice {
+                    image: false,
+                    camera_info: false,
+                    disparity: false,
+                    points: false,
+                };
+                for name in names {
+                    let flag = match name.as_str() {
+                        "image" => &mut choice.image,
+                        "camera_info" => &mut choice.camera_info,
+                        "disparity" => &mut choice.disparity,
+                        "points" => &mut choice.points,
+                        other => {
+                            return Err(ConfigError::Invalid(format!(
+                                "[zenoh] topics: unknown topic '{other}' (known: {})",
+                                TopicChoice::NAMES.join(", ")
+                            )));
+                        }
+                    };
+                    *flag = true;
+                }
+                choice
+            }
+        };
+        let rate = |value: Option<f64>, key: &str| match value {
+            Some(hz) if !(hz.is_finite() && hz > 0.0 && hz <= 1000.0) => Err(ConfigError::Invalid(
+                format!("[zenoh] {key} must be in (0, 1000] per second, got {hz}"),
+            )),
+            _ => Ok(value),
+        };
+        if let Some(s) = self.min_strength {
+            if !(0.0..=1.0).contains(&s) {
+                return Err(ConfigError::Invalid(format!(
+                    "[zenoh] min_strength must be 0..=1, got {s}"
+                )));
+            }
+        }
+        Ok(Some(ZenohSettings {
+            mode,
+            connect,
+            listen,
+            multicast_scouting: self.multicast_scouting.unwrap_or(false),
+            domain,
+            namespace,
+            node,
+            topics,
+            image_rate_hz: rate(self.image_rate, "image_rate")?,
+            dsi_rate_hz: rate(self.dsi_rate, "dsi_rate")?,
+            min_strength: self.min_strength,
+            control: self.control.unwrap_or(true),
+        }))
+    }
+}
 
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -531,6 +728,8 @@ pub struct Overrides {
     pub http: Option<String>,
     /// `--rtsp ADDR|off`.
     pub rtsp: Option<String>,
+    /// `--zenoh on|off|ENDPOINT`.
+    pub zenoh: Option<String>,
     pub control: Option<PathBuf>,
     pub ports: Option<usize>,
     pub fps: Option<f64>,
@@ -551,6 +750,8 @@ pub struct Settings {
     pub http: SocketAddr,
     /// The RTSP server, unless it is off.
     pub rtsp: Option<RtspSettings>,
+    /// Zenoh (ROS 2 topics, control queryable), if on.
+    pub zenoh: Option<ZenohSettings>,
     pub control: PathBuf,
     pub control_server: ControlSettings,
     pub log_format: LogFormat,
@@ -678,6 +879,7 @@ impl Settings {
             )));
         }
         let control_server = file.control.resolve()?;
+        let zenoh = file.zenoh.resolve(flags.zenoh)?;
         let imgsrv_base = flags.imgsrv_base.or(file.http.imgsrv_base);
         if let Some(base) = imgsrv_base {
             if base == 0 || base as usize + ports > u16::MAX as usize + 1 {
@@ -725,6 +927,7 @@ impl Settings {
             fps,
             http,
             rtsp,
+            zenoh,
             control: flags
                 .control
                 .or(file.control.socket)

@@ -36,3 +36,4 @@ pub mod sequencer;
 pub mod service;
 pub mod sim;
 pub mod tileproc;
+pub mod zenoh_bus;

@@ -33,6 +33,10 @@ struct Cli {
     http: Option<String>,
     #[arg(long, value_name = "ADDR|off", help = format!("RTSP listen address, or off [default: {}]", camd::config::DEFAULT_RTSP))]
     rtsp: Option<String>,
+    /// Zenoh: on (as [zenoh] says), off, or a router to connect to as a client
+    /// (tcp/HOST:PORT) [default: off].
+    #[arg(long, value_name = "on|off|ENDPOINT")]
+    zenoh: Option<String>,
     /// Control socket path.
     #[arg(long, value_name = "PATH")]
     control: Option<PathBuf>,
@@ -88,6 +92,7 @@ impl Cli {
             backend,
             http: self.http,
             rtsp: self.rtsp,
+            zenoh: self.zenoh,
             control: self.control,
             ports: self.ports.map(usize::from),
             fps: self.fps,

@@ -192,6 +192,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         params_api: Some(Arc::new(camd::http::params::ParamsApi::default())),
         dsi: None,
         rtsp_port: None,
+        status_sections: Vec::new(),
     });
     let (stop_http, http_stopped) = tokio::sync::oneshot::channel::<()>();
     let http = runtime.spawn(camd::http::serve(

@@ -382,3 +382,35 @@ pub fn run_to_exit(args: &[&str]) -> (Option<i32>, String) {
         String::from_utf8_lossy(&output.stderr).into_owned(),
     )
 }
+
+/// Runs `program` with `args` under coreutils' `timeout` (a player that hangs fails the test
+/// instead of hanging it); its status, stdout and stderr.
+pub fn run_bounded(program: &str, args: &[String], stdin: Option<&[u8]>) -> (bool, String, String) {
+    let limit = PATIENCE.as_secs().to_string();
+    let mut child = Command::new("timeout")
+        .arg(&limit)
+        .arg(program)
+        .args(args)
+        .stdin(if stdin.is_some() {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{program} runs (scripts/install-test-deps.sh): {e}"));
+    if let Some(bytes) = stdin {
+        let mut pipe = child.stdin.take().unwrap();
+        let bytes = bytes.to_vec();
+        std::thread::spawn(move || {
+            let _ = pipe.write_all(&bytes);
+        });
+    }
+    let out = child.wait_with_output().expect("player output");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}

@@ -11,3 +11,9 @@ pub mod ops;
 pub mod protocol;
 
 pub use link::CameraLink;
+
+/// A subsystem's section of `/api/v1/status` (e.g. `zenoh`), so the HTTP server can show it
+/// without depending on the subsystem.
+pub trait StatusSource: Send + Sync {
+    fn status(&self) -> serde_json::Value;
+}

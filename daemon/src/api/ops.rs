@@ -9,7 +9,7 @@
 
 use serde_json::{Map, Value, json};
 
-use super::protocol::{FrameSpec, GetRequest, SetRequest, WaitRequest, code};
+use super::protocol::{FrameSpec, GetRequest, RequestId, SetRequest, WaitRequest, code};
 use crate::api::link::{self, CameraLink, LinkError};
 use crate::camera::{
     Camera, FrameAt, GetFailure, GetQuery, PortView, PortWrites, Request, SetError, SetTxn, Ticket,
@@ -451,6 +451,68 @@ pub fn wait_target(
         return Err(too_early(target));
     }
     Ok((view.clock.clone(), target))
+}
+
+/// `wait`: answers when the frame starts — `{frame, timestamp_us, target}` —, or with
+/// `timeout` if it has not started within `wait.timeout_ms`, or `shutting_down` if the camera
+/// stops first.
+pub async fn wait(camera: &Camera, wait: &WaitRequest) -> Result<Value, OpError> {
+    let (clock, target) = wait_target(camera, wait)?;
+    let frame_wait = clock.wait_for(target);
+    let tick = match wait.timeout_ms.map(std::time::Duration::from_millis) {
+        Some(limit) => tokio::time::timeout(limit, frame_wait).await.ok(),
+        None => Some(frame_wait.await),
+    };
+    match tick {
+        Some(tick) if tick.frame.reached(target) => Ok(json!({
+            "frame": tick.frame.get(),
+            "timestamp_us": tick.timestamp_us,
+            "target": target.get(),
+        })),
+        Some(tick) => Err(OpError::new(
+            code::SHUTTING_DOWN,
+            "the camera is stopping; the frame will not come",
+        )
+        .with("current", tick.frame.get())),
+        None => Err(OpError::new(
+            code::TIMEOUT,
+            format!("frame {target} did not start within the timeout"),
+        )
+        .with("target", target.get())
+        .with("current", clock.now().frame.get())),
+    }
+}
+
+/// Every port's current frame, its timestamp and the waits on its clock (for `status`).
+pub fn port_clocks(camera: &Camera) -> Value {
+    let ports: Vec<Value> = (0..camera.ports())
+        .filter_map(|port| Some((port, camera.port(port)?)))
+        .map(|(port, view)| {
+            let tick = view.clock.now();
+            json!({
+                "port": port,
+                "frame": tick.frame.get(),
+                "timestamp_us": tick.timestamp_us,
+                "waiters": view.clock.waiting(),
+            })
+        })
+        .collect();
+    Value::Array(ports)
+}
+
+/// A response as every control transport writes it: `{"id":…,"ok":true,"result":…}`, or
+/// `{"id":…,"ok":false,"error":…,"message":…, details…}`.
+pub fn response(id: &RequestId, result: Result<Value, OpError>) -> Value {
+    match result {
+        Ok(result) => json!({ "id": id, "ok": true, "result": result }),
+        Err(error) => {
+            let mut body = Map::new();
+            body.insert("id".into(), id.0.clone());
+            body.insert("ok".into(), Value::Bool(false));
+            body.extend(error.body());
+            Value::Object(body)
+        }
+    }
 }
 
 /// The settings in effect for a past frame (for frame events): its timestamp and the values

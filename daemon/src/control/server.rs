@@ -22,7 +22,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-use serde_json::{Map, Value, json};
+use serde_json::{Value, json};
 use tokio::io::{AsyncBufReadExt, AsyncRead, AsyncWrite, AsyncWriteExt, BufReader};
 use tokio::sync::mpsc::{self, error::TrySendError};
 use tokio::task::JoinSet;
@@ -71,25 +71,18 @@ fn message(value: &Value) -> Message {
     bytes
 }
 
-/// `{"id":…,"ok":true,"result":…}`
+/// A successful response (see [`ops::response`]).
 pub fn ok_message(id: &RequestId, result: Value) -> Message {
-    message(&json!({ "id": id, "ok": true, "result": result }))
+    message(&ops::response(id, Ok(result)))
 }
 
-/// `{"id":…,"ok":false,"error":…,"message":…, details…}`
+/// A failed response (see [`ops::response`]).
 pub fn error_message(id: &RequestId, error: &OpError) -> Message {
-    let mut body = Map::new();
-    body.insert("id".into(), id.0.clone());
-    body.insert("ok".into(), Value::Bool(false));
-    body.extend(error.body());
-    message(&Value::Object(body))
+    message(&ops::response(id, Err(error.clone())))
 }
 
 fn reply_message(id: &RequestId, result: Result<Value, OpError>) -> Message {
-    match result {
-        Ok(value) => ok_message(id, value),
-        Err(error) => error_message(id, &error),
-    }
+    message(&ops::response(id, result))
 }
 
 enum LineRead {
@@ -360,18 +353,7 @@ impl Session {
     fn status(&self) -> Value {
         let shared = &self.shared;
         let camera = shared.link.camera();
-        let ports: Vec<Value> = (0..camera.ports())
-            .filter_map(|port| Some((port, camera.port(port)?)))
-            .map(|(port, view)| {
-                let tick = view.clock.now();
-                json!({
-                    "port": port,
-                    "frame": tick.frame.get(),
-                    "timestamp_us": tick.timestamp_us,
-                    "waiters": view.clock.waiting(),
-                })
-            })
-            .collect();
+        let ports = ops::port_clocks(camera);
         json!({
             "camera": camera.status().report(),
             "ports": ports,
@@ -394,43 +376,14 @@ impl Session {
             )
             .with("max", MAX_WAITS));
         }
-        let (clock, target) = ops::wait_target(self.shared.link.camera(), wait)?;
-        let timeout = wait.timeout_ms.map(Duration::from_millis);
+        // Refused at once (bad frame, too far ahead) rather than from the task.
+        ops::wait_target(self.shared.link.camera(), wait)?;
+        let camera = self.shared.link.camera().clone();
+        let wait = wait.clone();
         let out = self.out.clone();
         let id = id.clone();
         self.waits.spawn(async move {
-            let frame_wait = clock.wait_for(target);
-            let tick = match timeout {
-                Some(limit) => tokio::time::timeout(limit, frame_wait).await.ok(),
-                None => Some(frame_wait.await),
-            };
-            let reply = match tick {
-                Some(tick) if tick.frame.reached(target) => ok_message(
-                    &id,
-                    json!({
-                        "frame": tick.frame.get(),
-                        "timestamp_us": tick.timestamp_us,
-                        "target": target.get(),
-                    }),
-                ),
-                Some(tick) => error_message(
-                    &id,
-                    &OpError::new(
-                        code::SHUTTING_DOWN,
-                        "the camera is stopping; the frame will not come",
-                    )
-                    .with("current", tick.frame.get()),
-                ),
-                None => error_message(
-                    &id,
-                    &OpError::new(
-                        code::TIMEOUT,
-                        format!("frame {target} did not start within the timeout"),
-                    )
-                    .with("target", target.get())
-                    .with("current", clock.now().frame.get()),
-                ),
-            };
+            let reply = reply_message(&id, ops::wait(&camera, &wait).await);
             let _ = out.send(reply).await;
         });
         Ok(())

@@ -62,6 +62,8 @@ pub struct HttpState {
     /// The RTSP server's TCP port, for the status (`rtsp_port`) and the live page's URLs;
     /// `None` when RTSP is off.
     pub rtsp_port: Option<u16>,
+    /// Further sections of `/api/v1/status` (e.g. `zenoh`), by name.
+    pub status_sections: Vec<(&'static str, Arc<dyn crate::api::StatusSource>)>,
 }
 
 pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
@@ -147,6 +149,9 @@ async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpRespons
                     }
                     if let Some(port) = state.rtsp_port {
                         map.insert("rtsp_port".into(), port.into());
+                    }
+                    for (name, source) in &state.status_sections {
+                        map.insert((*name).into(), source.status());
                     }
                     if let Some(images) = &state.images {
                         map.insert(

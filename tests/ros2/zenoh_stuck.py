@@ -1,0 +1,43 @@
+#!/usr/bin/env python3
+"""A Zenoh subscriber that stops reading: it subscribes to everything camd publishes, takes
+the first sample, then blocks in its callback until stdin closes — so Zenoh's receive path in
+this process stalls and the TCP connection to camd backs up.
+
+  zenoh_stuck.py --peer ENDPOINT
+
+Prints "stuck" once it has blocked.
+"""
+
+import argparse
+import json
+import sys
+import threading
+
+import zenoh
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--peer", required=True)
+    args = ap.parse_args()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([args.peer]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+    released = threading.Event()
+
+    def on_sample(_sample):
+        if not released.is_set():
+            print("stuck", flush=True)
+            released.wait()
+
+    sub = session.declare_subscriber("0/camd/**", on_sample)
+    sys.stdin.read()
+    released.set()
+    sub.undeclare()
+    session.close()
+
+
+if __name__ == "__main__":
+    main()
