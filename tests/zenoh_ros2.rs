@@ -204,6 +204,36 @@ fn an_exposure_bracket_sent_over_zenoh_lands_on_exactly_its_frames() {
     assert_eq!(control["key"], "0/camd/control");
     // The three refusals and the bad JSON.
     assert_eq!(control["refused"], 4, "{control}");
+
+    // camctl over Zenoh: a write with the token lands; without it, camctl exits 12.
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let camctl = |extra: &[&str]| {
+        let mut args: Vec<String> = ["--zenoh", &endpoint, "--json"].map(String::from).to_vec();
+        args.extend(extra.iter().map(|a| a.to_string()));
+        let out = Command::new(env!("CARGO_BIN_EXE_camctl"))
+            .args(&args)
+            .output()
+            .expect("camctl runs");
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+        )
+    };
+    let (code, stdout) = camctl(&["--token", TOKEN, "set", "-f", "+4", "EXPOS=7000"]);
+    assert_eq!(code, Some(0), "{stdout}");
+    let applied: Value = serde_json::from_str(stdout.trim()).unwrap();
+    let frame = applied["ports"][0]["frame"]
+        .as_u64()
+        .expect("the frame it lands on");
+    let (code, stdout) = camctl(&["wait", &(frame + 1).to_string()]);
+    assert_eq!(code, Some(0), "{stdout}");
+    let exposed = captured(&rig, frame)["exposure_us"].as_f64().unwrap();
+    assert!(
+        (exposed - 7000.0).abs() < 50.0,
+        "frame {frame}: {exposed} µs"
+    );
+    let (code, stdout) = camctl(&["set", "EXPOS=9000"]);
+    assert_eq!(code, Some(12), "{stdout}");
 }
 
 /// Frame numbers of `count` consecutive MJPEG parts of port 0.

@@ -1032,6 +1032,82 @@ mod tests {
     }
 
     #[test]
+    fn zenoh_settings_are_checked() {
+        assert!(resolve_text("").unwrap().zenoh.is_none(), "off by default");
+        let peer = resolve_text(
+            "[zenoh]\nenabled = true\nmode = \"peer\"\nlisten = [\"tcp/0.0.0.0:7447\"]\nnamespace = \"/rig1/front\"\ntopics = [\"image\", \"points\"]\nimage_rate = 5\n",
+        )
+        .unwrap()
+        .zenoh
+        .expect("on");
+        assert_eq!(peer.mode, crate::zenoh_bus::Mode::Peer);
+        assert_eq!(
+            peer.topic("port0/camera_info"),
+            "/rig1/front/port0/camera_info"
+        );
+        assert_eq!(peer.control_key(), "0/rig1/front/control");
+        assert!(peer.topics.image && peer.topics.points && !peer.topics.camera_info);
+        assert_eq!(peer.image_rate_hz, Some(5.0));
+        assert!(!peer.multicast_scouting);
+        let flags = Overrides {
+            zenoh: Some("tcp/192.168.0.1:7447".into()),
+            ..Overrides::default()
+        };
+        let client = Settings::resolve(ConfigFile::parse("").unwrap(), flags)
+            .unwrap()
+            .zenoh
+            .expect("--zenoh ENDPOINT turns it on");
+        assert_eq!(client.mode, crate::zenoh_bus::Mode::Client);
+        assert_eq!(client.connect, ["tcp/192.168.0.1:7447"]);
+        for (text, needle) in [
+            ("[zenoh]\nenabled = true\n", "connect"),
+            ("[zenoh]\nenabled = true\nmode = \"router\"\n", "router"),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"udp/1.2.3.4:7447\"]\n",
+                "udp/1.2.3.4:7447",
+            ),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/nowhere\"]\n",
+                "tcp/nowhere",
+            ),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/a:1\"]\nlisten = [\"tcp/b:2\"]\n",
+                "listen",
+            ),
+            ("[zenoh]\nenabled = true\nmode = \"peer\"\n", "peer"),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/a:1\"]\ndomain = 300\n",
+                "domain",
+            ),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/a:1\"]\nnamespace = \"camd\"\n",
+                "namespace",
+            ),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/a:1\"]\nnode = \"my-cam\"\n",
+                "my-cam",
+            ),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/a:1\"]\ntopics = [\"video\"]\n",
+                "video",
+            ),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/a:1\"]\nimage_rate = 0\n",
+                "image_rate",
+            ),
+            (
+                "[zenoh]\nenabled = true\nconnect = [\"tcp/a:1\"]\nmin_strength = 2\n",
+                "min_strength",
+            ),
+            ("[zenoh]\nenabeld = true\n", "enabeld"),
+        ] {
+            let error = resolve_text(text).expect_err(text);
+            assert!(error.contains(needle), "{text}: {error}");
+            assert!(!error.contains('\n'), "one line: {error}");
+        }
+    }
+
+    #[test]
     fn rtsp_settings_are_checked() {
         let default = resolve_text("").unwrap().rtsp.expect("on by default");
         assert!(default.while_compressing);

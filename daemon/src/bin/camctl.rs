@@ -6,6 +6,7 @@
 //! camctl wait -p 0 +10
 //! camctl watch
 //! camctl params
+//! camctl --zenoh tcp/camera:7447 --token … set -f +3 EXPOS=2000
 //! ```
 //!
 //! Each error class has its own exit code (`camd::control::client::exit`), and `--json` prints
@@ -20,7 +21,7 @@ use std::time::Duration;
 use clap::{Parser, Subcommand};
 use serde_json::{Map, Value, json};
 
-use camd::control::client::{Client, ClientError, exit};
+use camd::control::client::{self, Client, ClientError, exit};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -39,7 +40,19 @@ struct Cli {
     /// Connect over TCP instead (needs --token).
     #[arg(long, value_name = "ADDR", global = true, conflicts_with = "socket")]
     tcp: Option<SocketAddr>,
-    /// Token sent with every request (required over TCP).
+    /// Connect over Zenoh instead, to this endpoint (a router, or camd as a peer), and send
+    /// the requests to camd's control queryable.
+    #[arg(long, value_name = "ENDPOINT", global = true, conflicts_with_all = ["socket", "tcp"])]
+    zenoh: Option<String>,
+    /// The control queryable's key over Zenoh: <domain>/<namespace>/control.
+    #[arg(
+        long,
+        value_name = "KEY",
+        global = true,
+        default_value = "0/camd/control"
+    )]
+    zenoh_key: String,
+    /// Token sent with every request (required over TCP, and for writes over Zenoh).
     #[arg(long, value_name = "TOKEN", global = true)]
     token: Option<String>,
     /// Print the daemon's answers as JSON (one object per line).
@@ -201,15 +214,122 @@ fn print_values(values: &Value) {
     }
 }
 
+/// camd's control queryable over a Zenoh session: one query per request, one camera's answer.
+struct ZenohControl {
+    session: zenoh::Session,
+    key: String,
+    token: Option<String>,
+    next_id: u64,
+    timeout: Duration,
+}
+
+fn zenoh_error(e: zenoh::Error) -> ClientError {
+    ClientError::Io(std::io::Error::other(e.to_string()))
+}
+
+impl ZenohControl {
+    fn connect(cli: &Cli, endpoint: &str, timeout: Duration) -> Result<Self, ClientError> {
+        let mut config = zenoh::Config::default();
+        let endpoints = serde_json::to_string(&[endpoint]).unwrap_or_default();
+        for (key, value) in [
+            ("mode", "\"client\""),
+            ("connect/endpoints", endpoints.as_str()),
+            ("scouting/multicast/enabled", "false"),
+        ] {
+            config
+                .insert_json5(key, value)
+                .map_err(|e| ClientError::Daemon {
+                    code: "bad_request".into(),
+                    message: format!("--zenoh {endpoint}: {e}"),
+                    body: json!({"error": "bad_request", "message": e.to_string()}),
+                })?;
+        }
+        let session = zenoh::Wait::wait(zenoh::open(config)).map_err(zenoh_error)?;
+        Ok(ZenohControl {
+            session,
+            key: cli.zenoh_key.clone(),
+            token: cli.token.clone(),
+            next_id: 1,
+            timeout,
+        })
+    }
+
+    fn call(&mut self, op: &str, fields: Value) -> Result<Value, ClientError> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let request = client::request(id, op, fields, self.token.as_deref())?;
+        let replies = zenoh::Wait::wait(
+            self.session
+                .get(self.key.as_str())
+                .payload(request)
+                .timeout(self.timeout),
+        )
+        .map_err(zenoh_error)?;
+        let mut answers = Vec::new();
+        while let Ok(reply) = replies.recv() {
+            let sample = reply.result().map_err(|e| {
+                ClientError::BadReply(e.payload().try_to_string().unwrap_or_default().into_owned())
+            })?;
+            let bytes = sample.payload().to_bytes();
+            answers.push(
+                serde_json::from_slice::<Value>(&bytes)
+                    .map_err(|e| ClientError::BadReply(e.to_string()))?,
+            );
+        }
+        match answers.len() {
+            0 => Err(ClientError::Io(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                format!(
+                    "no camera answered on {} within {:?}",
+                    self.key, self.timeout
+                ),
+            ))),
+            1 => client::into_result(answers.remove(0)),
+            n => Err(ClientError::BadReply(format!(
+                "{n} cameras answered on {}; camctl drives one (a key without wildcards)",
+                self.key
+            ))),
+        }
+    }
+}
+
+/// Where camctl's requests go.
+enum Link {
+    Socket(Client),
+    Zenoh(ZenohControl),
+}
+
+impl Link {
+    fn call(&mut self, op: &str, fields: Value) -> Result<Value, ClientError> {
+        match self {
+            Link::Socket(client) => client.call(op, fields),
+            Link::Zenoh(zenoh) => zenoh.call(op, fields),
+        }
+    }
+}
+
 fn run(cli: &Cli, out: &Output) -> Result<(), ClientError> {
     let timeout = Duration::from_secs_f64(cli.timeout.clamp(0.001, 86_400.0));
-    let mut client = match cli.tcp {
-        Some(addr) => Client::connect_tcp(addr, cli.token.clone())?,
-        None => Client::connect_unix(&cli.socket.clone().unwrap_or_else(default_socket))?
-            .with_token(cli.token.clone()),
-    };
     let waits = matches!(cli.command, Command::Wait { .. } | Command::Watch { .. });
-    client.set_read_timeout((!waits).then_some(timeout))?;
+    let mut client = match (&cli.zenoh, cli.tcp) {
+        (Some(endpoint), _) => {
+            // A wait's query lasts until its frame.
+            let patience = if waits {
+                Duration::from_secs(86_400)
+            } else {
+                timeout
+            };
+            Link::Zenoh(ZenohControl::connect(cli, endpoint, patience)?)
+        }
+        (None, Some(addr)) => Link::Socket(Client::connect_tcp(addr, cli.token.clone())?),
+        (None, None) => Link::Socket(
+            Client::connect_unix(&cli.socket.clone().unwrap_or_else(default_socket))?
+                .with_token(cli.token.clone()),
+        ),
+    };
+    if let Link::Socket(socket) = &client {
+        socket.set_read_timeout((!waits).then_some(timeout))?;
+    }
     match &cli.command {
         Command::Set {
             ports,
@@ -300,6 +420,14 @@ fn run(cli: &Cli, out: &Output) -> Result<(), ClientError> {
             if !ports.is_empty() {
                 fields["ports"] = json!(ports);
             }
+            let Link::Socket(client) = &mut client else {
+                return Err(ClientError::Daemon {
+                    code: "bad_request".into(),
+                    message: "watch needs the control socket; over Zenoh, subscribe to the topics"
+                        .into(),
+                    body: json!({"error": "bad_request"}),
+                });
+            };
             client.call("subscribe", fields)?;
             let mut frames = 0u64;
             while count.is_none_or(|n| frames < n) {

@@ -187,22 +187,7 @@ impl Client {
     pub fn send(&mut self, op: &str, fields: Value) -> Result<u64, ClientError> {
         let id = self.next_id;
         self.next_id += 1;
-        let mut request = match fields {
-            Value::Object(map) => map,
-            Value::Null => Map::new(),
-            other => {
-                return Err(ClientError::BadReply(format!(
-                    "request fields must be an object, not {other}"
-                )));
-            }
-        };
-        request.insert("id".into(), Value::from(id));
-        request.insert("op".into(), Value::from(op));
-        if let Some(token) = &self.token {
-            request.insert("token".into(), Value::from(token.clone()));
-        }
-        let mut line = serde_json::to_vec(&Value::Object(request))
-            .map_err(|e| ClientError::BadReply(e.to_string()))?;
+        let mut line = request(id, op, fields, self.token.as_deref())?;
         line.push(b'\n');
         self.writer.write_all(&line)?;
         Ok(id)
@@ -259,6 +244,31 @@ impl Client {
         let id = self.send(op, fields)?;
         self.response(id)
     }
+}
+
+/// Request `id`: `op` with `fields` (an object, or null for none) and the token, as JSON
+/// (without the newline the socket needs).
+pub fn request(
+    id: u64,
+    op: &str,
+    fields: Value,
+    token: Option<&str>,
+) -> Result<Vec<u8>, ClientError> {
+    let mut request = match fields {
+        Value::Object(map) => map,
+        Value::Null => Map::new(),
+        other => {
+            return Err(ClientError::BadReply(format!(
+                "request fields must be an object, not {other}"
+            )));
+        }
+    };
+    request.insert("id".into(), Value::from(id));
+    request.insert("op".into(), Value::from(op));
+    if let Some(token) = token {
+        request.insert("token".into(), Value::from(token));
+    }
+    serde_json::to_vec(&Value::Object(request)).map_err(|e| ClientError::BadReply(e.to_string()))
 }
 
 /// A response to its `result`, or the daemon's error.
