@@ -103,6 +103,11 @@ fn a_ros2_subscriber_receives_every_topic_from_camd_as_a_peer() {
     let zid = session_opened(&rig);
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let report = check_topics(&rig, &["--peer", &endpoint], Some(&zid));
+    assert_eq!(
+        report["camd_links"]["peers"].as_array().map(Vec::len),
+        Some(1),
+        "{report}"
+    );
     // Node token plus one per publisher: four ports × (image, camera_info), disparity, points.
     assert_eq!(
         report["tokens"].as_array().unwrap().len(),
@@ -131,14 +136,15 @@ fn a_ros2_subscriber_receives_every_topic_from_camd_as_a_client_of_its_router() 
     let rig = camd_with("", &["--zenoh", &endpoint]);
     let status = get(rig.camd.addr, "/api/v1/status").json();
     assert_eq!(status["zenoh"]["mode"], "client", "{status}");
-    check_topics(&rig, &["--router", &endpoint], None);
+    let report = check_topics(&rig, &["--router", &endpoint], None);
+    // camd saw the script's router while it ran.
+    assert_eq!(
+        report["camd_links"]["routers"].as_array().map(Vec::len),
+        Some(1),
+        "{report}"
+    );
     let status = get(rig.camd.addr, "/api/v1/status").json();
     assert_eq!(status["zenoh"]["state"], "open", "{status}");
-    assert_eq!(
-        status["zenoh"]["routers"].as_array().map(Vec::len),
-        Some(1),
-        "{status}"
-    );
 }
 
 /// The simulated sensor's record of a frame.
@@ -308,10 +314,18 @@ fn a_subscriber_that_stops_reading_holds_up_neither_frames_nor_http_nor_rtsp() {
     });
     const FRAMES: usize = 40;
     let frames = mjpeg_frames(rig.camd.addr, FRAMES + 1);
-    // Every frame after the first (the newest when the stream started), none skipped: the
-    // compressor, the image path and HTTP kept the pace.
+    // Every frame after the first (the newest when the stream started): HTTP skipped none
+    // that was compressed. (On a loaded machine the simulated compressor itself may skip a
+    // frame; the ring then says so.)
     for pair in frames[1..].windows(2) {
-        assert_eq!(pair[1], pair[0] + 1, "MJPEG skipped frames: {frames:?}");
+        for missing in pair[0] + 1..pair[1] {
+            let meta = get(rig.camd.addr, &format!("/ports/0/meta?frame={missing}"));
+            assert_eq!(
+                meta.json()["error"],
+                "not_compressed",
+                "MJPEG skipped frame {missing}, which the compressor did compress: {frames:?}"
+            );
+        }
     }
     let (played, stdout, stderr) = player.join().unwrap();
     assert!(

@@ -265,12 +265,7 @@ impl App {
                     link: link.clone(),
                     token: settings.control_server.token.clone(),
                 };
-                let bus = runtime
-                    .block_on(crate::zenoh_bus::ZenohBus::start(
-                        zenoh_settings.clone(),
-                        sources,
-                        runtime.handle().clone(),
-                    ))
+                let bus = crate::zenoh_bus::ZenohBus::start(zenoh_settings.clone(), sources)
                     .map_err(AppError::Zenoh)?;
                 Some(Arc::new(bus))
             }

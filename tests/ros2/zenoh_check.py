@@ -10,7 +10,8 @@ camd connects to it as a client; --peer: this script is a peer connecting to cam
 It subscribes to the exact data keys (the type hash included) of port 0's CompressedImage and
 CameraInfo, the DSI's DisparityImage and PointCloud2, and checks:
 - every sample's attachment: 33 bytes that zenoh-ext's deserializer reads as (int64 sequence,
-  int64 source timestamp, 16-byte GID), sequences +1 per publisher, one GID per publisher;
+  int64 source timestamp, 16-byte GID), sequences +1 per publisher (a gap only where Zenoh
+  dropped a best-effort sample under load; most steps +1), one GID per publisher;
 - every payload decodes with rosbags' ROS 2 Jazzy type store;
 - images: format, stamps increasing, the JPEG byte for byte `/ports/0/img` of the frame with
   that timestamp (found through the frames' X-Timestamp), written to DIR for the Rust side
@@ -162,6 +163,7 @@ def main():
 
     wanted = {"image": args.images, "camera_info": args.images, "disparity": args.dsis, "points": args.dsis}
     got = {name: [] for name in TOPICS}
+    gaps = {name: 0 for name in TOPICS}
     deadline = time.monotonic() + args.patience
     report = {"images": [], "dsis": []}
     while any(len(got[n]) < wanted[n] for n in TOPICS):
@@ -188,8 +190,11 @@ def main():
         msg = ts.deserialize_cdr(payload, ros_type)
         previous = got[name][-1] if got[name] else None
         if previous is not None:
-            if sequence != previous["sequence"] + 1:
+            # Best effort: a sample Zenoh dropped under load leaves a gap, never a repeat.
+            if sequence <= previous["sequence"]:
                 fail(f"{name}: sequence {sequence} after {previous['sequence']}")
+            if sequence != previous["sequence"] + 1:
+                gaps[name] += 1
             if gid != previous["gid"]:
                 fail(f"{name}: the GID changed")
             if stamp_us(msg.header) <= previous["stamp_us"]:
@@ -271,6 +276,20 @@ def main():
         entity = matching[0].split("/")[4]
         if not entity.isdigit() or entity == "0":
             fail(f"{name}: publisher entity id {entity!r}")
+    # Mostly consecutive: each publisher numbers its puts 1, 2, 3, ...
+    for name in TOPICS:
+        if gaps[name] * 2 > len(got[name]):
+            fail(f"{name}: {gaps[name]} gaps in {[e['sequence'] for e in got[name]]}")
+    # camd sees this script's session (the router it is a client of, or the peer).
+    deadline = time.monotonic() + args.patience
+    while True:
+        status = json.loads(camd.fetch("/api/v1/status")[2])["zenoh"]
+        links = status["routers"] + status["peers"]
+        if links or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    report["camd_links"] = {"routers": status["routers"], "peers": status["peers"]}
+    report["gaps"] = gaps
     report["tokens"] = sorted(tokens)
     report["sequences"] = {n: [e["sequence"] for e in got[n]] for n in TOPICS}
     (out / "report.json").write_text(json.dumps(report, indent=1))

@@ -8,7 +8,7 @@
 //! - [`control`]: the control queryable;
 //! - this file: settings, the session, the node, start and stop, the status.
 //!
-//! The tasks run on camd's async runtime and read the image path's and the tile processor's
+//! The tasks run on a runtime of their own and read the image path's and the tile processor's
 //! newest-value `watch`es, so nothing here can hold up the frame, image or tile-processor
 //! threads; puts are best-effort with congestion control `Drop`, so a slow subscriber or link
 //! loses samples rather than slowing camd.
@@ -143,6 +143,14 @@ impl ZenohSettings {
             "scouting/multicast/enabled",
             json(&self.multicast_scouting),
         )?;
+        // Room for a few frames' fragments in the images' priority queue (16 batches of up to
+        // 64 KiB, Zenoh's most; its default 2 holds less than one JPEG): a subscriber that is
+        // slow for a moment loses nothing, one that stays slow loses samples, never slows camd.
+        set(
+            &mut config,
+            "transport/link/tx/queue/size/data_low",
+            "16".into(),
+        )?;
         Ok(config)
     }
 }
@@ -211,6 +219,8 @@ pub struct ZenohBus {
     stop: watch::Sender<bool>,
     /// A client's background open, until it ends.
     opener: Mutex<Option<JoinHandle<()>>>,
+    /// The subsystem's own runtime, until it stops.
+    runtime: Mutex<Option<tokio::runtime::Runtime>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -235,22 +245,36 @@ impl ZenohBus {
     /// Starts the subsystem. A peer opens its session now (an endpoint it cannot listen on
     /// is the error); a client opens it in the background, so that the camera runs while the
     /// robot's router is not up yet, and Zenoh retries until it is.
-    pub async fn start(
-        settings: ZenohSettings,
-        sources: Sources,
-        runtime: Handle,
-    ) -> Result<ZenohBus, ZenohError> {
+    ///
+    /// Everything runs on a runtime of its own (one worker, `camd-zenoh`): a put that Zenoh
+    /// makes wait for room for a large sample's fragments (up to 50 ms under congestion)
+    /// holds up only other puts, never camd's servers. Not to be called from async code.
+    pub fn start(settings: ZenohSettings, sources: Sources) -> Result<ZenohBus, ZenohError> {
         let config = settings.config().map_err(ZenohError::Config)?;
+        let own = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .thread_name("camd-zenoh")
+            .enable_all()
+            .build()
+            .map_err(|e| ZenohError::Open(format!("cannot start its runtime: {e}")))?;
+        let runtime = own.handle().clone();
         let (stop, stopping) = watch::channel(false);
         let bus = ZenohBus {
             settings: settings.clone(),
             state: Arc::new(Mutex::new(State::Connecting)),
             stop,
             opener: Mutex::new(None),
+            runtime: Mutex::new(Some(own)),
         };
         match settings.mode {
             Mode::Peer => {
-                let running = open(config, &settings, sources, &runtime, stopping).await?;
+                let (opened, open_result) = std::sync::mpsc::channel();
+                runtime.clone().spawn(async move {
+                    let _ = opened.send(open(config, &settings, sources, &runtime, stopping).await);
+                });
+                let running = open_result
+                    .recv()
+                    .map_err(|_| ZenohError::Open("its runtime stopped".into()))??;
                 tracing::info!(zid = running.zid, mode = "peer", "Zenoh session open");
                 *lock(&bus.state) = State::Open(running);
             }
@@ -460,6 +484,11 @@ impl ZenohBus {
             if let Err(e) = running.session.close().await {
                 tracing::warn!(error = %e, "closing the Zenoh session");
             }
+        }
+        let runtime = lock(&self.runtime).take();
+        if let Some(runtime) = runtime {
+            // Called from async code, where a runtime may not be dropped in place.
+            runtime.shutdown_background();
         }
     }
 
