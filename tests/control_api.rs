@@ -14,7 +14,7 @@ use std::sync::{Arc, Barrier};
 use serde_json::{Value, json};
 
 use camd::control::client::Client;
-use common::control::{ControlRig, call, call_err, frame_now, poll_per_frame};
+use common::control::{ControlRig, call, call_err, captured, frame_now, poll_per_frame};
 use common::{PATIENCE, http};
 
 const TOKEN: &str = "test-token-0123456789";
@@ -23,18 +23,6 @@ fn u(value: &Value) -> u64 {
     value
         .as_u64()
         .unwrap_or_else(|| panic!("not an integer: {value}"))
-}
-
-/// The simulated sensor's record of a frame.
-fn captured(rig: &ControlRig, port: usize, frame: u32) -> Value {
-    let reply = rig.http_get(&format!("/api/v1/sim/captured?port={port}&frame={frame}"));
-    assert_eq!(
-        reply.status,
-        200,
-        "{}",
-        String::from_utf8_lossy(&reply.body)
-    );
-    reply.json()
 }
 
 /// Frame metadata, waiting (a bounded number of times, more under emulation) while the frame

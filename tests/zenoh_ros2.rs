@@ -11,7 +11,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
 
-use common::control::{ControlRig, call, frame_now};
+use common::control::{ControlRig, call, captured, frame_now};
 use common::mjpeg::{Dechunk, read_part};
 use common::{PATIENCE, get};
 use serde_json::{Value, json};
@@ -147,18 +147,6 @@ fn a_ros2_subscriber_receives_every_topic_from_camd_as_a_client_of_its_router() 
     assert_eq!(status["zenoh"]["state"], "open", "{status}");
 }
 
-/// The simulated sensor's record of a frame.
-fn captured(rig: &ControlRig, frame: u64) -> Value {
-    let reply = rig.http_get(&format!("/api/v1/sim/captured?port=0&frame={frame}"));
-    assert_eq!(
-        reply.status,
-        200,
-        "{}",
-        String::from_utf8_lossy(&reply.body)
-    );
-    reply.json()
-}
-
 #[test]
 fn an_exposure_bracket_sent_over_zenoh_lands_on_exactly_its_frames() {
     let port = common::free_port();
@@ -197,7 +185,7 @@ fn an_exposure_bracket_sent_over_zenoh_lands_on_exactly_its_frames() {
             Some(i) if (i as usize) < exposures.len() => exposures[i as usize],
             _ => base,
         };
-        let sensor = captured(&rig, frame);
+        let sensor = captured(&rig, 0, frame as u32);
         let row_us = sensor["row_time_ns"].as_f64().unwrap() / 1000.0;
         let exposed = sensor["exposure_us"].as_f64().unwrap();
         assert!(
@@ -233,7 +221,9 @@ fn an_exposure_bracket_sent_over_zenoh_lands_on_exactly_its_frames() {
         .expect("the frame it lands on");
     let (code, stdout) = camctl(&["wait", &(frame + 1).to_string()]);
     assert_eq!(code, Some(0), "{stdout}");
-    let exposed = captured(&rig, frame)["exposure_us"].as_f64().unwrap();
+    let exposed = captured(&rig, 0, frame as u32)["exposure_us"]
+        .as_f64()
+        .unwrap();
     assert!(
         (exposed - 7000.0).abs() < 50.0,
         "frame {frame}: {exposed} µs"

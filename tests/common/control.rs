@@ -67,6 +67,18 @@ impl Drop for ControlRig {
     }
 }
 
+/// The simulated sensor's record of a frame of `port` (`/api/v1/sim/captured`).
+pub fn captured(rig: &ControlRig, port: usize, frame: u32) -> Value {
+    let reply = rig.http_get(&format!("/api/v1/sim/captured?port={port}&frame={frame}"));
+    assert_eq!(
+        reply.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&reply.body)
+    );
+    reply.json()
+}
+
 /// A request that must succeed.
 pub fn call(client: &mut Client, op: &str, fields: Value) -> Value {
     match client.call(op, fields.clone()) {

@@ -34,10 +34,10 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
-import zenoh
 from plyfile import PlyData
 from rosbags.typesys import Stores, get_typestore
 from zenoh.ext import Int64, z_deserialize
+from zenoh_session import open_session
 
 HASH = {
     "sensor_msgs/msg/CompressedImage": "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a",
@@ -125,15 +125,7 @@ def main():
     camd = Camd(args.http)
     ts = get_typestore(Stores.ROS2_JAZZY)
 
-    conf = zenoh.Config()
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if args.router:
-        conf.insert_json5("mode", '"router"')
-        conf.insert_json5("listen/endpoints", json.dumps([args.router]))
-    else:
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("connect/endpoints", json.dumps([args.peer]))
-    session = zenoh.open(conf)
+    session = open_session("router", args.router) if args.router else open_session("peer", args.peer)
     print("session open", flush=True)
     if args.zid is None:
         # A client opens its session once it reaches this router: wait for it (bounded).

@@ -14,7 +14,7 @@ import argparse
 import json
 import sys
 
-import zenoh
+from zenoh_session import open_session
 
 
 def fail(message):
@@ -46,11 +46,7 @@ def main():
     ap.add_argument("--key", required=True)
     ap.add_argument("--token", required=True)
     args = ap.parse_args()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([args.peer]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = open_session("peer", args.peer)
     key = args.key
 
     status = answer(session, key, {"id": 1, "op": "status"})

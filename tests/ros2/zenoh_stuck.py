@@ -9,22 +9,17 @@ Prints "stuck" once it has blocked.
 """
 
 import argparse
-import json
 import sys
 import threading
 
-import zenoh
+from zenoh_session import open_session
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--peer", required=True)
     args = ap.parse_args()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([args.peer]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = open_session("peer", args.peer)
     released = threading.Event()
 
     def on_sample(_sample):
