@@ -9,8 +9,9 @@ Phases, each --seconds long, on one camd with [zenoh] as a peer on 127.0.0.1:
            CompressedImage topics
   mjpeg    one HTTP client reading all four ports' MJPEG streams
   both     both at once: images/s and MB/s of each path side by side
-For each: images/s and MB/s received, and camd's CPU time (utime + stime from /proc) per image
-delivered above the idle phase — the cost of serving one image on that path. Prints a
+For each: images/s and MB/s received, and the CPU time (utime + stime from /proc, per thread)
+of each path's own threads per image delivered — Zenoh: camd's publisher runtime (`camd-zenoh`)
+and Zenoh's own threads; MJPEG: the `camd-http-N` threads. Prints a
 Markdown table for docs/benchmarks.md. Not part of CI.
 """
 
@@ -40,9 +41,27 @@ def free_port():
         return s.getsockname()[1]
 
 
-def cpu_seconds(pid):
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+ZENOH_THREADS = ("camd-zenoh", "acc-", "app-", "net-", "rx-", "tx-")
+
+
+def thread_cpu(pid):
+    """camd's CPU seconds (utime + stime) by path: `zenoh` (camd's publisher runtime and
+    Zenoh's own threads), `http` (the camd-http-N threads), `all` (the whole process)."""
+    out = {"zenoh": 0.0, "http": 0.0, "all": 0.0}
+    tick = os.sysconf("SC_CLK_TCK")
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue  # the thread ended
+        seconds = (int(fields[11]) + int(fields[12])) / tick
+        out["all"] += seconds
+        if name.startswith(ZENOH_THREADS):
+            out["zenoh"] += seconds
+        elif name.startswith("camd-http"):
+            out["http"] += seconds
+    return out
 
 
 class Counter:
@@ -129,11 +148,12 @@ def main():
             time.sleep(2.0)  # settle: streams started, the first frames through
             zc.take(), mc.take()
             zc.on = mc.on = True
-            cpu0, t0 = cpu_seconds(camd.pid), time.monotonic()
+            cpu0, t0 = thread_cpu(camd.pid), time.monotonic()
             time.sleep(args.seconds)
-            cpu1, t1 = cpu_seconds(camd.pid), time.monotonic()
+            cpu1, t1 = thread_cpu(camd.pid), time.monotonic()
             zc.on = mc.on = False
-            return {"phase": name, "seconds": t1 - t0, "cpu_s": cpu1 - cpu0,
+            return {"phase": name, "seconds": t1 - t0,
+                    "cpu": {k: cpu1[k] - cpu0[k] for k in cpu0},
                     "zenoh": zc.take(), "mjpeg": mc.take()}
 
         results = [phase("idle", False, False), phase("zenoh", True, False),
@@ -143,19 +163,19 @@ def main():
     finally:
         camd.terminate()
         camd.wait(timeout=30)
-    idle = results[0]["cpu_s"] / results[0]["seconds"]
     print(f"camd {args.camd}, {args.fps} fps configured, 4 ports, {args.seconds:.0f} s per phase\n")
-    print("| phase | Zenoh images/s | Zenoh MB/s | MJPEG images/s | MJPEG MB/s | camd CPU % | CPU ms per image above idle |")
-    print("|---|---|---|---|---|---|---|")
+    print("| phase | Zenoh images/s | Zenoh MB/s | MJPEG images/s | MJPEG MB/s | camd CPU % (all threads) "
+          "| Zenoh threads CPU ms per image | HTTP threads CPU ms per image |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
         s = r["seconds"]
         zi, zb = r["zenoh"]
         mi, mb = r["mjpeg"]
-        cpu = r["cpu_s"] / s
-        images = zi + mi
-        per = f"{(cpu - idle) * s / images * 1000:.2f}" if images else "—"
+        cpu = r["cpu"]
+        zper = f"{cpu['zenoh'] / zi * 1000:.3f}" if zi else f"({cpu['zenoh'] * 1000:.0f} ms, no subscriber)"
+        hper = f"{cpu['http'] / mi * 1000:.3f}" if mi else "—"
         print(f"| {r['phase']} | {zi / s:.1f} | {zb / s / 1e6:.2f} | {mi / s:.1f} | {mb / s / 1e6:.2f} | "
-              f"{cpu * 100:.1f} | {per} |")
+              f"{cpu['all'] / s * 100:.1f} | {zper} | {hper} |")
 
 
 if __name__ == "__main__":

@@ -3,6 +3,9 @@
 //! `PointCloud2`. Everything of one frame carries the FPGA's timestamp of that frame as its
 //! header stamp.
 //!
+//! A topic nobody subscribes to costs nothing but the look at its matching status: its
+//! message is not encoded.
+//!
 //! Each source is a `watch` that keeps only the newest value (the image path's per-port
 //! fan-out; the tile processor's results), so the image and tile-processor threads never wait
 //! on a publisher: a task still busy with one frame finds the newest one next and counts what
@@ -85,7 +88,7 @@ fn publish_frame(topics: &mut PortTopics, snapshot: &FrameSnapshot) {
         stamp: Time::from_us(snapshot.info.timestamp_us),
         frame_id: &topics.frame_id,
     };
-    if let Some(image) = &mut topics.image {
+    if let Some(image) = topics.image.as_mut().filter(|p| p.matched()) {
         // The file `/ports/N/img` serves, Exif included (frame number, timestamp, settings).
         let jpeg = snapshot.to_vec(true);
         let mut cdr = Vec::new();
@@ -97,7 +100,7 @@ fn publish_frame(topics: &mut PortTopics, snapshot: &FrameSnapshot) {
         .to_cdr(&mut cdr);
         image.put(cdr);
     }
-    if let Some((info, calibration)) = &mut topics.camera_info {
+    if let Some((info, calibration)) = topics.camera_info.as_mut().filter(|(p, _)| p.matched()) {
         let window = match &snapshot.settings {
             Some(s) => SensorWindow {
                 left: s.window.left,
@@ -178,12 +181,12 @@ pub async fn publish_dsi(
             stamp: Time::from_us(timestamp_us),
             frame_id: &topics.frame_id,
         };
-        if let Some(disparity) = &mut topics.disparity {
+        if let Some(disparity) = topics.disparity.as_mut().filter(|p| p.matched()) {
             let mut cdr = Vec::new();
             disparity_message(&dsi, header, &mut cdr);
             disparity.put(cdr);
         }
-        if let Some(publisher) = &mut topics.points {
+        if let Some(publisher) = topics.points.as_mut().filter(|p| p.matched()) {
             let min = topics.min_strength.unwrap_or(dsi.min_strength);
             let mut data = Vec::new();
             points::encode_points(&export::points(&dsi, min), &mut data);

@@ -193,6 +193,14 @@ impl RosPublisher {
         })
     }
 
+    /// Whether a subscriber matches (locally known routes): without one a message is not
+    /// worth encoding. If Zenoh cannot say, assume one does.
+    pub fn matched(&self) -> bool {
+        zenoh::Wait::wait(self.publisher.matching_status())
+            .map(|status| status.matching())
+            .unwrap_or(true)
+    }
+
     /// Puts one encoded sample (CDR, as [`Message::to_cdr`] writes it).
     pub fn put(&mut self, cdr: Vec<u8>) {
         self.sequence += 1;
