@@ -57,13 +57,13 @@ fn rosbags_encodes_and_decodes_what_camd_encodes() {
     let m = CompressedImage {
         header: optical,
         format: "bgr8; jpeg compressed bgr8",
-        data: &jpeg,
+        data: &[&jpeg[..2], &jpeg[2..100], &jpeg[100..]],
     };
     write_case(
         dir.path(),
         "compressed_image",
         &m,
-        json!({"header": header_json(&m.header), "format": m.format, "data": m.data}),
+        json!({"header": header_json(&m.header), "format": m.format, "data": jpeg}),
     );
     let m = CompressedImage {
         header: Header {

@@ -81,6 +81,14 @@ impl<'a> CdrWriter<'a> {
         self.out.extend_from_slice(value);
     }
 
+    /// A `uint8[]` given in pieces (their concatenation).
+    pub fn byte_pieces(&mut self, pieces: &[&[u8]]) {
+        self.count(pieces.iter().map(|p| p.len()).sum());
+        for piece in pieces {
+            self.out.extend_from_slice(piece);
+        }
+    }
+
     /// A `float64[]`.
     pub fn f64_sequence(&mut self, values: &[f64]) {
         self.count(values.len());

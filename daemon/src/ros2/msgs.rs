@@ -85,7 +85,9 @@ pub struct CompressedImage<'a> {
     /// `"bgr8; jpeg compressed bgr8"` for camd's colour JPEG (what image_transport's
     /// compressed plugin writes and reads).
     pub format: &'a str,
-    pub data: &'a [u8],
+    /// The file in pieces, written as one `uint8[]`: a snapshot's SOI, Exif, tables and
+    /// entropy-coded data go into the message without being joined first.
+    pub data: &'a [&'a [u8]],
 }
 
 impl Message for CompressedImage<'_> {
@@ -95,7 +97,7 @@ impl Message for CompressedImage<'_> {
     fn encode(&self, w: &mut CdrWriter<'_>) {
         self.header.encode(w);
         w.string(self.format);
-        w.bytes(self.data);
+        w.byte_pieces(self.data);
     }
 }
 
@@ -296,7 +298,7 @@ mod tests {
         let m = CompressedImage {
             header: HEADER,
             format: "jpeg",
-            data: &[1, 2, 3],
+            data: &[&[1, 2], &[], &[3]],
         };
         // encapsulation | sec nanosec | "ab\0" pad | "jpeg\0" pad | data
         let want = "00010000 01000000 02000000 03000000 61620000 \

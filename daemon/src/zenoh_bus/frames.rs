@@ -89,13 +89,15 @@ fn publish_frame(topics: &mut PortTopics, snapshot: &FrameSnapshot) {
         frame_id: &topics.frame_id,
     };
     if let Some(image) = topics.image.as_mut().filter(|p| p.matched()) {
-        // The file `/ports/N/img` serves, Exif included (frame number, timestamp, settings).
-        let jpeg = snapshot.to_vec(true);
-        let mut cdr = Vec::new();
+        // The file `/ports/N/img` serves, Exif included (frame number, timestamp, settings),
+        // copied once: from the snapshot's pieces into the message.
+        let parts = snapshot.parts(true);
+        let pieces = parts.each_ref().map(|p| &p[..]);
+        let mut cdr = Vec::with_capacity(parts.iter().map(|p| p.len()).sum::<usize>() + 128);
         CompressedImage {
             header,
             format: JPEG_FORMAT,
-            data: &jpeg,
+            data: &pieces,
         }
         .to_cdr(&mut cdr);
         image.put(cdr);
