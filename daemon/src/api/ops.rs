@@ -458,8 +458,18 @@ pub fn wait_target(
 /// stops first.
 pub async fn wait(camera: &Camera, wait: &WaitRequest) -> Result<Value, OpError> {
     let (clock, target) = wait_target(camera, wait)?;
+    wait_on(clock, target, wait.timeout_ms).await
+}
+
+/// The waiting half of [`wait`], for a server that checked the request with [`wait_target`]
+/// at once and waits in a task of its own.
+pub async fn wait_on(
+    clock: std::sync::Arc<FrameClock>,
+    target: FrameNo,
+    timeout_ms: Option<u64>,
+) -> Result<Value, OpError> {
     let frame_wait = clock.wait_for(target);
-    let tick = match wait.timeout_ms.map(std::time::Duration::from_millis) {
+    let tick = match timeout_ms.map(std::time::Duration::from_millis) {
         Some(limit) => tokio::time::timeout(limit, frame_wait).await.ok(),
         None => Some(frame_wait.await),
     };

@@ -377,13 +377,12 @@ impl Session {
             .with("max", MAX_WAITS));
         }
         // Refused at once (bad frame, too far ahead) rather than from the task.
-        ops::wait_target(self.shared.link.camera(), wait)?;
-        let camera = self.shared.link.camera().clone();
-        let wait = wait.clone();
+        let (clock, target) = ops::wait_target(self.shared.link.camera(), wait)?;
+        let timeout_ms = wait.timeout_ms;
         let out = self.out.clone();
         let id = id.clone();
         self.waits.spawn(async move {
-            let reply = reply_message(&id, ops::wait(&camera, &wait).await);
+            let reply = reply_message(&id, ops::wait_on(clock, target, timeout_ms).await);
             let _ = out.send(reply).await;
         });
         Ok(())

@@ -112,12 +112,10 @@ impl ZenohSettings {
 
     /// The control queryable's key: `<domain>/<namespace>/control`.
     pub fn control_key(&self) -> String {
-        format!(
-            "{}/{}/control",
-            self.domain,
-            self.namespace.trim_matches('/')
-        )
-        .replace("//", "/")
+        match self.namespace.trim_matches('/') {
+            "" => format!("{}/control", self.domain),
+            namespace => format!("{}/{namespace}/control", self.domain),
+        }
     }
 
     /// The Zenoh configuration of the session.
@@ -308,6 +306,29 @@ impl ZenohBus {
     }
 }
 
+/// Declares the node's publishers, each with the next entity id, and keeps their counters.
+struct Declarer<'a> {
+    session: &'a Session,
+    node: &'a Node,
+    last_entity: u32,
+    topics: Vec<Arc<publish::TopicStats>>,
+}
+
+impl Declarer<'_> {
+    async fn publisher<M: crate::ros2::msgs::Message>(
+        &mut self,
+        topic: String,
+    ) -> Result<RosPublisher, ZenohError> {
+        self.last_entity += 1;
+        let publisher =
+            RosPublisher::declare::<M>(self.session, self.node, self.last_entity, &topic)
+                .await
+                .map_err(declare_error(topic))?;
+        self.topics.push(publisher.stats.clone());
+        Ok(publisher)
+    }
+}
+
 /// Opens the session and declares the node, its publishers and the queryable; starts their
 /// tasks on `runtime`.
 async fn open(
@@ -335,43 +356,37 @@ async fn open(
         .declare_token(node_token_key.clone())
         .await
         .map_err(declare_error("the node's liveliness token"))?;
-    let mut entity = 0u32;
-    let mut next_entity = || {
-        entity += 1;
-        entity
+    let mut declare = Declarer {
+        session: &session,
+        node: &node,
+        last_entity: 0,
+        topics: Vec::new(),
     };
-    let mut topics = Vec::new();
     let mut tasks = Vec::new();
     let choice = settings.topics;
     for port in 0..sources.images.stores.len() {
-        let image = if choice.image {
-            let topic = settings.topic(&format!("port{port}/image/compressed"));
-            let publisher =
-                RosPublisher::declare::<CompressedImage>(&session, &node, next_entity(), &topic)
-                    .await
-                    .map_err(declare_error(topic))?;
-            topics.push(publisher.stats.clone());
-            Some(publisher)
-        } else {
-            None
-        };
-        let camera_info = match Calibration::of(&sources.rig, port) {
-            Some(calibration) if choice.camera_info => {
-                let topic = settings.topic(&format!("port{port}/camera_info"));
-                let publisher =
-                    RosPublisher::declare::<CameraInfo>(&session, &node, next_entity(), &topic)
-                        .await
-                        .map_err(declare_error(topic))?;
-                topics.push(publisher.stats.clone());
-                Some((publisher, calibration))
-            }
-            _ => None,
-        };
         let (Some(newest), Some(store)) = (
             sources.images.hub.subscribe(port),
             sources.images.store(port).cloned(),
         ) else {
             continue;
+        };
+        let image = match choice.image {
+            true => Some(
+                declare
+                    .publisher::<CompressedImage>(
+                        settings.topic(&format!("port{port}/image/compressed")),
+                    )
+                    .await?,
+            ),
+            false => None,
+        };
+        let camera_info = match Calibration::of(&sources.rig, port) {
+            Some(calibration) if choice.camera_info => {
+                let topic = settings.topic(&format!("port{port}/camera_info"));
+                Some((declare.publisher::<CameraInfo>(topic).await?, calibration))
+            }
+            _ => None,
         };
         if image.is_none() && camera_info.is_none() {
             continue;
@@ -395,31 +410,29 @@ async fn open(
         .as_ref()
         .filter(|_| choice.disparity || choice.points)
     {
-        let mut dsi_topics = frames::DsiTopics {
-            disparity: None,
-            points: None,
+        let disparity = match choice.disparity {
+            true => Some(
+                declare
+                    .publisher::<DisparityImage>(settings.topic("disparity"))
+                    .await?,
+            ),
+            false => None,
+        };
+        let points = match choice.points {
+            true => Some(
+                declare
+                    .publisher::<PointCloud2>(settings.topic("points"))
+                    .await?,
+            ),
+            false => None,
+        };
+        let dsi_topics = frames::DsiTopics {
+            disparity,
+            points,
             frame_id: format!("{}_rig", settings.node),
             min_strength: settings.min_strength,
             limit: RateLimit::new(settings.dsi_rate_hz),
         };
-        if choice.disparity {
-            let topic = settings.topic("disparity");
-            let publisher =
-                RosPublisher::declare::<DisparityImage>(&session, &node, next_entity(), &topic)
-                    .await
-                    .map_err(declare_error(topic))?;
-            topics.push(publisher.stats.clone());
-            dsi_topics.disparity = Some(publisher);
-        }
-        if choice.points {
-            let topic = settings.topic("points");
-            let publisher =
-                RosPublisher::declare::<PointCloud2>(&session, &node, next_entity(), &topic)
-                    .await
-                    .map_err(declare_error(topic))?;
-            topics.push(publisher.stats.clone());
-            dsi_topics.points = Some(publisher);
-        }
         let (dsi_sender, dsis) = watch::channel::<Option<Arc<DsiFrame>>>(None);
         // Called on the tile-processor thread: `send_replace` never waits.
         live.subscribe(move |dsi| {
@@ -432,6 +445,7 @@ async fn open(
             stopping.clone(),
         )));
     }
+    let topics = declare.topics;
     let control = if settings.control {
         let key = settings.control_key();
         let queryable = session

@@ -102,7 +102,7 @@ impl TopicStats {
     }
 
     pub fn report(&self) -> TopicReport {
-        let rate = self.rate.lock().unwrap_or_else(|e| e.into_inner());
+        let rate = super::lock(&self.rate);
         TopicReport {
             topic: self.topic.clone(),
             ros_type: self.ros_type,
@@ -215,7 +215,7 @@ impl RosPublisher {
             Ok(()) => {
                 self.stats.published.fetch_add(1, Ordering::Relaxed);
                 self.stats.bytes.fetch_add(len, Ordering::Relaxed);
-                let mut rate = self.stats.rate.lock().unwrap_or_else(|e| e.into_inner());
+                let mut rate = super::lock(&self.stats.rate);
                 rate.record(Instant::now());
             }
             Err(e) => {
