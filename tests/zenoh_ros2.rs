@@ -196,8 +196,8 @@ fn an_exposure_bracket_sent_over_zenoh_lands_on_exactly_its_frames() {
     let status = get(rig.camd.addr, "/api/v1/status").json();
     let control = &status["zenoh"]["control"];
     assert_eq!(control["key"], "0/camd/control");
-    // The three refusals and the bad JSON.
-    assert_eq!(control["refused"], 4, "{control}");
+    // The three refusals, the bad JSON and the empty query.
+    assert_eq!(control["refused"], 5, "{control}");
 
     // camctl over Zenoh: a write with the token lands; without it, camctl exits 12.
     let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -339,4 +339,57 @@ fn a_subscriber_that_stops_reading_holds_up_neither_frames_nor_http_nor_rtsp() {
     );
     drop(stuck.stdin.take());
     let _ = stuck.wait();
+}
+
+#[test]
+fn bad_zenoh_settings_and_unreachable_endpoints_are_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let socket = dir.path().join("control.sock").display().to_string();
+    let base = [
+        "--http",
+        "127.0.0.1:0",
+        "--rtsp",
+        "off",
+        "--control",
+        &socket,
+    ];
+    // A flag that is not an endpoint: refused before anything starts.
+    let mut args = base.to_vec();
+    args.extend(["--zenoh", "robot:7447"]);
+    let (code, stderr) = common::run_to_exit(&args);
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(
+        stderr.contains("robot:7447") && stderr.contains("tcp/"),
+        "{stderr}"
+    );
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    // A peer that cannot listen where it is told: camd stops and says why.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let config = dir.path().join("camd.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[zenoh]\nenabled = true\nmode = \"peer\"\nlisten = [\"tcp/{}\"]\n",
+            taken.local_addr().unwrap()
+        ),
+    )
+    .unwrap();
+    let mut args = base.to_vec();
+    let config = config.display().to_string();
+    args.extend(["--log-level", "off", "--config", &config]);
+    let (code, stderr) = common::run_to_exit(&args);
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(stderr.contains("Zenoh session"), "{stderr}");
+    // camctl with nobody at the endpoint: a connection error (exit 3), not a hang.
+    let nobody = format!("tcp/127.0.0.1:{}", common::free_port());
+    let out = Command::new(env!("CARGO_BIN_EXE_camctl"))
+        .args(["--zenoh", &nobody, "status"])
+        .output()
+        .expect("camctl runs");
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

@@ -66,10 +66,11 @@ def main():
         got = answer(session, key, request)
         if got.get("ok") is not False or got.get("error") != code or got.get("id") != request["id"]:
             fail(f"{request}: expected {code}, got {got}")
-    raw = list(session.get(key, payload=b"{not json", timeout=30.0))
-    bad = json.loads(raw[0].ok.payload.to_string())
-    if bad.get("error") != "invalid_json":
-        fail(f"bad JSON: {bad}")
+    for payload in [b"{not json", None]:
+        raw = list(session.get(key, payload=payload, timeout=30.0))
+        bad = json.loads(raw[0].ok.payload.to_string())
+        if bad.get("error") != "invalid_json":
+            fail(f"payload {payload!r}: {bad}")
 
     base = answer(session, key, {"id": 5, "op": "get", "port": 0, "names": ["EXPOS"]})["result"]["values"]["EXPOS"]
     exposures = [1000, 2000, 4000, 8000, 16000]
