@@ -278,7 +278,13 @@ fn main() {
         camd::api::CameraLink::start(camera).expect("camera link")
     };
     let control = runtime
-        .block_on(ControlServer::start(&control_path, &settings, link, None))
+        .block_on(ControlServer::start(
+            &control_path,
+            &settings,
+            link,
+            None,
+            None,
+        ))
         .expect("control server");
     let echo = {
         let _entered = runtime.enter();

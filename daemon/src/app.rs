@@ -117,6 +117,7 @@ pub struct App {
     control: ControlServer,
     rtsp: Option<crate::rtsp::RtspServer>,
     zenoh: Option<Arc<crate::zenoh_bus::ZenohBus>>,
+    recorder: Option<Arc<crate::record::Recorder>>,
     http: Option<JoinHandle<std::io::Result<()>>>,
     /// What the HTTP task returned, if it ended before the shutdown.
     served: Option<Result<std::io::Result<()>, tokio::task::JoinError>>,
@@ -229,6 +230,16 @@ impl App {
             }
             tracing::info!(base, ports = settings.ports, "imgsrv listeners open");
         }
+        let recorder = settings.record.clone().map(|record_settings| {
+            crate::record::Recorder::new(
+                record_settings,
+                images.service.clone(),
+                runtime.handle().clone(),
+            )
+        });
+        let record_control = recorder
+            .clone()
+            .map(|r| r as Arc<dyn crate::api::RecordControl>);
         // The control socket (and TCP, if configured) is up before camd reports itself ready.
         let control = runtime
             .block_on(ControlServer::start(
@@ -236,6 +247,7 @@ impl App {
                 &settings.control_server,
                 link.clone(),
                 Some(images.service.clone()),
+                record_control.clone(),
             ))
             .map_err(AppError::Control)?;
         tracing::info!(socket = %control.socket_path().display(), tcp = ?control.tcp_addr(), "control server listening");
@@ -264,6 +276,7 @@ impl App {
                     rig: crate::tileproc::geometry::Rig::default_quad(),
                     link: link.clone(),
                     token: settings.control_server.token.clone(),
+                    record: record_control.clone(),
                 };
                 let bus = crate::zenoh_bus::ZenohBus::start(zenoh_settings.clone(), sources)
                     .map_err(AppError::Zenoh)?;
@@ -276,6 +289,9 @@ impl App {
         if let Some(bus) = &zenoh {
             status_sections.push(("zenoh", bus.clone()));
         }
+        if let Some(recorder) = &recorder {
+            status_sections.push(("record", recorder.clone()));
+        }
         // Installed before camd reports itself ready: a stop request right after READY=1 (or
         // the "listening" log line) must shut down in order, not kill.
         let signals = stop_signals();
@@ -286,6 +302,7 @@ impl App {
             params_api: Some(Arc::new(crate::http::params::ParamsApi {
                 token: settings.control_server.token.clone(),
                 sim: simulator.clone(),
+                record: record_control,
             })),
             dsi: Some(dsi),
             rtsp_port: rtsp_addr.map(|a| a.port()),
@@ -324,6 +341,7 @@ impl App {
             control,
             rtsp,
             zenoh,
+            recorder,
             http: Some(http),
             served: None,
             stop_http,
@@ -386,6 +404,7 @@ impl App {
             control,
             rtsp,
             zenoh,
+            recorder,
             http,
             served,
             stop_http,
@@ -414,6 +433,11 @@ impl App {
             tracing::info!("control server stopped");
             served
         });
+        if let Some(recorder) = recorder {
+            // Each file closed after the frame being written, before the image path stops.
+            recorder.shutdown();
+            tracing::info!("recordings closed");
+        }
         images.stop();
         tracing::info!("image thread stopped");
         live.stop();

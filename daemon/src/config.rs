@@ -62,6 +62,8 @@ pub struct ConfigFile {
     #[serde(default)]
     pub zenoh: ZenohSection,
     #[serde(default)]
+    pub record: RecordSection,
+    #[serde(default)]
     pub log: LogSection,
     #[serde(default)]
     pub sim: SimSection,
@@ -168,6 +170,99 @@ pub struct HttpSection {
     /// First TCP port of the Elphel-compatible imgsrv listeners (one per sensor port, on the
     /// HTTP listen address); none if unset.
     pub imgsrv_base: Option<u16>,
+}
+
+/// `[record]`: recording to files (see `record`); off unless a root is configured.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordSection {
+    /// Named directories recordings may go under (`main = "/media/ssd/camd"`).
+    #[serde(default)]
+    pub roots: std::collections::BTreeMap<String, PathBuf>,
+    /// The root requests use when they name none (default: the only one, or `default`).
+    pub default_root: Option<String>,
+    /// Roll over to a new file before one grows past this many MiB.
+    pub max_file_mib: Option<u64>,
+    /// fsync after every N clusters (a cluster is at most 1 s); 0: not by count.
+    pub fsync_clusters: Option<u32>,
+    /// fsync at least every T seconds (at a cluster's end); 0 or absent: not by time.
+    pub fsync_seconds: Option<f64>,
+}
+
+pub use crate::record::RecordSettings;
+
+impl RecordSection {
+    /// The recorder's settings, or `None` when no root is configured. `flag`: `--record-root`
+    /// (a root named `default`, put first).
+    fn resolve(&self, flag: Option<PathBuf>) -> Result<Option<RecordSettings>, ConfigError> {
+        let bad = |m: String| ConfigError::Invalid(format!("[record] {m}"));
+        let mut roots: Vec<(String, PathBuf)> = Vec::new();
+        for (name, path) in &self.roots {
+            let valid = !name.is_empty()
+                && name.len() <= 64
+                && name
+                    .bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
+                && !name.starts_with('.');
+            if !valid {
+                return Err(bad(format!(
+                    "root name '{name}' must be letters, digits, '_', '-' or '.'"
+                )));
+            }
+            if !path.is_absolute() {
+                return Err(bad(format!(
+                    "root '{name}' = '{}' must be an absolute path",
+                    path.display()
+                )));
+            }
+            roots.push((name.clone(), path.clone()));
+        }
+        if let Some(path) = flag {
+            if !path.is_absolute() && path.as_os_str().is_empty() {
+                return Err(ConfigError::Invalid("--record-root is empty".into()));
+            }
+            let path = std::path::absolute(&path).map_err(|e| {
+                ConfigError::Invalid(format!("--record-root '{}': {e}", path.display()))
+            })?;
+            roots.retain(|(n, _)| n != "default");
+            roots.insert(0, ("default".into(), path));
+        }
+        if let Some(name) = &self.default_root {
+            let Some(at) = roots.iter().position(|(n, _)| n == name) else {
+                return Err(bad(format!(
+                    "default_root '{name}' is not one of the roots"
+                )));
+            };
+            let root = roots.remove(at);
+            roots.insert(0, root);
+        }
+        if roots.is_empty() {
+            return Ok(None);
+        }
+        let mut settings = RecordSettings {
+            roots,
+            ..RecordSettings::default()
+        };
+        if let Some(mib) = self.max_file_mib {
+            if !(1..=1 << 20).contains(&mib) {
+                return Err(bad(format!("max_file_mib must be 1..=1048576, got {mib}")));
+            }
+            settings.max_file_bytes = mib << 20;
+        }
+        if let Some(n) = self.fsync_clusters {
+            if n > 3600 {
+                return Err(bad(format!("fsync_clusters must be 0..=3600, got {n}")));
+            }
+            settings.fsync_clusters = n;
+        }
+        if let Some(t) = self.fsync_seconds {
+            if !(0.0..=3600.0).contains(&t) {
+                return Err(bad(format!("fsync_seconds must be 0..=3600, got {t}")));
+            }
+            settings.fsync_interval = (t > 0.0).then(|| std::time::Duration::from_secs_f64(t));
+        }
+        Ok(Some(settings))
+    }
 }
 
 /// `[rtsp]`: the RTSP server (see `rtsp`).
@@ -730,6 +825,8 @@ pub struct Overrides {
     pub rtsp: Option<String>,
     /// `--zenoh on|off|ENDPOINT`.
     pub zenoh: Option<String>,
+    /// `--record-root DIR`.
+    pub record_root: Option<PathBuf>,
     pub control: Option<PathBuf>,
     pub ports: Option<usize>,
     pub fps: Option<f64>,
@@ -752,6 +849,8 @@ pub struct Settings {
     pub rtsp: Option<RtspSettings>,
     /// Zenoh (ROS 2 topics, control queryable), if on.
     pub zenoh: Option<ZenohSettings>,
+    /// Recording, if a root is configured.
+    pub record: Option<RecordSettings>,
     pub control: PathBuf,
     pub control_server: ControlSettings,
     pub log_format: LogFormat,
@@ -880,6 +979,7 @@ impl Settings {
         }
         let control_server = file.control.resolve()?;
         let zenoh = file.zenoh.resolve(flags.zenoh)?;
+        let record = file.record.resolve(flags.record_root)?;
         let imgsrv_base = flags.imgsrv_base.or(file.http.imgsrv_base);
         if let Some(base) = imgsrv_base {
             if base == 0 || base as usize + ports > u16::MAX as usize + 1 {
@@ -928,6 +1028,7 @@ impl Settings {
             http,
             rtsp,
             zenoh,
+            record,
             control: flags
                 .control
                 .or(file.control.socket)

@@ -12,6 +12,7 @@
 //! - [`http`]: the HTTP server;
 //! - [`control`]: the control socket (frame-accurate scripting; `camctl` is its client);
 //! - [`rtsp`]: the RTSP server;
+//! - [`record`]: recording frames to Matroska files (and reading them back);
 //! - [`ros2`]: ROS 2 messages and rmw_zenoh's naming (pure encoding);
 //! - [`config`]: the TOML file and command-line settings;
 //! - [`service`]: systemd integration (sd_notify, watchdog, socket activation) and real-time setup.
@@ -28,6 +29,7 @@ pub mod framepars;
 pub mod http;
 pub mod hw;
 pub mod images;
+pub mod record;
 pub mod ros2;
 pub mod rtqueue;
 pub mod rtsp;

@@ -37,6 +37,9 @@ struct Cli {
     /// (tcp/HOST:PORT) [default: off].
     #[arg(long, value_name = "on|off|ENDPOINT")]
     zenoh: Option<String>,
+    /// Record under this directory (a root named "default"; see [record] for more).
+    #[arg(long, value_name = "DIR")]
+    record_root: Option<PathBuf>,
     /// Control socket path.
     #[arg(long, value_name = "PATH")]
     control: Option<PathBuf>,
@@ -70,6 +73,11 @@ struct Cli {
 enum Command {
     /// Offline tile processor: images in, DSI (PFM), preview and summary out.
     Process(camd::tileproc::cli::ProcessArgs),
+    /// Recorded files: check (and repair) them, or export their frames.
+    Record {
+        #[command(subcommand)]
+        action: RecordCommand,
+    },
     /// Print the frame-parameter table (name, index, unit, range, functions, latency).
     Params {
         /// Markdown instead of aligned text.
@@ -79,6 +87,58 @@ enum Command {
         #[arg(long)]
         all: bool,
     },
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum RecordCommand {
+    /// Verify a file: its structure, every frame decoded, frame numbers in order; exit 1 if it
+    /// is not closed or a frame does not decode.
+    Check {
+        file: PathBuf,
+        /// Close a file whose writer stopped (killed, power cut), in place.
+        #[arg(long)]
+        repair: bool,
+        /// The report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a file's frames into a directory: JPEGs as they are, JP4 frames as 16-bit
+    /// greyscale PNGs of the Bayer mosaic, and frames.json.
+    Export {
+        file: PathBuf,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+}
+
+/// `camd record ...`: the text to print, or the error.
+fn record_command(action: &RecordCommand) -> Result<String, String> {
+    use camd::record::check;
+    match action {
+        RecordCommand::Check { file, repair, json } => {
+            let mut lines = Vec::new();
+            if *repair && check::repair(file).map_err(|e| e.to_string())? {
+                lines.push(format!("{}: repaired (closed in place)", file.display()));
+            }
+            let report = check::check(file).map_err(|e| e.to_string())?;
+            lines.push(if *json {
+                serde_json::to_string(&report).unwrap_or_default()
+            } else {
+                report.summary()
+            });
+            let text = lines.join("\n");
+            if report.ok() { Ok(text) } else { Err(text) }
+        }
+        RecordCommand::Export { file, out } => {
+            let frames = check::export(file, out).map_err(|e| e.to_string())?;
+            Ok(format!(
+                "{}: {} frames written to {}",
+                file.display(),
+                frames.len(),
+                out.display()
+            ))
+        }
+    }
 }
 
 impl Cli {
@@ -93,6 +153,7 @@ impl Cli {
             http: self.http,
             rtsp: self.rtsp,
             zenoh: self.zenoh,
+            record_root: self.record_root,
             control: self.control,
             ports: self.ports.map(usize::from),
             fps: self.fps,
@@ -139,6 +200,7 @@ fn main() -> ExitCode {
             print!("{}", table.render(*markdown, *all));
             Ok(())
         }
+        Some(Command::Record { action }) => record_command(action).map(|text| println!("{text}")),
         Some(Command::Process(args)) => camd::tileproc::cli::run(args)
             .map(|line| println!("{line}"))
             .map_err(|e| e.to_string()),

@@ -180,6 +180,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
             },
             link.clone(),
             None,
+            None,
         ))
         .map_err(|e| e.to_string())?;
     let listener = runtime

@@ -17,3 +17,24 @@ pub use link::CameraLink;
 pub trait StatusSource: Send + Sync {
     fn status(&self) -> serde_json::Value;
 }
+
+/// The recorder as the servers see it (implemented by `record`), so that the control socket,
+/// HTTP and Zenoh offer recording without depending on it. Every method returns at once: the
+/// writing happens on the recorder's own threads.
+pub trait RecordControl: Send + Sync {
+    /// Checks a `record_start` and starts it; the answer names the recording and its files.
+    fn start(
+        &self,
+        request: &protocol::RecordStartRequest,
+    ) -> Result<serde_json::Value, ops::OpError>;
+    /// Ends recordings after the newest frame compressed by now; the answer gives each port's
+    /// last frame.
+    fn stop(&self, recording: Option<&str>) -> Result<serde_json::Value, ops::OpError>;
+    /// One recording's state, or every recording's.
+    fn status(&self, recording: Option<&str>) -> Result<serde_json::Value, ops::OpError>;
+    /// Becomes true once the named recording (every stopping one if `None`) has closed its
+    /// files.
+    fn closed(&self, recording: Option<&str>) -> tokio::sync::watch::Receiver<bool>;
+    /// Recording events as they happen (started, rolled, dropped, finished, failed).
+    fn events(&self) -> tokio::sync::broadcast::Receiver<serde_json::Value>;
+}

@@ -600,6 +600,50 @@ pub fn param_table(all: bool) -> Value {
     json!({ "count": rows.len(), "params": rows })
 }
 
+/// Longest a `record_stop` with `wait` waits for the files to close.
+pub const RECORD_STOP_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// `record_start`, `record_stop` and `record_status` on a server's recorder (`None`: this camd
+/// records nothing).
+pub async fn record(
+    recorder: Option<&dyn super::RecordControl>,
+    op: &super::protocol::Op,
+) -> Result<Value, OpError> {
+    use super::protocol::Op;
+    let recorder = recorder.ok_or_else(|| {
+        OpError::new(
+            code::RECORDING_OFF,
+            "recording is off: no [record] roots are configured",
+        )
+    })?;
+    match op {
+        Op::RecordStart(start) => recorder.start(start),
+        Op::RecordStatus { recording } => recorder.status(recording.as_deref()),
+        Op::RecordStop(stop) => {
+            let mut closed = recorder.closed(stop.recording.as_deref());
+            let answer = recorder.stop(stop.recording.as_deref())?;
+            if stop.wait {
+                let waited = tokio::time::timeout(RECORD_STOP_WAIT, closed.wait_for(|c| *c)).await;
+                if waited.is_err() {
+                    return Err(OpError::new(
+                        code::TIMEOUT,
+                        format!(
+                            "the files were not closed within {} s",
+                            RECORD_STOP_WAIT.as_secs()
+                        ),
+                    ));
+                }
+                return recorder.status(stop.recording.as_deref());
+            }
+            Ok(answer)
+        }
+        other => Err(OpError::new(
+            code::INTERNAL,
+            format!("{} is not a recording op", other.name()),
+        )),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

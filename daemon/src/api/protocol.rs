@@ -68,7 +68,31 @@ pub mod code {
     pub const SHUTTING_DOWN: &str = "shutting_down";
     pub const HARDWARE: &str = "hardware";
     pub const INTERNAL: &str = "internal";
+    // Recording.
+    pub const RECORDING_OFF: &str = "recording_off";
+    pub const NO_SUCH_ROOT: &str = "no_such_root";
+    pub const PATH_NOT_ALLOWED: &str = "path_not_allowed";
+    pub const EXISTS: &str = "exists";
+    pub const DISK_FULL: &str = "disk_full";
+    pub const READ_ONLY_FILESYSTEM: &str = "read_only_filesystem";
+    pub const NO_SUCH_RECORDING: &str = "no_such_recording";
+    pub const TOO_MANY_RECORDINGS: &str = "too_many_recordings";
+    pub const IO_ERROR: &str = "io_error";
+    pub const DIRECTORY_REMOVED: &str = "directory_removed";
 }
+
+/// Most frames one recording may ask for per port (half the frame counter's range, so that
+/// frame order stays unambiguous).
+pub const MAX_RECORD_FRAMES: u64 = 1 << 30;
+/// Longest recording duration asked for (30 days).
+pub const MAX_RECORD_DURATION_MS: u64 = 30 * 86_400_000;
+/// How far back a recording may start by time (a day; the ring decides what it holds).
+pub const MAX_RECORD_AGO_MS: u64 = 86_400_000;
+/// File size limits a recording may ask for.
+pub const MIN_FILE_BYTES: u64 = 1 << 20;
+pub const MAX_FILE_BYTES: u64 = 1 << 40;
+/// Longest `dir` of a recording (bytes).
+pub const MAX_DIR_BYTES: usize = 1024;
 
 /// A request's `id`, echoed in its response: an integer or a short string.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -122,10 +146,19 @@ pub enum Op {
         #[serde(default, deserialize_with = "all_flag")]
         all: bool,
     },
+    #[serde(rename = "record_start")]
+    RecordStart(RecordStartRequest),
+    #[serde(rename = "record_stop")]
+    RecordStop(RecordStopRequest),
+    #[serde(rename = "record_status")]
+    RecordStatus {
+        #[serde(default, deserialize_with = "some_recording")]
+        recording: Option<String>,
+    },
 }
 
 /// The names of the ops, in [`Op`]'s order (a unit test checks them against serde's).
-pub const OPS: [&str; 7] = [
+pub const OPS: [&str; 10] = [
     "set",
     "get",
     "wait",
@@ -133,6 +166,9 @@ pub const OPS: [&str; 7] = [
     "unsubscribe",
     "status",
     "params",
+    "record_start",
+    "record_stop",
+    "record_status",
 ];
 
 impl Op {
@@ -145,8 +181,115 @@ impl Op {
             Op::Unsubscribe {} => "unsubscribe",
             Op::Status {} => "status",
             Op::Params { .. } => "params",
+            Op::RecordStart(_) => "record_start",
+            Op::RecordStop(_) => "record_stop",
+            Op::RecordStatus { .. } => "record_status",
         }
     }
+
+    /// Whether the op changes something (a write: needs the token where writes do).
+    pub fn is_write(&self) -> bool {
+        matches!(self, Op::Set(_) | Op::RecordStart(_) | Op::RecordStop(_))
+    }
+}
+
+/// Where a recording starts on each port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordFrom {
+    /// A frame number, `"now"`, `"+N"` or `"-N"` (N frames before the newest).
+    Frame(FrameSpec),
+    /// `"-2.5s"`: the first frame taken at most this long before the newest.
+    Ago { ms: u64 },
+}
+
+/// Where a recording ends on each port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordEnd {
+    /// At `record_stop`.
+    Open,
+    /// After this many frame numbers (frames the compressor skipped are reported, not
+    /// replaced).
+    Frames(u32),
+    /// After this frame (inclusive).
+    LastFrame(u32),
+    /// Before the first frame taken this long after the first recorded one.
+    DurationMs(u64),
+}
+
+/// `record_start`: record the listed ports (every port if none) into a directory under a
+/// configured root, from a frame that may be in the past.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(try_from = "RecordStartFields")]
+pub struct RecordStartRequest {
+    /// Distinct; empty: every port.
+    pub ports: Vec<usize>,
+    /// A configured root's name; `None`: the first configured.
+    pub root: Option<String>,
+    /// Relative to the root (checked by the recorder); `None`: a name from the time.
+    pub dir: Option<String>,
+    pub from: RecordFrom,
+    pub end: RecordEnd,
+    pub max_file_bytes: Option<u64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RecordStartFields {
+    #[serde(default, deserialize_with = "some_port")]
+    port: Option<usize>,
+    #[serde(default, deserialize_with = "some_port_list")]
+    ports: Option<Vec<usize>>,
+    #[serde(default, deserialize_with = "some_root")]
+    root: Option<String>,
+    #[serde(default, deserialize_with = "some_dir")]
+    dir: Option<String>,
+    #[serde(default = "record_now", deserialize_with = "record_from")]
+    from: RecordFrom,
+    #[serde(default, deserialize_with = "some_frame_count")]
+    frames: Option<u32>,
+    #[serde(default, deserialize_with = "some_last_frame")]
+    last_frame: Option<u32>,
+    #[serde(default, deserialize_with = "some_duration")]
+    duration_ms: Option<u64>,
+    #[serde(default, deserialize_with = "some_file_bytes")]
+    max_file_bytes: Option<u64>,
+}
+
+impl TryFrom<RecordStartFields> for RecordStartRequest {
+    type Error = String;
+
+    fn try_from(f: RecordStartFields) -> Result<Self, String> {
+        let end = match (f.frames, f.last_frame, f.duration_ms) {
+            (None, None, None) => RecordEnd::Open,
+            (Some(n), None, None) => RecordEnd::Frames(n),
+            (None, Some(last), None) => RecordEnd::LastFrame(last),
+            (None, None, Some(ms)) => RecordEnd::DurationMs(ms),
+            _ => {
+                return Err(
+                    "give at most one of \"frames\", \"last_frame\" and \"duration_ms\"".into(),
+                );
+            }
+        };
+        Ok(RecordStartRequest {
+            ports: either_port(f.port, f.ports, false)?,
+            root: f.root,
+            dir: f.dir,
+            from: f.from,
+            end,
+            max_file_bytes: f.max_file_bytes,
+        })
+    }
+}
+
+/// `record_stop`: end a recording (every running one if none is named) after the newest frame
+/// compressed by now; with `wait`, answer once its files are closed.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordStopRequest {
+    #[serde(default, deserialize_with = "some_recording")]
+    pub recording: Option<String>,
+    #[serde(default, deserialize_with = "wait_flag")]
+    pub wait: bool,
 }
 
 /// `set`: one transaction, applied to every listed port on its frame, or to none.
@@ -238,6 +381,7 @@ pub struct SubscribeRequest {
     pub ports: Vec<usize>,
     pub frames: bool,
     pub images: bool,
+    pub record: bool,
     /// Parameters reported in frame events; empty: every parameter kept for past frames.
     pub names: Vec<String>,
 }
@@ -250,9 +394,8 @@ struct SubscribeFields {
     port: Option<usize>,
     #[serde(default, deserialize_with = "some_port_list")]
     ports: Option<Vec<usize>>,
-    /// (frame events, image events).
     #[serde(default = "every_event", deserialize_with = "event_kinds")]
-    events: (bool, bool),
+    events: EventKinds,
     #[serde(default, deserialize_with = "names")]
     names: Vec<String>,
 }
@@ -261,11 +404,11 @@ impl TryFrom<SubscribeFields> for SubscribeRequest {
     type Error = String;
 
     fn try_from(fields: SubscribeFields) -> Result<Self, String> {
-        let (frames, images) = fields.events;
         Ok(SubscribeRequest {
             ports: either_port(fields.port, fields.ports, false)?,
-            frames,
-            images,
+            frames: fields.events.frames,
+            images: fields.events.images,
+            record: fields.events.record,
             names: fields.names,
         })
     }
@@ -591,7 +734,31 @@ field_checks! {
     force_new_flag -> bool = |v| boolean(&v, "force_new");
     just_this_frame_flag -> bool = |v| boolean(&v, "just_this_frame");
     all_flag -> bool = |v| boolean(&v, "all");
-    event_kinds -> (bool, bool) = |v| events(&v);
+    event_kinds -> EventKinds = |v| events(&v);
+    some_root -> Option<String> = |v| identifier(&v, "root").map(Some);
+    some_recording -> Option<String> = |v| identifier(&v, "recording").map(Some);
+    some_dir -> Option<String> = |v| match v {
+        Value::String(s) if !s.is_empty() && s.len() <= MAX_DIR_BYTES => Ok(Some(s)),
+        other => Err(bad(format!(
+            "dir must be a relative path of 1..={MAX_DIR_BYTES} bytes, got {}",
+            kind(&other)
+        ))),
+    };
+    record_from -> RecordFrom = |v| record_start_frame(&v);
+    some_frame_count -> Option<u32> = |v| match unsigned(&v, "frames", MAX_RECORD_FRAMES)? {
+        0 => Err(bad("frames must be at least 1")),
+        n => Ok(Some(n as u32)),
+    };
+    some_last_frame -> Option<u32> = |v| unsigned(&v, "last_frame", u32::MAX as u64).map(|f| Some(f as u32));
+    some_duration -> Option<u64> = |v| match unsigned(&v, "duration_ms", MAX_RECORD_DURATION_MS)? {
+        0 => Err(bad("duration_ms must be at least 1")),
+        ms => Ok(Some(ms)),
+    };
+    some_file_bytes -> Option<u64> = |v| match unsigned(&v, "max_file_bytes", MAX_FILE_BYTES)? {
+        n if n < MIN_FILE_BYTES => Err(bad(format!("max_file_bytes must be at least {MIN_FILE_BYTES}"))),
+        n => Ok(Some(n)),
+    };
+    wait_flag -> bool = |v| boolean(&v, "wait");
     // Any value, kept for a later check (`null` included: it is not a missing field).
     some_value -> Option<Value> = |v| Ok(Some(v));
     bit_start -> Option<u8> = |v| unsigned(&v, "start", 31).map(|s| Some(s as u8));
@@ -606,8 +773,83 @@ fn now() -> FrameSpec {
     FrameSpec::Now
 }
 
-fn every_event() -> (bool, bool) {
-    (true, true)
+/// Which events a subscription asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct EventKinds {
+    pub frames: bool,
+    pub images: bool,
+    /// Recording events (started, rolled over, frames dropped, finished, failed).
+    pub record: bool,
+}
+
+/// Frame and image events: a subscription's default.
+fn every_event() -> EventKinds {
+    EventKinds {
+        frames: true,
+        images: true,
+        record: false,
+    }
+}
+
+fn record_now() -> RecordFrom {
+    RecordFrom::Frame(FrameSpec::Now)
+}
+
+/// A recording's start: a frame (`get`'s forms) or `"-Ss"`, seconds before the newest frame.
+fn record_start_frame(value: &Value) -> Result<RecordFrom, ProtocolError> {
+    if let Some(seconds) = value
+        .as_str()
+        .and_then(|t| t.strip_prefix('-')?.strip_suffix('s'))
+    {
+        let ms = parse_seconds_ms(seconds).ok_or_else(|| {
+            bad(format!(
+                "from \"-{}s\": give seconds as digits with at most 3 decimals, up to {} s",
+                truncate(seconds, 24).escape_debug(),
+                MAX_RECORD_AGO_MS / 1000
+            ))
+        })?;
+        return Ok(RecordFrom::Ago { ms });
+    }
+    match frame_spec(value)? {
+        FrameSpec::Asap => Err(bad(
+            "record_start: from must be a frame number, \"now\", \"+N\", \"-N\" or \"-Ss\" (seconds ago)",
+        )),
+        frame => Ok(RecordFrom::Frame(frame)),
+    }
+}
+
+/// `"2"`, `"2.5"`, `"0.125"` as milliseconds (at most [`MAX_RECORD_AGO_MS`]).
+fn parse_seconds_ms(text: &str) -> Option<u64> {
+    let (whole, fraction) = text.split_once('.').unwrap_or((text, ""));
+    let digits = |s: &str| s.bytes().all(|b| b.is_ascii_digit());
+    if whole.is_empty()
+        || whole.len() > 6
+        || fraction.len() > 3
+        || !digits(whole)
+        || !digits(fraction)
+    {
+        return None;
+    }
+    let ms = whole.parse::<u64>().ok()? * 1000 + format!("{fraction:0<3}").parse::<u64>().ok()?;
+    (ms <= MAX_RECORD_AGO_MS).then_some(ms)
+}
+
+/// A name: 1..=64 letters, digits, `_`, `-` or `.` (not starting with `.`).
+fn identifier(value: &Value, what: &str) -> Result<String, ProtocolError> {
+    match value.as_str() {
+        Some(s)
+            if !s.is_empty()
+                && s.len() <= MAX_NAME_CHARS
+                && !s.starts_with('.')
+                && s.bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.')) =>
+        {
+            Ok(s.to_owned())
+        }
+        _ => Err(bad(format!(
+            "{what} must be a name of 1..={MAX_NAME_CHARS} letters, digits, '_', '-' or '.'"
+        ))),
+    }
 }
 
 fn kind(value: &Value) -> &'static str {
@@ -840,26 +1082,36 @@ fn params_object(value: Value) -> Result<Vec<(String, ParamValue)>, ProtocolErro
 }
 
 /// `events`: (frame events, image events), at least one of them.
-fn events(value: &Value) -> Result<(bool, bool), ProtocolError> {
+fn events(value: &Value) -> Result<EventKinds, ProtocolError> {
     let Value::Array(items) = value else {
         return Err(bad(format!(
-            "events must be an array of \"frame\" and/or \"image\", got {}",
+            "events must be an array of \"frame\", \"image\" and/or \"record\", got {}",
             kind(value)
         )));
     };
-    let (mut frames, mut images) = (false, false);
+    let mut kinds = EventKinds::default();
     for item in items {
-        match item.as_str() {
-            Some("frame") if !frames => frames = true,
-            Some("image") if !images => images = true,
-            Some("frame") | Some("image") => return Err(bad("events lists an event twice")),
-            _ => return Err(bad("events may only list \"frame\" and \"image\"")),
+        let slot = match item.as_str() {
+            Some("frame") => &mut kinds.frames,
+            Some("image") => &mut kinds.images,
+            Some("record") => &mut kinds.record,
+            _ => {
+                return Err(bad(
+                    "events may only list \"frame\", \"image\" and \"record\"",
+                ));
+            }
+        };
+        if *slot {
+            return Err(bad("events lists an event twice"));
         }
+        *slot = true;
     }
-    if !(frames || images) {
-        return Err(bad("events must list \"frame\" and/or \"image\""));
+    if kinds == EventKinds::default() {
+        return Err(bad(
+            "events must list \"frame\", \"image\" and/or \"record\"",
+        ));
     }
-    Ok((frames, images))
+    Ok(kinds)
 }
 
 fn parse_id(value: Option<Value>) -> Result<RequestId, ProtocolError> {
@@ -1008,9 +1260,64 @@ pub fn parse_set_body(port: usize, body: &[u8]) -> Result<SetRequest, ProtocolEr
     .map_err(bad)
 }
 
+/// The body of `POST /api/v1/record`: a `record_start`, `record_stop` or `record_status`
+/// request without `id` and `token` (the token travels in the Authorization header).
+pub fn parse_record_body(body: &[u8]) -> Result<Op, ProtocolError> {
+    if body.len() > MAX_LINE_BYTES {
+        return Err(ProtocolError {
+            id: RequestId::none(),
+            code: code::LINE_TOO_LONG,
+            message: format!("request bodies are at most {MAX_LINE_BYTES} bytes"),
+        });
+    }
+    let value = parse_strict(body)?;
+    match value.get("op").and_then(Value::as_str) {
+        Some("record_start" | "record_stop" | "record_status") => {}
+        _ => {
+            return Err(bad(
+                "the body's \"op\" must be \"record_start\", \"record_stop\" or \"record_status\"",
+            ));
+        }
+    }
+    let place = Place {
+        what: "the request body",
+        read_first: &["op"],
+        excluded: &[],
+        op: value["op"].as_str(),
+    };
+    decode(&value, &place)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn record_requests_are_checked() {
+        let start = |body: &str| parse_record_body(body.as_bytes());
+        let ok =
+            start(r#"{"op":"record_start","ports":[0,1],"from":"-2.5s","frames":100,"dir":"a/b"}"#)
+                .unwrap();
+        let Op::RecordStart(r) = ok else { panic!() };
+        assert_eq!(r.from, RecordFrom::Ago { ms: 2500 });
+        assert_eq!(r.end, RecordEnd::Frames(100));
+        assert_eq!(r.ports, [0, 1]);
+        for bad_body in [
+            r#"{"op":"record_start","frames":0}"#,
+            r#"{"op":"record_start","frames":100,"last_frame":5}"#,
+            r#"{"op":"record_start","from":"asap"}"#,
+            r#"{"op":"record_start","from":"-1.2345s"}"#,
+            r#"{"op":"record_start","from":"-99999999s"}"#,
+            r#"{"op":"record_start","root":"../x"}"#,
+            r#"{"op":"record_start","dir":""}"#,
+            r#"{"op":"record_start","max_file_bytes":5}"#,
+            r#"{"op":"record_start","frames":99999999999}"#,
+            r#"{"op":"record_start","bogus":1}"#,
+            r#"{"op":"set"}"#,
+        ] {
+            assert!(start(bad_body).is_err(), "{bad_body}");
+        }
+    }
 
     #[test]
     fn tokens_compare_exactly() {
@@ -1128,6 +1435,7 @@ mod tests {
             "set" => serde_json::json!({"port": 0, "params": {"EXPOS": 1}}),
             "get" => serde_json::json!({"port": 0}),
             "wait" => serde_json::json!({"port": 0, "frame": "+1"}),
+            "record_start" => serde_json::json!({"port": 0, "frames": 10}),
             _ => serde_json::json!({}),
         };
         request["id"] = Value::from(1);

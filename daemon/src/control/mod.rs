@@ -26,6 +26,7 @@ use tokio::sync::{Semaphore, watch};
 use tokio::task::JoinSet;
 
 use crate::api::CameraLink;
+use crate::api::RecordControl;
 use crate::images::ImageService;
 use server::Transport;
 
@@ -59,6 +60,8 @@ pub struct ControlSettings {
 pub struct Shared {
     pub link: Arc<CameraLink>,
     pub images: Option<Arc<ImageService>>,
+    /// The recorder, if recording is on.
+    pub record: Option<Arc<dyn RecordControl>>,
     pub settings: ControlSettings,
     clients: Arc<Semaphore>,
     refusing: Arc<Semaphore>,
@@ -171,6 +174,7 @@ impl ControlServer {
         settings: &ControlSettings,
         link: Arc<CameraLink>,
         images: Option<Arc<ImageService>>,
+        record: Option<Arc<dyn RecordControl>>,
     ) -> Result<Self, ControlError> {
         let (unix, socket) = bind_unix(path)?;
         let tcp = match settings.tcp {
@@ -193,6 +197,7 @@ impl ControlServer {
         let shared = Arc::new(Shared {
             link,
             images,
+            record,
             settings,
             clients,
             refusing: Arc::new(Semaphore::new(MAX_REFUSING)),

@@ -347,6 +347,10 @@ impl Session {
                 let was = self.subscription.take().is_some();
                 self.reply(&id, Ok(json!({ "unsubscribed": was }))).await
             }
+            op @ (Op::RecordStart(_) | Op::RecordStop(_) | Op::RecordStatus { .. }) => {
+                let result = ops::record(self.shared.record.as_deref(), &op).await;
+                self.reply(&id, result).await
+            }
         }
     }
 
@@ -405,6 +409,14 @@ impl Session {
             Err(e) => return self.send(error_message(&id, &e)).await,
         };
         let images = self.shared.images.clone().filter(|_| sub.images);
+        let record = self.shared.record.clone().filter(|_| sub.record);
+        if sub.record && record.is_none() && !sub.frames && !sub.images {
+            let e = OpError::new(
+                code::RECORDING_OFF,
+                "recording is off: no [record] roots are configured",
+            );
+            return self.send(error_message(&id, &e)).await;
+        }
         // A new subscription replaces the old one; its answer precedes its first event.
         self.subscription = None;
         let reply = json!({
@@ -412,6 +424,7 @@ impl Session {
             "ports": ports,
             "frames": sub.frames,
             "images": images.is_some(),
+            "record": record.is_some(),
             "names": defs.iter().map(|d| d.name.clone()).collect::<Vec<_>>(),
         });
         if !self.reply(&id, Ok(reply)).await {
@@ -437,6 +450,9 @@ impl Session {
             if let Some(images) = &images {
                 tasks.spawn(image_events(sink.clone(), images.clone(), port));
             }
+        }
+        if let Some(record) = record {
+            tasks.spawn(record_events(sink.clone(), record.events()));
         }
         self.subscription = Some(tasks);
         true
@@ -549,6 +565,24 @@ async fn frame_events(
             frame += 1;
         }
         next = tick.frame + 1;
+    }
+}
+
+/// Recording events, as the recorder sends them (a subscriber that falls behind the
+/// recorder's queue is told how many it missed).
+async fn record_events(sink: Arc<EventSink>, mut events: tokio::sync::broadcast::Receiver<Value>) {
+    use tokio::sync::broadcast::error::RecvError;
+    loop {
+        match events.recv().await {
+            Ok(mut event) => {
+                event["subscription"] = sink.subscription.0.clone();
+                if !sink.emit(|| event) {
+                    return;
+                }
+            }
+            Err(RecvError::Lagged(n)) => sink.skip(n),
+            Err(RecvError::Closed) => return,
+        }
     }
 }
 

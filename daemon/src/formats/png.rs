@@ -1,4 +1,5 @@
-//! 8-bit RGB and RGBA PNG through the `png` crate, into any writer or a buffer.
+//! 8-bit RGB and RGBA PNG, and 16-bit greyscale (raw Bayer mosaics), through the `png` crate,
+//! into any writer or a buffer.
 
 use std::io::Write;
 
@@ -39,6 +40,20 @@ pub fn write<W: Write>(
 pub fn encode(width: u32, height: u32, pixels: Pixels, data: &[u8]) -> Result<Vec<u8>, PngError> {
     let mut out = Vec::new();
     write(&mut out, width, height, pixels, data)?;
+    Ok(out)
+}
+
+/// A 16-bit greyscale PNG of `width × height` samples, rows top to bottom.
+pub fn encode_gray16(width: u32, height: u32, samples: &[u16]) -> Result<Vec<u8>, PngError> {
+    let mut out = Vec::new();
+    let mut encoder = ::png::Encoder::new(&mut out, width, height);
+    encoder.set_color(::png::ColorType::Grayscale);
+    encoder.set_depth(::png::BitDepth::Sixteen);
+    let mut writer = encoder.write_header()?;
+    // PNG samples are big-endian.
+    let bytes: Vec<u8> = samples.iter().flat_map(|v| v.to_be_bytes()).collect();
+    writer.write_image_data(&bytes)?;
+    writer.finish()?;
     Ok(out)
 }
 

@@ -4,6 +4,9 @@
 //! - `POST /api/v1/ports/{p}/params` with `{"frame": …, "params": {…}, "options": {…}}`
 //!   (`Authorization: Bearer <token>` when a token is configured)
 //! - `GET  /api/v1/params` (the parameter table)
+//! - `GET  /api/v1/record` (`record_status`), `POST /api/v1/record` with a `record_start`,
+//!   `record_stop` or `record_status` body (`{"op": "record_start", "ports": [0], ...}`; writes
+//!   need the bearer token as parameter writes do)
 //! - `GET  /api/v1/sim/captured?port=P&frame=N`: simulation only — what the simulated sensor
 //!   actually had in effect for a frame (404 `not_simulated` on the camera).
 //!
@@ -36,11 +39,14 @@ pub struct ParamsApi {
     pub token: Option<String>,
     /// The simulator, when running on it (for `/api/v1/sim/...`).
     pub sim: Option<Arc<Simulator>>,
+    /// The recorder, if recording is on (for `/api/v1/record`).
+    pub record: Option<Arc<dyn crate::api::RecordControl>>,
 }
 
 /// Whether `path` is one of this module's routes.
 pub fn handles(path: &str) -> bool {
     path == "/api/v1/params"
+        || path == "/api/v1/record"
         || path.starts_with("/api/v1/sim/")
         || (path.starts_with("/api/v1/ports/") && path.ends_with("/params"))
 }
@@ -49,7 +55,18 @@ pub fn handles(path: &str) -> bool {
 pub fn status_for(error: &str) -> StatusCode {
     match error {
         code::UNAUTHORIZED => StatusCode::UNAUTHORIZED,
-        code::NO_SUCH_PORT | code::NOT_KEPT | code::NO_LONGER_AVAILABLE => StatusCode::NOT_FOUND,
+        code::NO_SUCH_PORT
+        | code::NOT_KEPT
+        | code::NO_LONGER_AVAILABLE
+        | code::NO_SUCH_ROOT
+        | code::NO_SUCH_RECORDING => StatusCode::NOT_FOUND,
+        code::PATH_NOT_ALLOWED => StatusCode::FORBIDDEN,
+        code::EXISTS => StatusCode::CONFLICT,
+        code::DISK_FULL => StatusCode::INSUFFICIENT_STORAGE,
+        code::RECORDING_OFF | code::TOO_MANY_RECORDINGS | code::READ_ONLY_FILESYSTEM => {
+            StatusCode::SERVICE_UNAVAILABLE
+        }
+        code::IO_ERROR => StatusCode::INTERNAL_SERVER_ERROR,
         code::TOO_LATE | code::TOO_EARLY => StatusCode::CONFLICT,
         code::LINE_TOO_LONG => StatusCode::PAYLOAD_TOO_LARGE,
         code::QUEUE_FULL => StatusCode::SERVICE_UNAVAILABLE,
@@ -181,6 +198,29 @@ pub async fn route(request: Request<Incoming>, state: &HttpState) -> HttpRespons
                 };
                 Ok(ops::param_table(all))
             })),
+            _ => method_not_allowed(&method, &path),
+        };
+    }
+    if path == "/api/v1/record" {
+        let recorder = state.params_api.as_ref().and_then(|a| a.record.clone());
+        let status = protocol::Op::RecordStatus { recording: None };
+        return match method {
+            Method::GET => reply(ops::record(recorder.as_deref(), &status).await),
+            Method::POST => {
+                let authorized = authorize(state.params_api.as_deref(), &request);
+                let body = match read_body(request).await {
+                    Ok(body) => body,
+                    Err(e) => return error(&e),
+                };
+                let op = match protocol::parse_record_body(&body) {
+                    Ok(op) => op,
+                    Err(e) => return error(&OpError::from(e)),
+                };
+                if let (true, Err(e)) = (op.is_write(), authorized) {
+                    return error(&e);
+                }
+                reply(ops::record(recorder.as_deref(), &op).await)
+            }
             _ => method_not_allowed(&method, &path),
         };
     }

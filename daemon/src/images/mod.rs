@@ -162,50 +162,78 @@ pub async fn locate(
         };
     };
     let wanted = FrameNo(frame);
+    let (ahead, newest) = match lookup(store, frame)? {
+        Lookup::Found(located) => return Ok(located),
+        Lookup::Ahead { ahead, newest } => (ahead, newest),
+    };
+    if ahead > MAX_FRAMES_AHEAD {
+        return Err(LocateError::TooFarAhead {
+            frame: wanted,
+            newest,
+            max: MAX_FRAMES_AHEAD,
+        });
+    }
+    let mut rx = service
+        .hub
+        .subscribe(port)
+        .ok_or(lost(port, Some(wanted)))?;
+    let limit = (service.frame_period * (ahead + 2))
+        .min(MAX_WAIT)
+        .max(Duration::from_millis(200));
+    let waited = tokio::time::timeout(
+        limit,
+        rx.wait_for(|s| {
+            s.as_ref()
+                .is_some_and(|s| FrameNo(s.frame()).reached(wanted))
+        }),
+    )
+    .await;
+    if waited.is_err() {
+        return Err(LocateError::Timeout {
+            frame: wanted,
+            waited_ms: limit.as_millis(),
+        });
+    }
+    match store.snapshot(frame) {
+        Some(snap) => Ok(Located::Snapshot(snap)),
+        None => Err(LocateError::Skipped {
+            frame: wanted,
+            port,
+        }),
+    }
+}
+
+/// What a store holds of a frame right now.
+pub enum Lookup {
+    Found(Located),
+    /// Not compressed yet: `ahead` frames after the newest (`None`: no frame yet).
+    Ahead {
+        ahead: u32,
+        newest: Option<u32>,
+    },
+}
+
+/// Finds frame `frame` in a port's store without waiting: its snapshot, its still valid ring
+/// record, or how far ahead it is. A frame behind the newest that is not indexed was skipped by
+/// the compressor or is gone, and the error says which.
+pub fn lookup(store: &PortStore, frame: u32) -> Result<Lookup, LocateError> {
+    let port = store.port();
+    let wanted = FrameNo(frame);
     if let Some(snap) = store.snapshot(frame) {
-        return Ok(Located::Snapshot(snap));
+        return Ok(Lookup::Found(Located::Snapshot(snap)));
     }
     let newest = store.newest_frame();
     let ahead = newest.map_or(1, |n| wanted - FrameNo(n));
     if ahead > 0 {
-        if ahead as u32 > MAX_FRAMES_AHEAD {
-            return Err(LocateError::TooFarAhead {
-                frame: wanted,
-                newest,
-                max: MAX_FRAMES_AHEAD,
-            });
-        }
-        let mut rx = service
-            .hub
-            .subscribe(port)
-            .ok_or(lost(port, Some(wanted)))?;
-        let limit = (service.frame_period * (ahead as u32 + 2))
-            .min(MAX_WAIT)
-            .max(Duration::from_millis(200));
-        let waited = tokio::time::timeout(
-            limit,
-            rx.wait_for(|s| {
-                s.as_ref()
-                    .is_some_and(|s| FrameNo(s.frame()).reached(wanted))
-            }),
-        )
-        .await;
-        if waited.is_err() {
-            return Err(LocateError::Timeout {
-                frame: wanted,
-                waited_ms: limit.as_millis(),
-            });
-        }
-        if let Some(snap) = store.snapshot(frame) {
-            return Ok(Located::Snapshot(snap));
-        }
-        return Err(LocateError::Skipped {
-            frame: wanted,
-            port,
+        return Ok(Lookup::Ahead {
+            ahead: ahead as u32,
+            newest,
         });
     }
     match store.info(frame) {
-        Some(info) if store.reader().validate(&info).is_ok() => Ok(Located::Ring(info)),
+        Some(info) if store.reader().validate(&info).is_ok() => {
+            Ok(Lookup::Found(Located::Ring(info)))
+        }
         Some(_) => Err(lost(port, Some(wanted))),
         // Not indexed: before the first frame compressed since start-up, or a gap in the
         // index (a frame the compressor skipped) — never compressed, not overwritten.

@@ -36,11 +36,13 @@ pub struct ControlService {
     /// `[control] token`: writes must carry it.
     pub token: Option<String>,
     pub stats: Arc<ControlStats>,
+    /// The recorder, if recording is on.
+    pub record: Option<Arc<dyn crate::api::RecordControl>>,
 }
 
 impl ControlService {
     fn authorize(&self, op: &Op, given: Option<&str>) -> Result<(), OpError> {
-        let write = matches!(op, Op::Set(_));
+        let write = op.is_write();
         match (self.token.as_deref(), given) {
             (Some(expected), Some(given)) if token_matches(expected, given) => Ok(()),
             (Some(_), Some(_)) => Err(OpError::new(code::UNAUTHORIZED, "wrong token")),
@@ -81,6 +83,9 @@ impl ControlService {
                 "camera": camera.status().report(),
                 "ports": ops::port_clocks(camera),
             })),
+            op @ (Op::RecordStart(_) | Op::RecordStop(_) | Op::RecordStatus { .. }) => {
+                ops::record(self.record.as_deref(), &op).await
+            }
             Op::Subscribe(_) | Op::Unsubscribe {} => Err(OpError::new(
                 code::BAD_REQUEST,
                 "subscriptions are a control-socket op; over Zenoh, subscribe to the topics",

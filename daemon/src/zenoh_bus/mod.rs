@@ -237,6 +237,8 @@ pub struct Sources {
     pub link: Arc<CameraLink>,
     /// `[control] token`.
     pub token: Option<String>,
+    /// The recorder, if recording is on (for `record_*` over the control queryable).
+    pub record: Option<Arc<dyn crate::api::RecordControl>>,
 }
 
 impl ZenohBus {
@@ -457,6 +459,7 @@ async fn open(
             link: sources.link.clone(),
             token: sources.token.clone(),
             stats: stats.clone(),
+            record: sources.record.clone(),
         });
         tasks.push(runtime.spawn(control::serve(queryable, service, stopping.clone())));
         Some(stats)
