@@ -142,7 +142,14 @@ fn a_browser_shows_every_port_live_with_the_cameras_pixels_and_the_depth_map() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("camd.toml");
     std::fs::write(&config, common::LIVE_TILEPROC_CONFIG).unwrap();
-    let camd = common::start(&["--config", config.to_str().unwrap()]);
+    let recordings = dir.path().join("recordings");
+    std::fs::create_dir(&recordings).unwrap();
+    let camd = common::start(&[
+        "--config",
+        config.to_str().unwrap(),
+        "--record-root",
+        recordings.to_str().unwrap(),
+    ]);
     let width = common::first_frame_meta(camd.addr, 0)["width"].clone();
     assert!(width.as_u64() > Some(0), "{width}");
     let driver = chromedriver();
@@ -248,6 +255,26 @@ fn a_browser_shows_every_port_live_with_the_cameras_pixels_and_the_depth_map() {
         "const img = document.querySelector('#depth-view img.view');
          return img ? img.naturalWidth : 0;",
         |width| width.as_u64() > Some(0),
+    );
+
+    // A port being recorded carries a REC mark with its count of frames written.
+    let started = common::http(
+        camd.addr,
+        "POST",
+        "/api/v1/record",
+        Some(br#"{"op":"record_start","port":1,"dir":"page"}"#),
+    );
+    assert_eq!(
+        started.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&started.body)
+    );
+    wait_for(
+        &driver,
+        &session,
+        "return [0, 1].map(p => document.querySelector(`#port-${p} .rec`).textContent);",
+        |marks| marks[0] == "" && marks[1].as_str().is_some_and(|m| m.contains("REC")),
     );
 
     command(&driver, "DELETE", &format!("/session/{session}"), json!({}));

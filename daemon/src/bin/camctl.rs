@@ -137,6 +137,56 @@ enum Command {
     },
     /// The daemon's status.
     Status,
+    /// Recording to files under the daemon's [record] roots.
+    Record {
+        #[command(subcommand)]
+        action: RecordAction,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum RecordAction {
+    /// Record ports into DIR (under the root) from a frame that may be in the past.
+    Start {
+        /// Port(s) [default: all].
+        #[arg(short, long = "port", value_name = "PORT")]
+        ports: Vec<u8>,
+        /// The configured root to record under [default: the first].
+        #[arg(long, value_name = "NAME")]
+        root: Option<String>,
+        /// Directory under the root [default: one named after the time].
+        #[arg(long, value_name = "DIR")]
+        dir: Option<String>,
+        /// First frame: N, now, +N, -N (frames before the newest) or -Ss (seconds before).
+        #[arg(
+            long,
+            value_name = "FRAME",
+            default_value = "now",
+            allow_hyphen_values = true
+        )]
+        from: String,
+        /// Record this many frame numbers.
+        #[arg(long, value_name = "N", conflicts_with_all = ["last_frame", "duration"])]
+        frames: Option<u64>,
+        /// Record up to and including this frame.
+        #[arg(long, value_name = "FRAME", conflicts_with = "duration")]
+        last_frame: Option<u32>,
+        /// Record this many seconds (by frame timestamps).
+        #[arg(long, value_name = "SECS")]
+        duration: Option<f64>,
+        /// Roll over to a new file before one grows past this many MiB.
+        #[arg(long, value_name = "MIB")]
+        max_file_mib: Option<u64>,
+    },
+    /// End recordings (every running one without a name) after the newest frame.
+    Stop {
+        recording: Option<String>,
+        /// Return once the files are closed.
+        #[arg(long)]
+        wait: bool,
+    },
+    /// Recordings and their ports: frames written, skipped, dropped; files.
+    Status { recording: Option<String> },
 }
 
 fn default_socket() -> PathBuf {
@@ -310,7 +360,14 @@ impl Link {
 
 fn run(cli: &Cli, out: &Output) -> Result<(), ClientError> {
     let timeout = Duration::from_secs_f64(cli.timeout.clamp(0.001, 86_400.0));
-    let waits = matches!(cli.command, Command::Wait { .. } | Command::Watch { .. });
+    let waits = matches!(
+        cli.command,
+        Command::Wait { .. }
+            | Command::Watch { .. }
+            | Command::Record {
+                action: RecordAction::Stop { wait: true, .. }
+            }
+    );
     let mut client = match (&cli.zenoh, cli.tcp) {
         (Some(endpoint), _) => {
             // A wait's query lasts until its frame.
@@ -450,6 +507,18 @@ fn run(cli: &Cli, out: &Output) -> Result<(), ClientError> {
                 print_table(&result);
             }
         }
+        Command::Record { action } => {
+            let (op, fields) = record_request(action);
+            let result = client.call(op, fields)?;
+            if out.json {
+                out.json_line(&result);
+            } else {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&result).unwrap_or_default()
+                );
+            }
+        }
         Command::Status => {
             let result = client.call("status", Value::Null)?;
             if out.json {
@@ -463,6 +532,63 @@ fn run(cli: &Cli, out: &Output) -> Result<(), ClientError> {
         }
     }
     Ok(())
+}
+
+/// The op and fields of a `camctl record ...`.
+fn record_request(action: &RecordAction) -> (&'static str, Value) {
+    match action {
+        RecordAction::Start {
+            ports,
+            root,
+            dir,
+            from,
+            frames,
+            last_frame,
+            duration,
+            max_file_mib,
+        } => {
+            let mut fields = Map::new();
+            if !ports.is_empty() {
+                fields.insert("ports".into(), json!(ports));
+            }
+            let from = if from.ends_with('s') {
+                Value::from(from.as_str())
+            } else {
+                frame_value(from)
+            };
+            fields.insert("from".into(), from);
+            let optional = [
+                ("root", root.clone().map(Value::from)),
+                ("dir", dir.clone().map(Value::from)),
+                ("frames", frames.map(Value::from)),
+                ("last_frame", last_frame.map(Value::from)),
+                (
+                    "duration_ms",
+                    duration.map(|s| Value::from((s * 1000.0).round().max(0.0) as u64)),
+                ),
+                ("max_file_bytes", max_file_mib.map(|m| Value::from(m << 20))),
+            ];
+            for (key, value) in optional {
+                if let Some(value) = value {
+                    fields.insert(key.into(), value);
+                }
+            }
+            ("record_start", Value::Object(fields))
+        }
+        RecordAction::Stop { recording, wait } => {
+            let mut fields = json!({"wait": wait});
+            if let Some(id) = recording {
+                fields["recording"] = id.as_str().into();
+            }
+            ("record_stop", fields)
+        }
+        RecordAction::Status { recording } => (
+            "record_status",
+            recording
+                .as_ref()
+                .map_or(json!({}), |id| json!({"recording": id})),
+        ),
+    }
 }
 
 fn print_event(event: &Value) {
