@@ -26,8 +26,8 @@ armv7_binary="${CROSS_TARGET_DIR:-$repo/target}/armv7-unknown-linux-gnueabihf/re
 if [ "$only" = all ]; then
   step "armv7 build + whole test suite under qemu-arm (cross/test-armv7.sh)"
   # Gates CI: the build, and every test under emulation. Bounded so that a hang cannot eat
-  # the CI budget: the build takes ~10 min cold and the suite ~8 min under emulation.
-  timeout 45m bash cross/test-armv7.sh
+  # the CI budget: the build takes ~20 min cold and the suite ~15 min under emulation.
+  timeout 55m bash cross/test-armv7.sh
   step_done
 
   step "NEON in the tile kernels, stripped size (cross/neon-check.sh)"

@@ -130,6 +130,10 @@ pub struct StoreStats {
 
 struct Inner {
     index: VecDeque<FrameInfo>,
+    /// The settings each indexed frame's Exif was made with (beside `index`, entry for
+    /// entry), so that a frame read from the ring later gets the same Exif as its snapshot:
+    /// the same frame is the same bytes for as long as camd serves it.
+    index_settings: VecDeque<Option<FrameSettings>>,
     /// The first frame indexed since the store started: older frames were never seen.
     first_frame: Option<u32>,
     snapshots: VecDeque<Arc<FrameSnapshot>>,
@@ -153,6 +157,7 @@ impl PortStore {
             reader,
             inner: Mutex::new(Inner {
                 index: VecDeque::with_capacity(INDEX_FRAMES),
+                index_settings: VecDeque::with_capacity(INDEX_FRAMES),
                 first_frame: None,
                 snapshots: VecDeque::new(),
                 snapshot_bytes: 0,
@@ -280,10 +285,20 @@ impl PortStore {
         }
     }
 
-    /// The header of an indexed record: its format's tables (cached) and its Exif segment.
+    /// The settings an indexed record's Exif was made with, if it is indexed.
+    fn indexed_settings(&self, info: &FrameInfo) -> Option<Option<FrameSettings>> {
+        let inner = self.inner();
+        let at = inner.index.iter().rposition(|i| i == info)?;
+        inner.index_settings.get(at).copied()
+    }
+
+    /// The header of an indexed record: its format's tables (cached) and its Exif segment
+    /// (with the settings it was first made with, for a frame already indexed).
     pub fn record_header(&self, info: &FrameInfo, meta: &dyn FrameMetaProvider) -> RecordHeader {
         let key = HeaderKey::of(&info.header);
-        let settings = meta.frame_settings(self.port(), info.frame());
+        let settings = self
+            .indexed_settings(info)
+            .unwrap_or_else(|| meta.frame_settings(self.port(), info.frame()));
         let exif = jpeg::exif_segment(&ExifFields {
             port: self.port(),
             frame: info.frame(),
@@ -370,9 +385,15 @@ impl PortStore {
         for info in found.iter().rev() {
             if inner.index.len() == INDEX_FRAMES {
                 inner.index.pop_front();
+                inner.index_settings.pop_front();
             }
             inner.first_frame.get_or_insert(info.frame());
             inner.index.push_back(*info);
+            let settings = fresh
+                .iter()
+                .find(|s| s.info == *info)
+                .and_then(|s| s.settings);
+            inner.index_settings.push_back(settings);
         }
         for snap in &fresh {
             inner.stats.frames += 1;

@@ -51,8 +51,9 @@ pub struct Scan {
     pub timestamp_scale_ns: u64,
     pub frame_period_ns: Option<u64>,
     pub blocks: Vec<Block>,
-    /// `(time, cluster element offset, size field offset, size known)`.
-    pub clusters: Vec<(u64, u64, u64, bool)>,
+    /// `(time, cluster element offset, size field offset, size known)`; the size field's
+    /// offset is `None` unless it has the 8 bytes camd reserves (only those can be patched).
+    pub clusters: Vec<(u64, u64, Option<u64>, bool)>,
     /// The reserved fields, if the file has camd's layout.
     pub layout: Option<Layout>,
     /// Segment-wide tags (name, value).
@@ -301,12 +302,9 @@ pub fn scan_bytes(buf: &[u8], path: &Path) -> Result<Scan, CheckError> {
                     }
                     inner = cend;
                 }
-                scan.clusters.push((
-                    time.unwrap_or(0),
-                    at as u64,
-                    (data - 8) as u64,
-                    known && !cut,
-                ));
+                let size_at = (data - at - 4 == 8).then_some((data - 8) as u64);
+                scan.clusters
+                    .push((time.unwrap_or(0), at as u64, size_at, known && !cut));
                 scan.complete_end = inner as u64;
                 if cut {
                     break;
@@ -491,26 +489,40 @@ pub fn repair(path: &Path) -> Result<bool, CheckError> {
     if scan.has_cues {
         return Err(unrepairable("it has Cues but is not closed"));
     }
-    let file = OpenOptions::new().write(true).open(path).map_err(io_err)?;
-    file.set_len(scan.complete_end).map_err(io_err)?;
-    // Every cluster but the last had its size written when the next began; fill in any that
-    // did not, the last one through the writer's own close.
+    // Every cluster but the last had its size written when the next began; any that did not
+    // gets it here, the last one through the writer's own close. Only camd's 8-byte size
+    // fields can be filled in place: anything else is refused before the file is touched.
     let mut cue_points = Vec::with_capacity(scan.clusters.len());
+    let mut patches = Vec::new();
     let mut open = None;
     for (i, &(time, at, size_at, known)) in scan.clusters.iter().enumerate() {
         cue_points.push((time, at - layout.segment_start));
-        if i + 1 == scan.clusters.len() {
-            open = Some(OpenCluster {
-                at,
-                size_at,
-                timestamp: time,
-            });
-        } else if !known {
-            let next = scan.clusters[i + 1].1;
-            use std::os::unix::fs::FileExt;
-            file.write_all_at(&mkv::size8(next - size_at - 8), size_at)
-                .map_err(io_err)?;
+        let last = i + 1 == scan.clusters.len();
+        match size_at {
+            Some(size_at) if last => {
+                open = Some(OpenCluster {
+                    at,
+                    size_at,
+                    timestamp: time,
+                })
+            }
+            Some(size_at) if !known => {
+                let next = scan.clusters[i + 1].1;
+                patches.push((size_at, mkv::size8(next - size_at - 8)));
+            }
+            _ if known && !last => {}
+            _ => {
+                return Err(unrepairable(
+                    "a cluster's size field is not the 8 bytes camd reserves",
+                ));
+            }
         }
+    }
+    let file = OpenOptions::new().write(true).open(path).map_err(io_err)?;
+    file.set_len(scan.complete_end).map_err(io_err)?;
+    for (at, size) in patches {
+        use std::os::unix::fs::FileExt;
+        file.write_all_at(&size, at).map_err(io_err)?;
     }
     let period_units = scan.frame_period_ns.unwrap_or(0) / TIMESTAMP_SCALE_NS;
     let writer = MkvFile::resume(
@@ -613,5 +625,91 @@ impl Scan {
             .iter()
             .find(|(n, _)| n == name)
             .map(|(_, v)| v.as_str())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::mkv::TrackSpec;
+
+    fn spec() -> TrackSpec {
+        TrackSpec {
+            codec: Codec::Mjpeg,
+            width: 64,
+            height: 48,
+            name: "test".into(),
+            frame_period_ns: Some(100_000_000),
+            epoch_us: 1_700_000_000_000_000,
+            tags: vec![(crate::record::TAG_PORT.into(), "0".into())],
+        }
+    }
+
+    /// A file as a writer leaves it when it dies: 25 frames at 10 fps (3 clusters), the last
+    /// cluster open, no Cues; and the end offset of each block.
+    fn unfinished(dir: &Path) -> (Vec<u8>, Vec<u64>) {
+        let path = dir.join("open.mkv");
+        let mut mkv = MkvFile::create(File::create(&path).unwrap(), &spec()).unwrap();
+        let mut ends = Vec::new();
+        for i in 0..25u64 {
+            let frame = vec![i as u8; 40 + (i as usize * 7) % 90];
+            mkv.write_frame(i * 1000, &[&frame[..10], &frame[10..]])
+                .unwrap();
+            ends.push(mkv.len());
+        }
+        (std::fs::read(&path).unwrap(), ends)
+    }
+
+    #[test]
+    fn a_file_cut_at_any_byte_keeps_its_complete_blocks_and_repairs() {
+        let dir = tempfile::tempdir().unwrap();
+        let (bytes, ends) = unfinished(dir.path());
+        let head = ends[0] as usize - 60;
+        for cut in (head..=bytes.len()).step_by(13).chain([bytes.len()]) {
+            let path = dir.path().join("cut.mkv");
+            std::fs::write(&path, &bytes[..cut]).unwrap();
+            let complete = ends.iter().filter(|&&e| e as usize <= cut).count();
+            let scan = scan_bytes(&bytes[..cut], &path).unwrap();
+            assert_eq!(scan.blocks.len(), complete, "cut at {cut}");
+            assert!(!scan.closed());
+            assert!(repair(&path).unwrap(), "cut at {cut}");
+            let closed = std::fs::read(&path).unwrap();
+            let again = scan_bytes(&closed, &path).unwrap();
+            assert!(again.closed(), "cut at {cut}");
+            assert_eq!(again.blocks.len(), complete, "cut at {cut}");
+            assert_eq!(again.complete_end, closed.len() as u64);
+            assert!(!repair(&path).unwrap(), "a closed file is left alone");
+            // The frames' bytes survive: block i is frame i.
+            for (i, block) in again.blocks.iter().enumerate() {
+                let data =
+                    &closed[block.data_at as usize..(block.data_at + block.data_len) as usize];
+                assert!(
+                    data.iter().all(|&b| b == i as u8),
+                    "cut at {cut}, block {i}"
+                );
+                assert_eq!(block.time, i as u64 * 1000);
+            }
+        }
+    }
+
+    #[test]
+    fn junk_is_a_format_error_not_a_panic() {
+        let path = Path::new("junk.mkv");
+        for junk in [
+            &b""[..],
+            b"\x1a\x45\xdf",
+            b"\x1a\x45\xdf\xa3\x88",
+            &[0xFF; 64],
+            &[0x01; 64],
+        ] {
+            assert!(scan_bytes(junk, path).is_err());
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let (bytes, _) = unfinished(dir.path());
+        let mut flipped = bytes.clone();
+        for i in (0..flipped.len()).step_by(7) {
+            flipped[i] ^= 0x5A;
+            let _ = scan_bytes(&flipped, path);
+        }
     }
 }

@@ -102,6 +102,8 @@ pub struct PortProgress {
     pub dropped: Counted,
     pub files: Vec<String>,
     pub error: Option<Value>,
+    /// CPU time of the port's writer thread so far (user + system), milliseconds.
+    pub writer_cpu_ms: f64,
 }
 
 /// A count and the first frames it counted.

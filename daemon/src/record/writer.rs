@@ -48,6 +48,13 @@ pub fn bayer_pattern(shift: u8) -> String {
         .collect()
 }
 
+/// The calling thread's CPU time (user + system), milliseconds.
+fn thread_cpu_ms() -> f64 {
+    use nix::time::{ClockId, clock_gettime};
+    clock_gettime(ClockId::CLOCK_THREAD_CPUTIME_ID)
+        .map_or(0.0, |t| t.tv_sec() as f64 * 1e3 + t.tv_nsec() as f64 / 1e6)
+}
+
 /// Why a recording of a port ended early.
 #[derive(Debug)]
 struct Fault {
@@ -110,6 +117,7 @@ impl Writer {
             self.dir.remove(&file_name(port, 1));
         }
         let outcome = outcome.and(closed);
+        self.job.update(|p| p.writer_cpu_ms = thread_cpu_ms());
         let id = self.recording.id.clone();
         let progress = self.job.update(|p| {
             match &outcome {
@@ -292,6 +300,7 @@ impl Writer {
 
     /// After a cluster ended: fsync as the policy says, and notice a removed directory.
     fn cluster_ended(&self, out: &mut Output) -> Result<(), Fault> {
+        self.job.update(|p| p.writer_cpu_ms = thread_cpu_ms());
         out.clusters_since_sync += 1;
         let by_count = self.settings.fsync_clusters > 0
             && out.clusters_since_sync >= self.settings.fsync_clusters;
