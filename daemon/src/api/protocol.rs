@@ -1479,11 +1479,11 @@ mod tests {
         let cases = [
             (
                 r#"{"id":1,"op":"frob"}"#,
-                "unknown op \"frob\" (known: set, get, wait, subscribe, unsubscribe, status, params)",
+                "unknown op \"frob\" (known: set, get, wait, subscribe, unsubscribe, status, params, record_start, record_stop, record_status)",
             ),
             (
                 r#"{"id":1}"#,
-                "missing \"op\" (one of set, get, wait, subscribe, unsubscribe, status, params)",
+                "missing \"op\" (one of set, get, wait, subscribe, unsubscribe, status, params, record_start, record_stop, record_status)",
             ),
             (r#"{"id":1,"op":0}"#, "op must be a string, got a number"),
             (
@@ -1538,7 +1538,7 @@ mod tests {
             ),
             (
                 r#"{"id":1,"op":"subscribe","events":[]}"#,
-                "events must list \"frame\" and/or \"image\"",
+                "events must list \"frame\", \"image\" and/or \"record\"",
             ),
         ];
         for (text, message) in cases {
