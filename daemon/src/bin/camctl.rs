@@ -240,6 +240,18 @@ impl Output {
         let _ = out.flush();
     }
 
+    /// A result as one JSON line (`--json`) or indented JSON.
+    fn pretty(&self, value: &Value) {
+        if self.json {
+            self.json_line(value);
+        } else {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(value).unwrap_or_default()
+            );
+        }
+    }
+
     fn error(&self, e: &ClientError) -> ExitCode {
         if let (true, ClientError::Daemon { body, .. }) = (self.json, e) {
             self.json_line(body);
@@ -509,27 +521,9 @@ fn run(cli: &Cli, out: &Output) -> Result<(), ClientError> {
         }
         Command::Record { action } => {
             let (op, fields) = record_request(action);
-            let result = client.call(op, fields)?;
-            if out.json {
-                out.json_line(&result);
-            } else {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&result).unwrap_or_default()
-                );
-            }
+            out.pretty(&client.call(op, fields)?);
         }
-        Command::Status => {
-            let result = client.call("status", Value::Null)?;
-            if out.json {
-                out.json_line(&result);
-            } else {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&result).unwrap_or_default()
-                );
-            }
-        }
+        Command::Status => out.pretty(&client.call("status", Value::Null)?),
     }
     Ok(())
 }

@@ -182,10 +182,10 @@ impl Ifd {
     }
 }
 
-/// `YYYY:MM:DD HH:MM:SS` (UTC) of a Unix time in seconds.
-fn exif_datetime(secs: u64) -> String {
+/// Year, month, day, hour, minute, second (UTC) of a Unix time in seconds.
+pub fn utc_fields(secs: u64) -> [i64; 6] {
     let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
+    let rem = (secs % 86_400) as i64;
     // Civil-from-days (proleptic Gregorian).
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
@@ -196,12 +196,13 @@ fn exif_datetime(secs: u64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + (m <= 2) as i64;
-    format!(
-        "{y:04}:{m:02}:{d:02} {:02}:{:02}:{:02}",
-        rem / 3600,
-        rem / 60 % 60,
-        rem % 60
-    )
+    [y, m, d, rem / 3600, rem / 60 % 60, rem % 60]
+}
+
+/// `YYYY:MM:DD HH:MM:SS` (UTC) of a Unix time in seconds.
+fn exif_datetime(secs: u64) -> String {
+    let [y, m, d, hh, mm, ss] = utc_fields(secs);
+    format!("{y:04}:{m:02}:{d:02} {hh:02}:{mm:02}:{ss:02}")
 }
 
 /// The APP1 Exif segment (marker included) for a frame.

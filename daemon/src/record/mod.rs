@@ -450,25 +450,8 @@ fn unix_ms() -> u64 {
 
 /// A directory name from the time: `2026-12-22T10-45-12Z-rec-3`.
 fn default_dir(id: &str) -> String {
-    let secs = unix_ms() / 1000;
-    let days = secs / 86_400;
-    let rem = secs % 86_400;
-    // Civil date from days since 1970 (Howard Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + (m <= 2) as i64;
-    format!(
-        "{y:04}-{m:02}-{d:02}T{:02}-{:02}-{:02}Z-{id}",
-        rem / 3600,
-        rem / 60 % 60,
-        rem % 60
-    )
+    let [y, m, d, hh, mm, ss] = crate::circbuf::jpeg::utc_fields(unix_ms() / 1000);
+    format!("{y:04}-{m:02}-{d:02}T{hh:02}-{mm:02}-{ss:02}Z-{id}")
 }
 
 impl RecordControl for Recorder {
