@@ -272,11 +272,18 @@ fn kill_9_leaves_a_file_that_plays_and_repairs() {
     let (mut rig, roots) = rig("1", 10.0, &[]);
     let mut client = rig.client();
     wait_frame(&rig, &mut client, 0, 3);
-    let started = call(
-        &mut client,
-        "record_start",
-        json!({"port": 0, "dir": "killed"}),
+    // Started by camctl, as an operator would.
+    let out = Command::new(env!("CARGO_BIN_EXE_camctl"))
+        .args(["--socket", &rig.socket.display().to_string(), "--json"])
+        .args(["record", "start", "--port", "0", "--dir", "killed"])
+        .output()
+        .expect("run camctl");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
+    let started: Value = serde_json::from_slice(&out.stdout).expect("camctl --json");
     let id = started["recording"].clone();
     let written = common::control::poll_per_frame(&mut client, "15 frames recorded", |c| {
         let status = call(c, "record_status", json!({"recording": id}));
