@@ -152,6 +152,25 @@ fn ffmpeg_frames(file: &Path, out: &Path) -> Vec<Vec<u8>> {
         .collect()
 }
 
+/// Frames GStreamer's `matroskademux ! jpegdec` decodes from a file.
+fn gstreamer_frames(file: &Path) -> u64 {
+    let args: Vec<String> = vec![
+        "filesrc".into(),
+        format!("location={}", file.display()),
+        "!".into(),
+        "matroskademux".into(),
+        "!".into(),
+        "jpegdec".into(),
+        "!".into(),
+        "fakesink".into(),
+        "silent=false".into(),
+        "-v".into(),
+    ];
+    let (ok, out, err) = run_bounded("gst-launch-1.0", &args, None);
+    assert!(ok, "GStreamer: {err}");
+    out.lines().filter(|l| l.contains("chain")).count() as u64
+}
+
 fn camd_record(args: &[&str]) -> (bool, String) {
     let out = Command::new(CAMD)
         .arg("record")
@@ -235,27 +254,10 @@ fn records_exactly_the_frames_asked_for_from_the_past() {
                 times[i]
             );
         }
-        let (ok, out, err) = run_bounded(
-            "gst-launch-1.0",
-            &[
-                "filesrc".into(),
-                format!("location={}", file.display()),
-                "!".into(),
-                "matroskademux".into(),
-                "!".into(),
-                "jpegdec".into(),
-                "!".into(),
-                "fakesink".into(),
-                "silent=false".into(),
-                "-v".into(),
-            ],
-            None,
-        );
-        assert!(ok, "GStreamer: {err}");
-        let decoded = out.lines().filter(|l| l.contains("chain")).count();
+        let decoded = gstreamer_frames(&file);
         assert_eq!(
             decoded,
-            FRAMES as usize,
+            FRAMES as u64,
             "GStreamer decoded {decoded} frames of {}",
             file.display()
         );
@@ -299,6 +301,19 @@ fn kill_9_leaves_a_file_that_plays_and_repairs() {
         playable >= written,
         "{playable} frames play, {written} were reported written"
     );
+    assert_eq!(gstreamer_frames(&file), playable);
+    // Cut inside its last block (as a power cut may leave it): both players still play every
+    // complete block, and so many check finds.
+    let cut = roots.path().join("cut.mkv");
+    let bytes = std::fs::read(&file).expect("read");
+    std::fs::write(&cut, &bytes[..bytes.len() - 5000]).expect("write");
+    let (_, text) = camd_record(&["check", &cut.display().to_string()]);
+    let blocks = ffprobe_frames(&cut);
+    assert!(
+        text.contains(&format!("{blocks} blocks")) && text.contains("cut-off"),
+        "{text}"
+    );
+    assert_eq!(gstreamer_frames(&cut), blocks);
     let (ok, text) = camd_record(&["check", &file.display().to_string()]);
     assert!(!ok && text.contains("NOT closed"), "{text}");
     let (ok, text) = camd_record(&["check", "--repair", &file.display().to_string()]);
