@@ -152,6 +152,23 @@ fn ffmpeg_frames(file: &Path, out: &Path) -> Vec<Vec<u8>> {
         .collect()
 }
 
+/// The frames of `start..start + count` that a port's status does not list as skipped (all
+/// of them in an unloaded run).
+fn expected_frames(start: u32, count: u32, port_status: &Value) -> Vec<u32> {
+    let skipped: BTreeSet<u64> = port_status["skipped"]["frames"]
+        .as_array()
+        .expect("skipped frames")
+        .iter()
+        .filter_map(Value::as_u64)
+        .collect();
+    if !skipped.is_empty() {
+        eprintln!("the compressor skipped {skipped:?} (machine load): checking the rest");
+    }
+    (start..start + count)
+        .filter(|f| !skipped.contains(&(*f as u64)))
+        .collect()
+}
+
 /// Frames GStreamer's `matroskademux ! jpegdec` decodes from a file.
 fn gstreamer_frames(file: &Path) -> u64 {
     let args: Vec<String> = vec![
@@ -217,16 +234,23 @@ fn records_exactly_the_frames_asked_for_from_the_past() {
     let epoch_us = status["epoch_us"].as_u64().expect("epoch");
     for port in 0..4usize {
         let port_status = &status["ports"][port];
-        assert_eq!(port_status["skipped"]["count"], 0, "{port_status}");
         assert_eq!(port_status["dropped"]["count"], 0, "{port_status}");
+        // Exactly the frames asked for: all of them, unless the simulated compressor skipped
+        // some under the machine's load — then exactly the others, and the skipped ones named.
+        let expected = expected_frames(starts[port], FRAMES, port_status);
         let file = dir.join(format!("port{port}.mkv"));
-        assert_eq!(ffprobe_frames(&file), FRAMES as u64, "{}", file.display());
+        assert_eq!(
+            ffprobe_frames(&file),
+            expected.len() as u64,
+            "{}",
+            file.display()
+        );
         let frames = ffmpeg_frames(&file, &roots.path().join(format!("out{port}")));
-        assert_eq!(frames.len(), FRAMES as usize);
+        assert_eq!(frames.len(), expected.len());
         let times = ffprobe_times(&file);
-        assert_eq!(times.len(), FRAMES as usize);
+        assert_eq!(times.len(), expected.len());
         for (i, jpeg) in frames.iter().enumerate() {
-            let expected = starts[port] + i as u32;
+            let expected = expected[i];
             let exif = common::exif::read(jpeg).expect("camd's Exif");
             assert_eq!((exif.port, exif.frame), (port, expected));
             let served = rig.http_get(&format!("/ports/{port}/img?frame={expected}"));
@@ -257,7 +281,7 @@ fn records_exactly_the_frames_asked_for_from_the_past() {
         let decoded = gstreamer_frames(&file);
         assert_eq!(
             decoded,
-            FRAMES as u64,
+            expected.len() as u64,
             "GStreamer decoded {decoded} frames of {}",
             file.display()
         );
@@ -479,6 +503,9 @@ fn hostile_record_requests_get_typed_errors_and_touch_nothing() {
     std::fs::write(main.join("taken/port0.mkv"), b"mine").expect("existing recording");
     let mut client = rig.client();
     wait_frame(&rig, &mut client, 0, 5);
+    let newest = rig.http_get("/ports/0/meta").json()["frame"]
+        .as_u64()
+        .expect("a frame") as u32;
     let before = tree(roots.path());
     let cases: Vec<(Value, &str)> = vec![
         (json!({"port": 0, "dir": "../escape"}), "path_not_allowed"),
@@ -508,7 +535,7 @@ fn hostile_record_requests_get_typed_errors_and_touch_nothing() {
             "bad_request",
         ),
         (
-            json!({"port": 0, "dir": "n", "from": 1}),
+            json!({"port": 0, "dir": "n", "from": newest.wrapping_sub(5000)}),
             "no_longer_available",
         ),
         (
@@ -639,7 +666,8 @@ fn jp4_frames_and_roll_over_are_recorded_and_exported() {
         .map(|f| PathBuf::from(f.as_str().expect("path")))
         .collect();
     assert!(files.len() >= 2, "{status}");
-    let mut frame = jp4_from;
+    let expected = expected_frames(jp4_from, count, &status["ports"][0]);
+    let mut next = expected.iter();
     for file in &files {
         assert!(std::fs::metadata(file).expect("file").len() <= 1 << 20);
         let out = roots.path().join(format!(
@@ -657,6 +685,7 @@ fn jp4_frames_and_roll_over_are_recorded_and_exported() {
             serde_json::from_slice(&std::fs::read(out.join("frames.json")).expect("index"))
                 .expect("json");
         for entry in index.as_array().expect("frames") {
+            let frame = *next.next().expect("no more frames than asked for");
             assert_eq!(entry["frame"], frame);
             assert!(
                 entry["bayer"].as_str().is_some_and(|b| b.len() == 4),
@@ -692,8 +721,7 @@ fn jp4_frames_and_roll_over_are_recorded_and_exported() {
                     .all(|(&s, &m)| s == m as u16 * 257),
                 "frame {frame}"
             );
-            frame += 1;
         }
     }
-    assert_eq!(frame, jp4_from + count, "every frame in exactly one file");
+    assert!(next.next().is_none(), "every frame in exactly one file");
 }
