@@ -22,9 +22,26 @@ fn arg(name: &str) -> Option<String> {
         .and_then(|i| args.get(i + 1).cloned())
 }
 
+/// A numeric argument, its default, or a one-line error and exit code 2.
+fn number(name: &str, default: usize) -> usize {
+    match arg(name) {
+        None => default,
+        Some(text) => text.parse().unwrap_or_else(|_| {
+            eprintln!("record_writer: {name} takes a whole number, got '{text}'");
+            std::process::exit(2)
+        }),
+    }
+}
+
+/// Ends the benchmark with a one-line error.
+fn fail(what: &str, e: impl std::fmt::Display) -> ! {
+    eprintln!("record_writer: {what}: {e}");
+    std::process::exit(1)
+}
+
 fn cpu_seconds() -> f64 {
     let usage = nix::sys::resource::getrusage(nix::sys::resource::UsageWho::RUSAGE_SELF)
-        .expect("getrusage");
+        .unwrap_or_else(|e| fail("getrusage", e));
     let secs = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 / 1e6;
     secs(usage.user_time()) + secs(usage.system_time())
 }
@@ -35,10 +52,9 @@ fn main() {
         println!("record_writer: pass --dir DIR (see scripts/bench-record.sh)");
         return;
     };
-    let frames: usize = arg("--frames").map_or(2000, |n| n.parse().expect("--frames N"));
-    let frame_bytes: usize =
-        arg("--frame-kib").map_or(300, |k| k.parse::<usize>().expect("--frame-kib K")) * 1024;
-    let fsync_clusters: usize = arg("--fsync-clusters").map_or(0, |n| n.parse().expect("N"));
+    let frames = number("--frames", 2000);
+    let frame_bytes = number("--frame-kib", 300) * 1024;
+    let fsync_clusters = number("--fsync-clusters", 0);
     let mut seed = 0x9E37_79B9_7F4A_7C15u64;
     let buffers: Vec<Vec<u8>> = (0..32)
         .map(|_| {
@@ -54,7 +70,7 @@ fn main() {
         .collect();
     let path = std::path::Path::new(&dir).join("record-writer-bench.mkv");
     let _ = std::fs::remove_file(&path);
-    let file = std::fs::File::create(&path).expect("create the file");
+    let file = std::fs::File::create(&path).unwrap_or_else(|e| fail("creating the file", e));
     let spec = TrackSpec {
         codec: Codec::Mjpeg,
         width: 1920,
@@ -66,19 +82,19 @@ fn main() {
     };
     let cpu0 = cpu_seconds();
     let t0 = Instant::now();
-    let mut mkv = MkvFile::create(file, &spec).expect("head");
+    let mut mkv = MkvFile::create(file, &spec).unwrap_or_else(|e| fail("writing", e));
     let mut clusters = 0;
     for i in 0..frames {
         let time = (i as u64 * 33_333) / UNIT_US;
         mkv.write_frame(time, &[&buffers[i % buffers.len()]])
-            .expect("write");
+            .unwrap_or_else(|e| fail("writing", e));
         if fsync_clusters > 0 && mkv.clusters() >= clusters + fsync_clusters {
             clusters = mkv.clusters();
-            mkv.file().sync_data().expect("fsync");
+            mkv.file().sync_data().unwrap_or_else(|e| fail("fsync", e));
         }
     }
     let len = mkv.len();
-    mkv.finish(true).expect("close");
+    mkv.finish(true).unwrap_or_else(|e| fail("closing", e));
     let wall = t0.elapsed().as_secs_f64();
     let cpu = cpu_seconds() - cpu0;
     let _ = std::fs::remove_file(&path);

@@ -583,7 +583,10 @@ pub fn export(path: &Path, out: &Path) -> Result<Vec<ExportedFrame>, CheckError>
                         path: path.to_owned(),
                         why: format!("block {i}: JP4 frame does not decode: {e}"),
                     })?;
-                    let info = decoder.info().expect("decoded");
+                    let info = decoder.info().ok_or_else(|| CheckError::Format {
+                        path: path.to_owned(),
+                        why: format!("block {i}: JP4 frame has no header"),
+                    })?;
                     let (w, h) = (info.width as usize, info.height as usize);
                     let mut mosaic = Vec::with_capacity(w * h);
                     crate::hw::cmprs::jp4_unshuffle(&pixels, w, h, &mut mosaic);
@@ -612,8 +615,9 @@ pub fn export(path: &Path, out: &Path) -> Result<Vec<ExportedFrame>, CheckError>
             bayer: pattern,
         });
     }
-    let json = serde_json::to_vec_pretty(&index).expect("serialisable");
     let index_path = out.join("frames.json");
+    let json =
+        serde_json::to_vec_pretty(&index).map_err(|e| io_err(&index_path, io::Error::other(e)))?;
     std::fs::write(&index_path, json).map_err(|e| io_err(&index_path, e))?;
     Ok(index)
 }

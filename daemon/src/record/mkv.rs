@@ -193,13 +193,19 @@ fn void(out: &mut Vec<u8>, total: usize) {
     out.resize(out.len() + total - 2, 0);
 }
 
-/// The Seek entry for the Cues at `position` (fixed size: [`CUES_SEEK_BYTES`]).
-fn cues_seek(position: u64) -> Vec<u8> {
-    let mut out = Vec::new();
-    master(&mut out, id::SEEK, |s| {
-        element(s, id::SEEK_ID, &id::CUES.to_be_bytes());
+/// A SeekHead entry for the element `target` at `position` (fixed size, whatever the
+/// position: [`CUES_SEEK_BYTES`]).
+fn seek_entry(out: &mut Vec<u8>, target: u32, position: u64) {
+    master(out, id::SEEK, |s| {
+        element(s, id::SEEK_ID, &target.to_be_bytes());
         uint8(s, id::SEEK_POSITION, position);
     });
+}
+
+/// The Seek entry for the Cues at `position`.
+fn cues_seek(position: u64) -> Vec<u8> {
+    let mut out = Vec::with_capacity(CUES_SEEK_BYTES);
+    seek_entry(&mut out, id::CUES, position);
     out
 }
 
@@ -294,18 +300,12 @@ pub fn file_head(spec: &TrackSpec) -> (Vec<u8>, Layout) {
     });
 
     // SeekHead: Info, Tracks, Tags at their positions after it; a Void for the Cues' entry.
-    let seek = |s: &mut Vec<u8>, target: u32, position: u64| {
-        master(s, id::SEEK, |e| {
-            element(e, id::SEEK_ID, &target.to_be_bytes());
-            uint8(e, id::SEEK_POSITION, position);
-        });
-    };
     let head_len = {
         // Fixed-size entries: the SeekHead's length does not depend on the positions.
         let mut probe = Vec::new();
-        seek(&mut probe, id::INFO, 0);
-        seek(&mut probe, id::TRACKS, 0);
-        seek(&mut probe, id::TAGS, 0);
+        seek_entry(&mut probe, id::INFO, 0);
+        seek_entry(&mut probe, id::TRACKS, 0);
+        seek_entry(&mut probe, id::TAGS, 0);
         void(&mut probe, CUES_SEEK_BYTES);
         let mut el = Vec::new();
         element(&mut el, id::SEEK_HEAD, &probe);
@@ -315,9 +315,9 @@ pub fn file_head(spec: &TrackSpec) -> (Vec<u8>, Layout) {
     let tracks_at = info_at + info_el.len() as u64;
     let tags_at = tracks_at + tracks.len() as u64;
     let mut entries = Vec::new();
-    seek(&mut entries, id::INFO, info_at);
-    seek(&mut entries, id::TRACKS, tracks_at);
-    seek(&mut entries, id::TAGS, tags_at);
+    seek_entry(&mut entries, id::INFO, info_at);
+    seek_entry(&mut entries, id::TRACKS, tracks_at);
+    seek_entry(&mut entries, id::TAGS, tags_at);
     let cues_seek_in_head = entries.len();
     void(&mut entries, CUES_SEEK_BYTES);
     let mut seek_head = Vec::new();
@@ -489,24 +489,24 @@ impl MkvFile {
     /// Appends one frame at `time` (units since the epoch), given as pieces. On an error the
     /// file may end in a partial block: [`MkvFile::cut_back`] removes it.
     pub fn write_frame(&mut self, time: u64, pieces: &[&[u8]]) -> io::Result<()> {
-        let starts_cluster = match self.cluster {
-            None => true,
-            Some(c) => time < c.timestamp || time - c.timestamp >= CLUSTER_UNITS,
+        let cluster = match self.cluster {
+            Some(c) if time >= c.timestamp && time - c.timestamp < CLUSTER_UNITS => c,
+            _ => {
+                self.close_cluster()?;
+                let (head, size_at) = cluster_head(time);
+                self.file.write_all(&head)?;
+                let cluster = OpenCluster {
+                    at: self.len,
+                    size_at: self.len + size_at as u64,
+                    timestamp: time,
+                };
+                self.cluster = Some(cluster);
+                self.cue_points
+                    .push((time, self.len - self.layout.segment_start));
+                self.len += head.len() as u64;
+                cluster
+            }
         };
-        if starts_cluster {
-            self.close_cluster()?;
-            let (head, size_at) = cluster_head(time);
-            self.file.write_all(&head)?;
-            self.cluster = Some(OpenCluster {
-                at: self.len,
-                size_at: self.len + size_at as u64,
-                timestamp: time,
-            });
-            self.cue_points
-                .push((time, self.len - self.layout.segment_start));
-            self.len += head.len() as u64;
-        }
-        let cluster = self.cluster.expect("a cluster is open");
         let len: usize = pieces.iter().map(|p| p.len()).sum();
         let mut head = std::mem::take(&mut self.head);
         block_head(&mut head, (time - cluster.timestamp) as i16, len);
@@ -535,16 +535,6 @@ impl MkvFile {
             self.file.write_all_at(&size8(size), c.size_at)?;
         }
         Ok(())
-    }
-
-    /// Finishes the open cluster (its size filled in); the next frame opens another.
-    pub fn end_cluster(&mut self) -> io::Result<()> {
-        self.close_cluster()
-    }
-
-    /// Whether a cluster is open.
-    pub fn in_cluster(&self) -> bool {
-        self.cluster.is_some()
     }
 
     /// Closes the file: the open cluster's size, the Cues (skipped if there is no room for

@@ -271,10 +271,6 @@ impl Recorder {
         self.state.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    pub fn settings(&self) -> &RecordSettings {
-        &self.settings
-    }
-
     /// Ends every recording after the frame being written and waits for the writers.
     pub fn shutdown(&self) {
         let threads = {
@@ -478,8 +474,9 @@ impl RecordControl for Recorder {
             )
         })?;
         // The path's text first: a hostile path is refused before anything else is looked at.
-        let rel_dir = request.dir.as_deref().map(paths::components).transpose()?;
-        drop(rel_dir);
+        if let Some(dir) = &request.dir {
+            paths::components(dir)?;
+        }
         let ports: Vec<usize> = if request.ports.is_empty() {
             self.images.stores.iter().map(|s| s.port()).collect()
         } else {

@@ -248,7 +248,6 @@ impl Writer {
         let pieces = snap.parts(true);
         let len: usize = pieces.iter().map(|p| p.len()).sum();
         let roll = match output.as_ref() {
-            None => None,
             Some(out) if out.format != format => Some("format"),
             Some(out)
                 if !out.mkv.is_empty()
@@ -256,10 +255,10 @@ impl Writer {
             {
                 Some("size")
             }
-            Some(_) => None,
+            _ => None,
         };
-        if let Some(reason) = roll {
-            let old = output.take().expect("a file is open");
+        let rolled = roll.and_then(|reason| output.take().map(|old| (reason, old)));
+        if let Some((reason, old)) = rolled {
             let old_name = old.name.clone();
             self.close(old)?;
             *part += 1;
@@ -270,10 +269,10 @@ impl Writer {
                 json!({"reason": reason, "closed": old_name}),
             );
         }
-        if output.is_none() {
-            *output = Some(self.open(part, snap)?);
-        }
-        let out = output.as_mut().expect("a file is open");
+        let out = match output {
+            Some(out) => out,
+            None => output.insert(self.open(part, snap)?),
+        };
         let time = snap
             .info
             .timestamp_us
