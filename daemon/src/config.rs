@@ -1133,6 +1133,42 @@ mod tests {
     }
 
     #[test]
+    fn record_settings_are_checked() {
+        assert!(resolve_text("").unwrap().record.is_none(), "off without a root");
+        let record = resolve_text(
+            "[record]\ndefault_root = \"b\"\nmax_file_mib = 64\nfsync_clusters = 0\nfsync_seconds = 2.5\n[record.roots]\na = \"/tmp/a\"\nb = \"/tmp/b\"\n",
+        )
+        .unwrap()
+        .record
+        .expect("on");
+        assert_eq!(record.roots[0].0, "b", "the default root first");
+        assert_eq!(record.max_file_bytes, 64 << 20);
+        assert_eq!(record.fsync_clusters, 0);
+        assert_eq!(record.fsync_interval, Some(std::time::Duration::from_millis(2500)));
+        for bad in [
+            "[record.roots]\nmain = \"relative/dir\"\n",
+            "[record.roots]\n\"../x\" = \"/tmp/x\"\n",
+            "[record.roots]\n\".hidden\" = \"/tmp/x\"\n",
+            "[record]\ndefault_root = \"nope\"\n[record.roots]\na = \"/tmp/a\"\n",
+            "[record]\nmax_file_mib = 0\n[record.roots]\na = \"/tmp/a\"\n",
+            "[record]\nfsync_clusters = 99999\n[record.roots]\na = \"/tmp/a\"\n",
+            "[record]\nfsync_seconds = -1\n[record.roots]\na = \"/tmp/a\"\n",
+            "[record]\nfsync = 1\n",
+            "[record]\nroots = 5\n",
+        ] {
+            let e = resolve_text(bad).expect_err(bad);
+            assert!(!e.contains('\n') && !e.is_empty(), "{bad}: {e}");
+        }
+        let flags = Overrides {
+            record_root: Some(PathBuf::from("/tmp/flag")),
+            ..Overrides::default()
+        };
+        let settings = Settings::resolve(ConfigFile::default(), flags).unwrap();
+        let roots = settings.record.expect("on").roots;
+        assert_eq!(roots, [("default".to_string(), PathBuf::from("/tmp/flag"))]);
+    }
+
+    #[test]
     fn zenoh_settings_are_checked() {
         assert!(resolve_text("").unwrap().zenoh.is_none(), "off by default");
         let peer = resolve_text(
