@@ -14,6 +14,12 @@ command -v gst-launch-1.0 >/dev/null 2>&1 || need_apt+=(gstreamer1.0-tools)
 for plugin in gstreamer1.0-plugins-base gstreamer1.0-plugins-good; do
   dpkg -s "$plugin" >/dev/null 2>&1 || need_apt+=("$plugin")
 done
+# Recording's fault tests (tests/record.rs) mount a tmpfs and a loop-mounted ext4 they freeze:
+# mount, losetup and fsfreeze (util-linux), mkfs.ext4 (e2fsprogs).
+for tool in mount fsfreeze; do
+  command -v "$tool" >/dev/null 2>&1 || need_apt+=(util-linux)
+done
+command -v mkfs.ext4 >/dev/null 2>&1 || need_apt+=(e2fsprogs)
 if [ ${#need_apt[@]} -gt 0 ]; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq

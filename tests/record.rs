@@ -23,6 +23,16 @@ const PRE_TRIGGER: u32 = if cfg!(target_arch = "arm") { 6 } else { 30 };
 
 /// camd with the roots `main` (and any others given) in a fresh directory.
 fn rig(ports: &str, fps: f64, extra_roots: &[(&str, &Path)]) -> (ControlRig, tempfile::TempDir) {
+    rig_with(ports, fps, extra_roots, "")
+}
+
+/// [`rig`] with further config sections.
+fn rig_with(
+    ports: &str,
+    fps: f64,
+    extra_roots: &[(&str, &Path)],
+    extra_config: &str,
+) -> (ControlRig, tempfile::TempDir) {
     let roots = tempfile::tempdir().expect("temporary directory");
     let main = roots.path().join("main");
     std::fs::create_dir(&main).expect("root");
@@ -33,6 +43,7 @@ fn rig(ports: &str, fps: f64, extra_roots: &[(&str, &Path)]) -> (ControlRig, tem
     for (name, path) in extra_roots {
         config.push_str(&format!("{name} = \"{}\"\n", path.display()));
     }
+    config.push_str(extra_config);
     let fps = common::sim_fps(fps).to_string();
     let rig = ControlRig::start(&["--ports", ports, "--fps", &fps], Some(&config));
     (rig, roots)
@@ -471,6 +482,135 @@ fn a_full_disk_a_read_only_root_and_a_removed_directory_end_recordings_cleanly()
     assert_eq!(failed["code"], "directory_removed", "{failed}");
     assert_eq!(rig.http_get("/api/v1/status").status, 200);
     drop((small_fs, ro_fs));
+}
+
+/// An ext4 image loop-mounted at a directory, so that it can be frozen (`fsfreeze`: every
+/// write blocks until it is thawed); thawed and unmounted on drop. `None` without root.
+struct FreezableFs(PathBuf);
+
+impl FreezableFs {
+    fn mount(image: &Path, dir: &Path) -> Option<FreezableFs> {
+        std::fs::create_dir_all(dir).expect("mount point");
+        let made = Command::new("truncate")
+            .args(["-s", "64M", &image.display().to_string()])
+            .status()
+            .ok()?
+            .success()
+            && Command::new("mkfs.ext4")
+                .args(["-q", "-F", &image.display().to_string()])
+                .status()
+                .ok()?
+                .success();
+        let mounted = made
+            && Command::new("mount")
+                .args([
+                    "-o",
+                    "loop",
+                    &image.display().to_string(),
+                    &dir.display().to_string(),
+                ])
+                .status()
+                .ok()?
+                .success();
+        mounted.then(|| FreezableFs(dir.to_owned()))
+    }
+
+    fn freeze(&self, on: bool) {
+        let flag = if on { "-f" } else { "-u" };
+        let status = Command::new("fsfreeze")
+            .args([flag, &self.0.display().to_string()])
+            .status()
+            .expect("fsfreeze");
+        assert!(status.success(), "fsfreeze {flag}");
+    }
+}
+
+impl Drop for FreezableFs {
+    fn drop(&mut self) {
+        let _ = Command::new("fsfreeze")
+            .args(["-u", &self.0.display().to_string()])
+            .status();
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_disk_that_stalls_costs_counted_dropped_frames_and_holds_up_nothing() {
+    let scratch = tempfile::tempdir().expect("temporary directory");
+    let slow = scratch.path().join("slow");
+    let Some(fs) = FreezableFs::mount(&scratch.path().join("slow.img"), &slow) else {
+        eprintln!("skipped: a loop-mounted ext4 needs root");
+        return;
+    };
+    // A 1 MiB ring holds ≈ 15 frames: a writer stalled for longer loses frames to it.
+    let (rig, _roots) = rig_with(
+        "1",
+        10.0,
+        &[("slow", &slow)],
+        "[sim]\ncircbuf_bytes = 1048576\n",
+    );
+    let mut client = rig.client();
+    let mut events = subscribe_record(&rig);
+    wait_frame(&rig, &mut client, 0, 3);
+    let started = call(
+        &mut client,
+        "record_start",
+        json!({"port": 0, "root": "slow", "dir": "stall"}),
+    );
+    let id = started["recording"].clone();
+    common::control::poll_per_frame(&mut client, "3 frames recorded", |c| {
+        let status = call(c, "record_status", json!({"recording": id}));
+        (status["ports"][0]["frames_written"].as_u64()? >= 3).then_some(())
+    });
+    fs.freeze(true);
+    // The disk takes nothing for 40 frames; camd goes on compressing and serving meanwhile.
+    let frozen_at = common::control::frame_now(&mut client, 0);
+    wait_frame(&rig, &mut client, 0, frozen_at + 40);
+    assert_eq!(rig.http_get("/ports/0/img").status, 200);
+    fs.freeze(false);
+    let seen = events_until(&mut events, |seen| {
+        seen.iter().any(|e| e["kind"] == "dropped")
+    });
+    let dropped = seen
+        .iter()
+        .find(|e| e["kind"] == "dropped")
+        .expect("dropped");
+    assert!(dropped["frame"].as_u64().is_some(), "{dropped}");
+    let status = call(
+        &mut client,
+        "record_stop",
+        json!({"recording": id, "wait": true}),
+    );
+    let port = &status["ports"][0];
+    assert_eq!(port["state"], "finished", "{status}");
+    let lost = port["dropped"]["count"].as_u64().expect("count");
+    assert!(lost > 0, "{port}");
+    // The file holds every frame written, and its gaps are exactly the frames reported
+    // dropped or skipped.
+    let file = slow.join("stall/port0.mkv");
+    let written = port["frames_written"].as_u64().expect("written");
+    assert_eq!(ffprobe_frames(&file), written);
+    let (ok, text) = camd_record(&["check", "--json", &file.display().to_string()]);
+    assert!(ok, "{text}");
+    let report: Value = serde_json::from_str(text.trim()).expect("check --json");
+    let gaps: BTreeSet<u64> = report["gaps"]
+        .as_array()
+        .expect("gaps")
+        .iter()
+        .flat_map(|g| g[0].as_u64().unwrap()..=g[1].as_u64().unwrap())
+        .collect();
+    let (first, last) = (
+        report["first_frame"].as_u64().unwrap(),
+        report["last_frame"].as_u64().unwrap(),
+    );
+    let reported: BTreeSet<u64> = ["dropped", "skipped"]
+        .iter()
+        .flat_map(|k| port[k]["frames"].as_array().expect("frames").iter())
+        .filter_map(Value::as_u64)
+        .filter(|f| (first..=last).contains(f))
+        .collect();
+    assert_eq!(gaps, reported, "{text} {port}");
+    drop(fs);
 }
 
 /// Every path under `dir` (a listing to compare).

@@ -1134,7 +1134,10 @@ mod tests {
 
     #[test]
     fn record_settings_are_checked() {
-        assert!(resolve_text("").unwrap().record.is_none(), "off without a root");
+        assert!(
+            resolve_text("").unwrap().record.is_none(),
+            "off without a root"
+        );
         let record = resolve_text(
             "[record]\ndefault_root = \"b\"\nmax_file_mib = 64\nfsync_clusters = 0\nfsync_seconds = 2.5\n[record.roots]\na = \"/tmp/a\"\nb = \"/tmp/b\"\n",
         )
@@ -1144,7 +1147,10 @@ mod tests {
         assert_eq!(record.roots[0].0, "b", "the default root first");
         assert_eq!(record.max_file_bytes, 64 << 20);
         assert_eq!(record.fsync_clusters, 0);
-        assert_eq!(record.fsync_interval, Some(std::time::Duration::from_millis(2500)));
+        assert_eq!(
+            record.fsync_interval,
+            Some(std::time::Duration::from_millis(2500))
+        );
         for bad in [
             "[record.roots]\nmain = \"relative/dir\"\n",
             "[record.roots]\n\"../x\" = \"/tmp/x\"\n",
