@@ -143,6 +143,15 @@ struct Inner {
     stats: StoreStats,
 }
 
+/// The index's settings column, its memory allocated and touched now: bounded at start-up,
+/// not growing while the index fills (≈ 290 KiB per port).
+fn touched_settings() -> VecDeque<Option<FrameSettings>> {
+    let mut column = VecDeque::with_capacity(INDEX_FRAMES);
+    column.resize(INDEX_FRAMES, None);
+    column.clear();
+    column
+}
+
 /// What the servers see of one port's ring.
 pub struct PortStore {
     reader: CircbufReader,
@@ -157,7 +166,7 @@ impl PortStore {
             reader,
             inner: Mutex::new(Inner {
                 index: VecDeque::with_capacity(INDEX_FRAMES),
-                index_settings: VecDeque::with_capacity(INDEX_FRAMES),
+                index_settings: touched_settings(),
                 first_frame: None,
                 snapshots: VecDeque::new(),
                 snapshot_bytes: 0,
