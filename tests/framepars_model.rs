@@ -220,6 +220,7 @@ proptest! {
                         field: w.field.map(|(start, width)| BitField { start, width }),
                         force_new: w.force_new,
                         just_this: w.just_this,
+                        from_loop: false,
                     }).collect();
                     let target = if absolute || ahead < 0 { TargetFrame::Absolute(FrameNo(frame)) } else { TargetFrame::Relative(ahead as u32) };
                     let got = pp.apply(target, &writes);

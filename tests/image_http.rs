@@ -14,7 +14,6 @@ use std::time::{Duration, Instant};
 
 use camd::camera::{CameraSetup, FrameParamsMeta, FrameThread, NoHooks};
 use camd::circbuf::store::MetaSlot;
-use camd::framepars::params::p;
 use camd::http::HttpState;
 use camd::hw::cmprs::ColorMode;
 use camd::images::ImageService;
@@ -73,14 +72,7 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
     let setup = CameraSetup {
         ports: 1,
         fps,
-        initial: vec![
-            (p::WOI_LEFT, 640),
-            (p::WOI_TOP, 480),
-            (p::WOI_WIDTH, 1280),
-            (p::WOI_HEIGHT, 960),
-            (p::DCM_HOR, 4),
-            (p::DCM_VERT, 4),
-        ],
+        initial: common::SMALL_WINDOW.to_vec(),
     };
     let (frame_thread, camera) =
         FrameThread::start_with(hw.clone(), &setup, Box::new(NoHooks)).expect("frame thread");

@@ -33,16 +33,9 @@ const EXPOSURE_US: u32 = 5000;
 
 /// A 1280×960 window at 1/4 decimation: 320×240 frames.
 fn small_defaults() -> Vec<(ParamId, u32)> {
-    vec![
-        (p::WOI_LEFT, 640),
-        (p::WOI_TOP, 480),
-        (p::WOI_WIDTH, 1280),
-        (p::WOI_HEIGHT, 960),
-        (p::DCM_HOR, 4),
-        (p::DCM_VERT, 4),
-        (p::EXPOS, EXPOSURE_US),
-        (p::QUALITY, 90),
-    ]
+    let mut defaults = common::SMALL_WINDOW.to_vec();
+    defaults.extend([(p::EXPOS, EXPOSURE_US), (p::QUALITY, 90)]);
+    defaults
 }
 
 struct Rig {

@@ -55,6 +55,8 @@ pub enum AppError {
     Link(std::io::Error),
     #[error("image thread: {0}")]
     Images(crate::hw::IrqError),
+    #[error("auto-exposure threads: {0}")]
+    Loops(std::io::Error),
     #[error("{0}")]
     TileProcessor(LiveError),
     #[error("cannot open imgsrv listeners from port {base}: {source}")]
@@ -118,6 +120,7 @@ pub struct App {
     rtsp: Option<crate::rtsp::RtspServer>,
     zenoh: Option<Arc<crate::zenoh_bus::ZenohBus>>,
     recorder: Option<Arc<crate::record::Recorder>>,
+    loops: crate::autoexp::Loops,
     http: Option<JoinHandle<std::io::Result<()>>>,
     /// What the HTTP task returned, if it ended before the shutdown.
     served: Option<Result<std::io::Result<()>, tokio::task::JoinError>>,
@@ -207,6 +210,9 @@ impl App {
             Duration::from_secs_f64(1.0 / settings.fps),
         )
         .map_err(AppError::Images)?;
+        // Off until a frame's AE_ON or WB_ON says otherwise; they only read until then.
+        let loops = crate::autoexp::Loops::start(camera.clone(), images.service.clone())
+            .map_err(AppError::Loops)?;
         let live = LiveProcessor::start(
             &hardware,
             settings.ports,
@@ -342,6 +348,7 @@ impl App {
             rtsp,
             zenoh,
             recorder,
+            loops,
             http: Some(http),
             served: None,
             stop_http,
@@ -405,6 +412,7 @@ impl App {
             rtsp,
             zenoh,
             recorder,
+            loops,
             http,
             served,
             stop_http,
@@ -438,6 +446,7 @@ impl App {
             recorder.shutdown();
             tracing::info!("recordings closed");
         }
+        loops.stop();
         images.stop();
         tracing::info!("image thread stopped");
         live.stop();

@@ -19,6 +19,7 @@
 
 pub mod api;
 pub mod app;
+pub mod autoexp;
 pub mod camera;
 pub mod circbuf;
 pub mod config;

@@ -42,6 +42,20 @@ pub const LIVE_TILEPROC_CONFIG: &str = if cfg!(target_arch = "arm") {
     ""
 };
 
+/// The stepped-simulation tests' small frames: a centred 1280×960 window at 1/4 decimation,
+/// 320×240 pixels per frame.
+pub const SMALL_WINDOW: [(camd::framepars::params::ParamId, u32); 6] = {
+    use camd::framepars::params::p;
+    [
+        (p::WOI_LEFT, 640),
+        (p::WOI_TOP, 480),
+        (p::WOI_WIDTH, 1280),
+        (p::WOI_HEIGHT, 960),
+        (p::DCM_HOR, 4),
+        (p::DCM_VERT, 4),
+    ]
+};
+
 /// A safety deadline that is `native` on the build machine, scaled by [`SLOWDOWN`].
 pub const fn patience(native: Duration) -> Duration {
     Duration::from_millis(native.as_millis() as u64 * SLOWDOWN as u64)

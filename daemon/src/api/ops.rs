@@ -19,7 +19,7 @@ use crate::framepars::params::{FUNCTIONS, ParamDef, ParamTable, Valid, p};
 use crate::framepars::past::{PAST_PARAMS, PastError};
 use crate::framepars::waiters::FrameClock;
 use crate::framepars::{
-    Applied, BitField, GetError, MAX_FUTURE_FRAMES, ParamWrite, TargetFrame, TxnError,
+    Applied, BitField, GetError, LoopKind, MAX_FUTURE_FRAMES, ParamWrite, TargetFrame, TxnError,
 };
 
 /// A failed operation: a stable code, a message for people, and details for programs
@@ -96,6 +96,17 @@ fn txn_error(port: usize, e: TxnError) -> OpError {
             .with("width", width),
         TxnError::TooManyWrites { .. } => OpError::new(code::BAD_REQUEST, message),
         TxnError::QueueFull { max, .. } => OpError::new(code::QUEUE_FULL, message).with("max", max),
+        TxnError::LoopActive { name, frame, owner } => OpError::new(
+            match owner {
+                LoopKind::AutoExposure => code::AE_ACTIVE,
+                LoopKind::WhiteBalance => code::WB_ACTIVE,
+            },
+            message,
+        )
+        .with("name", name)
+        .with("frame", frame.get()),
+        // Only the loop's own writes can meet this; it drops them.
+        TxnError::LoopOff { .. } => OpError::new(code::INTERNAL, message),
         TxnError::Hardware(_) => OpError::new(code::HARDWARE, message),
     };
     error.with("port", port)
@@ -219,6 +230,7 @@ pub fn writes_of(set: &SetRequest) -> Result<Vec<ParamWrite>, OpError> {
             field: value.bits.map(|(start, width)| BitField { start, width }),
             force_new: set.force_new,
             just_this: set.just_this_frame,
+            from_loop: false,
         });
     }
     Ok(writes)

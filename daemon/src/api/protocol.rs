@@ -68,6 +68,9 @@ pub mod code {
     pub const SHUTTING_DOWN: &str = "shutting_down";
     pub const HARDWARE: &str = "hardware";
     pub const INTERNAL: &str = "internal";
+    // The closed loops (autoexp): a script's write of a parameter a loop owns for that frame.
+    pub const AE_ACTIVE: &str = "ae_active";
+    pub const WB_ACTIVE: &str = "wb_active";
     // Recording.
     pub const RECORDING_OFF: &str = "recording_off";
     pub const NO_SUCH_ROOT: &str = "no_such_root";

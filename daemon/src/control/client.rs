@@ -49,6 +49,7 @@ pub fn exit_code_for(error: &str) -> u8 {
         }
         code::UNKNOWN_PARAMETER => exit::UNKNOWN_PARAMETER,
         code::OUT_OF_RANGE | code::READ_ONLY => exit::INVALID_VALUE,
+        code::AE_ACTIVE | code::WB_ACTIVE => exit::INVALID_VALUE,
         code::TOO_LATE => exit::TOO_LATE,
         code::TOO_EARLY => exit::TOO_EARLY,
         code::NO_SUCH_PORT | code::NOT_KEPT | code::NO_LONGER_AVAILABLE => exit::NOT_AVAILABLE,
@@ -322,6 +323,8 @@ mod tests {
             code::TIMEOUT,
             code::SHUTTING_DOWN,
             code::HARDWARE,
+            code::AE_ACTIVE,
+            code::WB_ACTIVE,
         ];
         for c in classified {
             assert_ne!(exit_code_for(c), exit::FAILURE, "{c}");

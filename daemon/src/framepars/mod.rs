@@ -129,6 +129,10 @@ pub struct ParamWrite {
     pub force_new: bool,
     /// Only this frame: later frames keep what they had.
     pub just_this: bool,
+    /// Written by camd's auto-exposure/white-balance loop (`autoexp`), which owns EXPOS and
+    /// the gains of the frames it is on for; everybody else's writes of them are refused
+    /// there. Servers never set it: requests cannot say they come from the loop.
+    pub from_loop: bool,
 }
 
 impl ParamWrite {
@@ -139,6 +143,15 @@ impl ParamWrite {
             field: None,
             force_new: false,
             just_this: false,
+            from_loop: false,
+        }
+    }
+
+    /// A write of the auto-exposure/white-balance loop.
+    pub fn by_loop(id: ParamId, value: u32) -> Self {
+        ParamWrite {
+            from_loop: true,
+            ..ParamWrite::new(id, value)
         }
     }
 }
@@ -201,8 +214,40 @@ pub enum TxnError {
     TooManyWrites { got: usize, max: usize },
     #[error("the pending queue of port {port} is full ({max} transactions)")]
     QueueFull { port: usize, max: usize },
+    #[error(
+        "{name} of frame {frame} belongs to the {owner} loop; turn it off in the same transaction to take over"
+    )]
+    LoopActive {
+        name: &'static str,
+        frame: FrameNo,
+        owner: LoopKind,
+    },
+    #[error("the {owner} loop is off for frame {frame}: it does not write {name} there")]
+    LoopOff {
+        name: &'static str,
+        frame: FrameNo,
+        owner: LoopKind,
+    },
     #[error("hardware: {0}")]
     Hardware(SeqError),
+}
+
+/// camd's closed loops that own parameters of the frames they are on for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopKind {
+    /// `AE_ON`: EXPOS and the four gains.
+    AutoExposure,
+    /// `WB_ON`: the four gains.
+    WhiteBalance,
+}
+
+impl std::fmt::Display for LoopKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LoopKind::AutoExposure => "auto-exposure",
+            LoopKind::WhiteBalance => "white-balance",
+        })
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Error)]

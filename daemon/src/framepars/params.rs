@@ -76,11 +76,57 @@ pub mod p {
     /// camd: the sensor's own minimum frame time for the window (µs).
     pub const SENSOR_FRAME_US: ParamId = ParamId(148);
     pub const DAEMON_EN: ParamId = ParamId(165);
+    /// camd: the auto-exposure and white-balance loops (`autoexp`); no onchange functions,
+    /// the loops read them per measured frame from the past ring.
+    pub const AE_ON: ParamId = ParamId(0x180);
+    pub const AE_TARGET: ParamId = ParamId(0x181);
+    pub const AE_PERCENTILE: ParamId = ParamId(0x182);
+    pub const AE_MAX_EXPOS: ParamId = ParamId(0x183);
+    pub const AE_MAX_GAIN: ParamId = ParamId(0x184);
+    pub const AE_FLICKER: ParamId = ParamId(0x185);
+    pub const AE_SPEED: ParamId = ParamId(0x186);
+    pub const WB_ON: ParamId = ParamId(0x188);
+    pub const WB_SPEED: ParamId = ParamId(0x189);
     /// Shadows of the sensor's 256 registers (Elphel keeps 256 of them too).
     pub const SENSOR_REGS: u16 = 512;
     pub const fn sensor_reg(register: u8) -> ParamId {
         ParamId(SENSOR_REGS + register as u16)
     }
+}
+
+/// The auto-exposure and white-balance loops' parameters (kept for past frames: the loops
+/// read them for the frame they measure).
+pub const LOOP_PARAMS: [ParamId; 9] = [
+    p::AE_ON,
+    p::AE_TARGET,
+    p::AE_PERCENTILE,
+    p::AE_MAX_EXPOS,
+    p::AE_MAX_GAIN,
+    p::AE_FLICKER,
+    p::AE_SPEED,
+    p::WB_ON,
+    p::WB_SPEED,
+];
+
+/// `first` followed by `then`, as one array of `N = first.len() + then.len()` (checked when
+/// the constant is built).
+pub const fn joined<const N: usize>(first: &[ParamId], then: &[ParamId]) -> [ParamId; N] {
+    assert!(
+        first.len() + then.len() == N,
+        "joined: N must be the sum of the lengths"
+    );
+    let mut out = [ParamId(0); N];
+    let mut i = 0;
+    while i < first.len() {
+        out[i] = first[i];
+        i += 1;
+    }
+    let mut j = 0;
+    while j < then.len() {
+        out[i + j] = then[j];
+        j += 1;
+    }
+    out
 }
 
 /// Global parameter indices.
@@ -606,6 +652,82 @@ fn build() -> ParamTable {
         0,
         "per-frame enable bits for user-space daemons (waitable)",
     );
+    for (id, name, unit, valid, default, doc) in [
+        (
+            p::AE_ON,
+            "AE_ON",
+            "bool",
+            Valid::Range(0, 1),
+            0,
+            "auto-exposure of this frame on; while on, scripts' EXPOS and GAIN* writes are refused (ae_active)",
+        ),
+        (
+            p::AE_TARGET,
+            "AE_TARGET",
+            "level",
+            Valid::Range(8, 247),
+            100,
+            "metered level the loop aims for (histogram level, 0..255)",
+        ),
+        (
+            p::AE_PERCENTILE,
+            "AE_PERCENTILE",
+            "1/1000",
+            Valid::Range(0, 999),
+            500,
+            "metered statistic: this fraction of green pixels lies below the level; 0 = mean",
+        ),
+        (
+            p::AE_MAX_EXPOS,
+            "AE_MAX_EXPOS",
+            "µs",
+            Valid::Range(0, 10_000_000),
+            0,
+            "longest exposure the loop sets; 0 = 95 % of the frame period",
+        ),
+        (
+            p::AE_MAX_GAIN,
+            "AE_MAX_GAIN",
+            "1/65536",
+            Valid::Range(GAIN_ONE, GAIN_ONE * 15),
+            GAIN_ONE * 8,
+            "highest analog gain the loop sets (after the exposure is at its maximum)",
+        ),
+        (
+            p::AE_FLICKER,
+            "AE_FLICKER",
+            "Hz",
+            Valid::OneOf(&[0, 50, 60]),
+            0,
+            "mains frequency: exposures become multiples of its half period (10 / 8.33 ms); 0 off",
+        ),
+        (
+            p::AE_SPEED,
+            "AE_SPEED",
+            "%",
+            Valid::Range(1, 100),
+            100,
+            "share of the measured error the loop corrects per step",
+        ),
+        (
+            p::WB_ON,
+            "WB_ON",
+            "bool",
+            Valid::Range(0, 1),
+            0,
+            "white balance of this frame on; while on, scripts' GAIN* writes are refused (wb_active)",
+        ),
+        (
+            p::WB_SPEED,
+            "WB_SPEED",
+            "%",
+            Valid::Range(1, 100),
+            100,
+            "share of the measured colour error the loop corrects per step",
+        ),
+    ] {
+        add(id, name, unit, valid, default, false, 0, doc);
+    }
     for register in 0..=255u8 {
         add(
             p::sensor_reg(register),

@@ -13,7 +13,7 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 
-use super::params::{FRAME_PARAMS, ParamId, p};
+use super::params::{FRAME_PARAMS, LOOP_PARAMS, ParamId, joined, p};
 use super::ring::{BitSet, Page};
 use crate::frameno::FrameNo;
 use crate::seqlock::SeqLock;
@@ -21,7 +21,10 @@ use crate::seqlock::SeqLock;
 pub const PAST_FRAMES: usize = 2048;
 
 /// The parameters kept for past frames, in the order of [`PastFrame::values`].
-pub const PAST_PARAMS: [ParamId; 28] = [
+pub const PAST_PARAMS: [ParamId; 37] = joined(&SETTINGS_KEPT, &LOOP_PARAMS);
+
+/// The acquisition settings kept for past frames.
+const SETTINGS_KEPT: [ParamId; 28] = [
     p::EXPOS,
     p::ACTUAL_EXPOS,
     p::VEXPOS,

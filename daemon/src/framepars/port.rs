@@ -22,8 +22,8 @@ use super::ring::{PAGES, Ring};
 use super::sensor::{self, Sensor};
 use super::waiters::FrameTick;
 use super::{
-    Applied, BitField, GetError, MAX_FUTURE_FRAMES, MAX_PENDING, MAX_WRITES, PENDING_SLACK,
-    ParamWrite, Sequencers, Stats, TargetFrame, TxnError, Validity, merge,
+    Applied, BitField, GetError, LoopKind, MAX_FUTURE_FRAMES, MAX_PENDING, MAX_WRITES,
+    PENDING_SLACK, ParamWrite, Sequencers, Stats, TargetFrame, TxnError, Validity, merge,
 };
 use crate::frameno::{FrameCount, FrameNo};
 use crate::sequencer::{PortSequencers, SeqError};
@@ -259,6 +259,46 @@ impl<S: Sequencers> PortParams<S> {
         }
     }
 
+    /// Who may write a parameter that a closed loop owns (EXPOS and the gains, see `autoexp`):
+    /// while the frame's AE_ON (or WB_ON, for the gains) is set — after this transaction's own
+    /// writes of them — only the loop; where it is off, only others. So a script takes over
+    /// explicitly, by turning the loop off in the same transaction.
+    fn check_loop_ownership(
+        &self,
+        write: &ParamWrite,
+        frame: FrameNo,
+        writes: &[ParamWrite],
+    ) -> Result<(), TxnError> {
+        let owners: &[(ParamId, LoopKind)] = match write.id {
+            p::EXPOS => &[(p::AE_ON, LoopKind::AutoExposure)],
+            p::GAINR | p::GAING | p::GAINB | p::GAINGB => &[
+                (p::AE_ON, LoopKind::AutoExposure),
+                (p::WB_ON, LoopKind::WhiteBalance),
+            ],
+            _ => return Ok(()),
+        };
+        let on = |switch: ParamId| {
+            let value = match writes.iter().find(|w| w.id == switch) {
+                Some(w) => merge(self.current_value(switch, frame), w),
+                None => self.current_value(switch, frame),
+            };
+            value != 0
+        };
+        let owner = owners.iter().find(|(switch, _)| on(*switch)).map(|o| o.1);
+        let name = ParamTable::get()
+            .def(write.id)
+            .map_or("?", |def| def.name.as_str());
+        match (owner, write.from_loop) {
+            (Some(owner), false) => Err(TxnError::LoopActive { name, frame, owner }),
+            (None, true) => Err(TxnError::LoopOff {
+                name,
+                frame,
+                owner: owners[0].1,
+            }),
+            _ => Ok(()),
+        }
+    }
+
     /// The checks of a transaction.
     fn validate(&self, target: TargetFrame, writes: &[ParamWrite]) -> Result<Checked, TxnError> {
         if writes.len() > MAX_WRITES {
@@ -323,6 +363,10 @@ impl<S: Sequencers> PortParams<S> {
                     port: self.port,
                     max: MAX_PENDING,
                 });
+            }
+            // After the frame checks, so that "asap" first finds a frame it can reach.
+            for write in writes {
+                self.check_loop_ownership(write, frame, writes)?;
             }
         }
         Ok(Checked {

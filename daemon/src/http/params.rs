@@ -9,6 +9,10 @@
 //!   need the bearer token as parameter writes do)
 //! - `GET  /api/v1/sim/captured?port=P&frame=N`: simulation only — what the simulated sensor
 //!   actually had in effect for a frame (404 `not_simulated` on the camera).
+//! - `GET  /api/v1/sim/light`, `POST /api/v1/sim/light` with `{"frame": N | "+N", "level": …,
+//!   "kelvin": …, "flicker_hz": …, "flicker_depth": …}` (token as for writes): simulation only —
+//!   the scene's light now, or a change of it from an exact frame on (fields left out keep the
+//!   light in effect at that frame; no `frame`: from the next frame).
 //!
 //! Requests are parsed and executed by `control` (same checks, same error codes); this module
 //! only maps them onto HTTP.
@@ -67,7 +71,9 @@ pub fn status_for(error: &str) -> StatusCode {
             StatusCode::SERVICE_UNAVAILABLE
         }
         code::IO_ERROR => StatusCode::INTERNAL_SERVER_ERROR,
-        code::TOO_LATE | code::TOO_EARLY => StatusCode::CONFLICT,
+        code::TOO_LATE | code::TOO_EARLY | code::AE_ACTIVE | code::WB_ACTIVE => {
+            StatusCode::CONFLICT
+        }
         code::LINE_TOO_LONG => StatusCode::PAYLOAD_TOO_LARGE,
         code::QUEUE_FULL => StatusCode::SERVICE_UNAVAILABLE,
         code::TIMEOUT => StatusCode::REQUEST_TIMEOUT,
@@ -234,6 +240,22 @@ pub async fn route(request: Request<Incoming>, state: &HttpState) -> HttpRespons
                     query.as_deref(),
                 ))
             }
+            Method::GET if path == "/api/v1/sim/light" => {
+                reply(sim_of(state.params_api.as_deref()).map(|sim| {
+                    let frame = sim.frame(0);
+                    serde_json::json!({"frame": frame.get(), "light": sim.light_at(frame)})
+                }))
+            }
+            Method::POST if path == "/api/v1/sim/light" => {
+                if let Err(e) = authorize(state.params_api.as_deref(), &request) {
+                    return error(&e);
+                }
+                let body = match read_body(request).await {
+                    Ok(body) => body,
+                    Err(e) => return error(&e),
+                };
+                reply(set_light(state.params_api.as_deref(), &body))
+            }
             Method::GET => super::error_response(
                 StatusCode::NOT_FOUND,
                 "not_found",
@@ -319,14 +341,74 @@ async fn read_body(request: Request<Incoming>) -> Result<bytes::Bytes, OpError> 
     }
 }
 
+fn sim_of(api: Option<&ParamsApi>) -> Result<&Arc<Simulator>, OpError> {
+    api.and_then(|a| a.sim.as_ref()).ok_or_else(|| {
+        OpError::new(
+            "not_simulated",
+            "the simulation routes exist only in simulation",
+        )
+    })
+}
+
+/// A change of the simulated light, from the body of `POST /api/v1/sim/light`.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LightChange {
+    frame: Option<Value>,
+    level: Option<f64>,
+    kelvin: Option<f64>,
+    flicker_hz: Option<f64>,
+    flicker_depth: Option<f64>,
+}
+
+/// `POST /api/v1/sim/light`: the light from an exact frame on (port 0's frame numbers; the
+/// simulated ports share one clock).
+fn set_light(api: Option<&ParamsApi>, body: &[u8]) -> Result<Value, OpError> {
+    let sim = sim_of(api)?;
+    let change: LightChange =
+        serde_json::from_slice(body).map_err(|e| bad(format!("light: {e}")))?;
+    let now = sim.frame(0);
+    let frame = match &change.frame {
+        None => now + 1,
+        Some(Value::Number(n)) => match n.as_u64().and_then(|n| u32::try_from(n).ok()) {
+            Some(n) => crate::frameno::FrameNo(n),
+            None => return Err(bad(format!("frame must be a frame number, got {n}"))),
+        },
+        Some(Value::String(text)) => match parse_frame_text(text)? {
+            FrameSpec::Absolute(n) => crate::frameno::FrameNo(n),
+            FrameSpec::Ahead(n) => now + n,
+            _ => return Err(bad("frame must be a frame number or \"+N\"")),
+        },
+        Some(other) => {
+            return Err(bad(format!(
+                "frame must be a number or a string, got {other}"
+            )));
+        }
+    };
+    if !now.is_before(frame) {
+        return Err(OpError::new(
+            code::TOO_LATE,
+            format!(
+                "frame {frame} has started; the light can change from {} on",
+                now + 1
+            ),
+        )
+        .with("frame", frame.get())
+        .with("earliest", (now + 1).get()));
+    }
+    let mut light = sim.light_at(frame);
+    light.level = change.level.unwrap_or(light.level);
+    light.kelvin = change.kelvin.unwrap_or(light.kelvin);
+    light.flicker_hz = change.flicker_hz.unwrap_or(light.flicker_hz);
+    light.flicker_depth = change.flicker_depth.unwrap_or(light.flicker_depth);
+    sim.set_light(Some(frame), light)
+        .map_err(|e| OpError::new(code::OUT_OF_RANGE, format!("light: {e}")))?;
+    Ok(serde_json::json!({"frame": frame.get(), "light": light}))
+}
+
 /// `GET /api/v1/sim/captured?port=P&frame=N`: the simulated sensor's record of a frame.
 fn captured(api: Option<&ParamsApi>, ports: usize, query: Option<&str>) -> Result<Value, OpError> {
-    let Some(sim) = api.and_then(|a| a.sim.as_ref()) else {
-        return Err(OpError::new(
-            "not_simulated",
-            "captured sensor settings exist only in simulation",
-        ));
-    };
+    let sim = sim_of(api)?;
     let pairs = query_pairs(query, &["port", "frame"])?;
     let port: usize = text(&pairs, "port")
         .ok_or_else(|| bad("missing port"))?

@@ -205,6 +205,17 @@ pub const HIST_COLOR_NAMES: [&str; HIST_COLORS] = ["r", "g", "gb", "b"];
 pub const HIST_FRAME_BYTES: usize = HIST_COLORS * HIST_BINS * 4;
 pub const HIST_BUFFER_BYTES: usize = HIST_FRAMES * HIST_FRAME_BYTES;
 
+/// The sensor channel's gamma curve, applied to the 12-bit counts before the histograms and
+/// the compressor see them: `level = 255 · (counts / 4095)^GAMMA_POWER` (Elphel's default
+/// curve; camd loads no other table).
+pub const GAMMA_POWER: f64 = 0.57;
+
+/// The linear signal (fraction of the sensor's full scale) behind a histogram level
+/// (0..=255, fractional levels interpolate): the inverse of the gamma curve.
+pub fn level_to_linear(level: f64) -> f64 {
+    (level / 255.0).clamp(0.0, 1.0).powf(1.0 / GAMMA_POWER)
+}
+
 pub const fn hist_offset(frame: u32) -> usize {
     (frame as usize % HIST_FRAMES) * HIST_FRAME_BYTES
 }

@@ -161,19 +161,42 @@ pub fn gain_from_code(code: u16) -> f64 {
     analog * mult * digital
 }
 
-/// Nearest gain code for a factor, the driver's side of [`gain_from_code`]: up to 4× with
-/// the analog value alone, up to 8× with the ×2 stage, beyond that digital gain.
+/// The gain code for a factor, the driver's side of [`gain_from_code`]. The analog stage
+/// alone steps by 1/8 — 12 % at unity gain, too coarse for white balance — so where it
+/// misses by more than [`GAIN_TOLERANCE`], the code combines the analog value, the ×2 stage
+/// and the digital gain (1 + d/8) into the nearest product (within 0.8 % from 1× to 16×).
+/// Preference, for noise: analog alone (up to 4×), then with ×2 (up to 8×), then digital gain
+/// over full analog gain, then the nearest combination of all three.
 pub fn gain_to_code(gain: f64) -> u16 {
     let gain = gain.clamp(0.125, 127.0);
-    if gain <= 4.0 {
+    let error = |code: u16| (gain_from_code(code) - gain).abs() / gain;
+    let simple = if gain <= 4.0 {
         (gain * 8.0).round().clamp(1.0, 32.0) as u16
     } else if gain <= 8.0 {
         0x40 | ((gain * 4.0).round().clamp(16.0, 32.0) as u16)
     } else {
         let digital = ((gain / 8.0 - 1.0) * 8.0).round().clamp(0.0, 120.0) as u16;
         (digital << 8) | 0x40 | 32
+    };
+    if error(simple) <= GAIN_TOLERANCE {
+        return simple;
     }
+    let mut best = simple;
+    for digital in 0..=120u16 {
+        for mult in [0u16, 0x40] {
+            let stage = (1.0 + digital as f64 / 8.0) * if mult != 0 { 2.0 } else { 1.0 };
+            let analog = (gain / stage * 8.0).round().clamp(1.0, 63.0) as u16;
+            let code = digital << 8 | mult | analog;
+            if error(code) < error(best) {
+                best = code;
+            }
+        }
+    }
+    best
 }
+
+/// How far [`gain_to_code`] lets the analog-only code miss before it combines stages.
+pub const GAIN_TOLERANCE: f64 = 0.005;
 
 #[cfg(test)]
 mod tests {
@@ -194,6 +217,14 @@ mod tests {
             assert!((back - gain).abs() / gain < 0.07, "{gain} -> {back}");
         }
         assert_eq!(gain_to_code(1.0), 8);
+        assert_eq!(gain_to_code(2.0), 16);
+        assert_eq!(gain_to_code(5.0), 0x40 | 20);
+        // Every factor from 1× to 16× within 0.8 % (white balance needs fine ratios).
+        for i in 0..1500 {
+            let gain = 1.0 + i as f64 / 100.0;
+            let back = gain_from_code(gain_to_code(gain));
+            assert!((back - gain).abs() / gain < 0.008, "{gain} -> {back}");
+        }
     }
 
     #[test]

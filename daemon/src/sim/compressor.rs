@@ -24,14 +24,16 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use crossbeam::channel::{Receiver, Sender, TryRecvError};
 
-use super::histogram::{self, Histograms};
+use super::histogram::{self, HistWindow, Histograms};
 use super::imaging::{
     Gamma, Noise, RadianceCache, RadianceSource, Readout, SensorModel, SyntheticScene, demosaic,
     expose, readout_for,
 };
 use super::irq::SimIrqLines;
+use super::light::{Light, LightSchedule};
 use super::sensor::CapturedSettings;
 use super::worker::DeviceWorker;
+use crate::frameno::FrameNo;
 use crate::hw::SharedBuffer;
 use crate::hw::cmprs::{
     ALIGN, ColorMode, FrameHeader, FrameTrailer, HEADER_BYTES, JP4_MACROBLOCK, MAX_DATA_BYTES,
@@ -54,6 +56,8 @@ pub struct SourceFrame {
     pub port: usize,
     pub frame: u32,
     pub settings: CapturedSettings,
+    /// The light it was exposed under.
+    pub light: Light,
     pub color: ColorMode,
     pub quality: u8,
     pub bayer_shift: u8,
@@ -87,6 +91,8 @@ pub struct ImagingSetup {
     keep_sources: Mutex<usize>,
     /// The raw frame memory (`hw::framemem`) the sensor channels write every frame into.
     pub frame_memory: OnceLock<SharedBuffer>,
+    /// The scene's light, frame by frame (all ports see the same light).
+    light: Mutex<LightSchedule>,
 }
 
 impl Default for ImagingSetup {
@@ -96,6 +102,7 @@ impl Default for ImagingSetup {
             model: SensorModel::default(),
             keep_sources: Mutex::new(0),
             frame_memory: OnceLock::new(),
+            light: Mutex::new(LightSchedule::default()),
         }
     }
 }
@@ -120,12 +127,31 @@ impl ImagingSetup {
     pub fn set_keep_sources(&self, n: usize) {
         *self.keep_sources.lock().unwrap_or_else(|e| e.into_inner()) = n;
     }
+
+    /// Light from frame `from` on (`None`: every frame from now on).
+    pub fn set_light(&self, from: Option<FrameNo>, light: Light) {
+        self.light
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .set(from, light);
+    }
+
+    pub fn light_at(&self, frame: FrameNo) -> Light {
+        self.light
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .at(frame)
+    }
 }
 
 struct Job {
     frame: u32,
     settings: CapturedSettings,
     format: Format,
+    /// The scene's light for this frame.
+    light: Light,
+    /// The sensor channel's histogram window as this frame's page left it.
+    hist_window: HistWindow,
 }
 
 struct JobResult {
@@ -250,6 +276,8 @@ pub struct ImagePath {
 pub struct CompressorRegs {
     pub control: u32,
     pub format: u32,
+    /// The sensor channel's histogram window 0 (`HIST_LT0`, `HIST_WH0`).
+    pub hist_window: [u32; 2],
 }
 
 impl ImagePath {
@@ -360,6 +388,7 @@ impl ImagePath {
         settings: &CapturedSettings,
         regs: CompressorRegs,
     ) {
+        let light = self.setup.light_at(settings.frame);
         let Some(ch) = self.channel(port) else {
             return;
         };
@@ -390,6 +419,8 @@ impl ImagePath {
             frame: settings.frame.get(),
             settings: settings.clone(),
             format,
+            light,
+            hist_window: HistWindow::decode(regs.hist_window),
         };
         if ch.worker.send(job).is_err() {
             ch.skipped = ch.skipped.saturating_add(1);
@@ -701,6 +732,7 @@ fn run_worker(
         expose(
             &radiance,
             &job.settings,
+            &job.light,
             &setup.model,
             &noise,
             seed,
@@ -726,7 +758,7 @@ fn run_worker(
         }
         gamma.apply(&raw, &mut bayer8);
         let shift = readout.bayer_shift ^ job.format.bayer_shift;
-        let hist = histogram::compute(&bayer8, w, h, shift);
+        let hist = histogram::compute(&bayer8, w, h, shift, job.hist_window);
         let (ew, eh) = match job.format.color {
             ColorMode::Jpeg => {
                 demosaic(&bayer8, w, h, shift, &mut input);
@@ -775,6 +807,7 @@ fn run_worker(
                 port,
                 frame: job.frame,
                 settings: job.settings.clone(),
+                light: job.light,
                 color: job.format.color,
                 quality: job.format.quality,
                 bayer_shift: shift,

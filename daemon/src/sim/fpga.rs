@@ -203,9 +203,14 @@ impl Fpga {
         // The compressor acts on its registers as the page for this frame left them.
         if let Some(settings) = self.ports[port].sensor.latest().cloned() {
             let base = cmprs::base(port);
+            let sensor_base = sensor::base(port);
             let regs = CompressorRegs {
                 control: self.regfile[(base + cmprs::CONTROL) as usize],
                 format: self.regfile[(base + cmprs::FORMAT) as usize],
+                hist_window: [
+                    self.regfile[(sensor_base + sensor::HIST_LT0) as usize],
+                    self.regfile[(sensor_base + sensor::HIST_WH0) as usize],
+                ],
             };
             let period_ns = self.ports[port].period as u64 * PERIOD_UNIT_NS;
             let timestamp_us = self.timestamp_us(t);

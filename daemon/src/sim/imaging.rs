@@ -17,6 +17,7 @@ use std::sync::Arc;
 
 use thiserror::Error;
 
+use super::light::Light;
 use super::scene::{RgbImage, Scene, Window};
 use super::sensor::CapturedSettings;
 use crate::hw::cmprs::bayer_color;
@@ -497,6 +498,7 @@ impl Default for Noise {
 pub fn expose(
     radiance: &MosaicRadiance,
     settings: &CapturedSettings,
+    light: &Light,
     model: &SensorModel,
     noise: &Noise,
     seed: u64,
@@ -508,16 +510,22 @@ pub fn expose(
     out.reserve(w * h);
     // Gains are [red, green1, blue, green2]; histogram colours are r, g, gb, b.
     let g = settings.gains.map(|v| v as f32);
-    let colour_gain = [g[0], g[1], g[3], g[2]];
+    // The light's colour per histogram colour (r, g, gb, b), times the sensor's gains.
+    let lit = light.channel_gains();
+    let colour_gain = [g[0] * lit[0], g[1] * lit[1], g[3] * lit[1], g[2] * lit[2]];
     let scale = model.dn_per_radiance_ms * (settings.exposure_us as f32 / 1000.0);
+    let exposure_ns = (settings.exposure_us * 1000.0) as u64;
     let inv_e = 1.0 / model.electrons_per_dn;
     let mut state = seed | 1;
     let mask = noise.table.len() - 1;
     for y in 0..h {
         let row = &radiance.values[y * w..(y + 1) * w];
+        // Rolling shutter: row y integrates over the exposure that ends at its readout.
+        let read_ns = settings.time_ns + (y as u64 + 1) * settings.row_time_ns;
+        let flicker = light.flicker_mean(read_ns.saturating_sub(exposure_ns), exposure_ns);
         let gains = [
-            colour_gain[bayer_color(0, y, readout.bayer_shift)],
-            colour_gain[bayer_color(1, y, readout.bayer_shift)],
+            colour_gain[bayer_color(0, y, readout.bayer_shift)] * flicker,
+            colour_gain[bayer_color(1, y, readout.bayer_shift)] * flicker,
         ];
         for (x, &value) in row.iter().enumerate() {
             state ^= state >> 12;
@@ -534,7 +542,7 @@ pub fn expose(
     }
 }
 
-/// The FPGA's gamma table: 12-bit linear counts → 8 bits (power 0.57, Elphel's default curve).
+/// The FPGA's gamma table: 12-bit linear counts → 8 bits (`hw::cmprs::GAMMA_POWER`).
 pub struct Gamma {
     table: Vec<u8>,
 }
@@ -542,7 +550,10 @@ pub struct Gamma {
 impl Default for Gamma {
     fn default() -> Self {
         let table = (0..=MAX_DN as usize)
-            .map(|v| (255.0 * (v as f64 / MAX_DN as f64).powf(0.57)).round() as u8)
+            .map(|v| {
+                (255.0 * (v as f64 / MAX_DN as f64).powf(crate::hw::cmprs::GAMMA_POWER)).round()
+                    as u8
+            })
             .collect();
         Gamma { table }
     }
@@ -671,9 +682,11 @@ mod tests {
         let radiance = cache.get(&Flat(0.5), 0, readout);
         let (model, noise) = (SensorModel::default(), Noise::default());
         let (mut a, mut b, mut c) = (Vec::new(), Vec::new(), Vec::new());
-        expose(&radiance, &short, &model, &noise, 7, &mut a);
-        expose(&radiance, &settings(4000.0, 1.0), &model, &noise, 7, &mut b);
-        expose(&radiance, &short, &model, &noise, 7, &mut c);
+        let light = Light::default();
+        expose(&radiance, &short, &light, &model, &noise, 7, &mut a);
+        let long = settings(4000.0, 1.0);
+        expose(&radiance, &long, &light, &model, &noise, 7, &mut b);
+        expose(&radiance, &short, &light, &model, &noise, 7, &mut c);
         assert_eq!(a, c, "same seed, same frame");
         let mean = |v: &[u16]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64;
         assert!((mean(&a) - 300.0).abs() < 10.0, "{}", mean(&a));

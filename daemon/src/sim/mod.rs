@@ -18,6 +18,7 @@ pub mod histogram;
 pub mod i2cseq;
 pub mod imaging;
 pub mod irq;
+pub mod light;
 pub mod scene;
 pub mod sensor;
 pub mod tileproc;
@@ -374,6 +375,23 @@ impl Simulator {
     /// What the compressor of `port` encoded for `frame`, if kept.
     pub fn source_frame(&self, port: usize, frame: u32) -> Option<compressor::SourceFrame> {
         self.shared.lock().image.source_frame(port, frame)
+    }
+
+    /// The scene's light from frame `from` on (`None`: every frame from now on), for every
+    /// port. Frames already being exposed keep theirs.
+    pub fn set_light(
+        &self,
+        from: Option<FrameNo>,
+        light: light::Light,
+    ) -> Result<(), light::LightError> {
+        light.check()?;
+        self.shared.lock().image.setup.set_light(from, light);
+        Ok(())
+    }
+
+    /// The light frame `frame` is (or will be) exposed under.
+    pub fn light_at(&self, frame: FrameNo) -> light::Light {
+        self.shared.lock().image.setup.light_at(frame)
     }
 
     /// Frames compressed and frames skipped by the compressor of `port`.
