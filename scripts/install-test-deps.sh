@@ -25,6 +25,10 @@ if [ ${#need_apt[@]} -gt 0 ]; then
   apt-get update -qq
   apt-get install -y -qq "${need_apt[@]}"
 fi
+# promtool (Debian's prometheus package) checks /metrics; the server it ships is not started.
+command -v promtool >/dev/null 2>&1 || { export DEBIAN_FRONTEND=noninteractive; apt-get update -qq; apt-get install -y -qq --no-install-recommends prometheus; }
+# The Prometheus project's own Python parser reads every family /metrics serves.
+python3 -c 'import prometheus_client' 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check 'prometheus-client==0.27.0'
 # Camera-target checks (scripts/ci-target.sh): systemd-analyze and oelint-adv. The armv7
 # toolchain is installed by cross/install-armv7-toolchain.sh when the target checks run.
 command -v systemd-analyze >/dev/null 2>&1 || { export DEBIAN_FRONTEND=noninteractive; apt-get update -qq; apt-get install -y -qq --no-install-recommends systemd; }

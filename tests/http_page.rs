@@ -280,3 +280,145 @@ fn a_browser_shows_every_port_live_with_the_cameras_pixels_and_the_depth_map() {
     command(&driver, "DELETE", &format!("/session/{session}"), json!({}));
     assert!(camd.terminate().success());
 }
+
+/// A browser session on `camd`'s live page, with all four views showing frames.
+fn open_page(driver: &Driver, camd: &common::Camd) -> String {
+    let capabilities = json!({ "capabilities": { "alwaysMatch": {
+        "browserName": "chrome",
+        "goog:chromeOptions": { "args": [
+            "--headless=new", "--no-sandbox", "--disable-gpu",
+            "--disable-background-networking", "--window-size=1400,1200"
+        ] }
+    } } });
+    let session = command(driver, "POST", "/session", capabilities)["sessionId"]
+        .as_str()
+        .expect("a session")
+        .to_string();
+    let url = format!("http://{}/", camd.addr);
+    command(
+        driver,
+        "POST",
+        &format!("/session/{session}/url"),
+        json!({ "url": url }),
+    );
+    wait_for(driver, &session, VIEWS, |views| {
+        views
+            .as_array()
+            .is_some_and(|v| v.len() == 4 && v.iter().all(|p| p["frame"].as_i64() > Some(0)))
+    });
+    session
+}
+
+/// Port 0's exposure field set to `ms` and the form submitted, as a user would.
+fn submit_exposure(driver: &Driver, session: &str, ms: &str) {
+    run(
+        driver,
+        session,
+        &format!(
+            "const form = document.querySelector('#port-0 form.controls');
+             form.querySelector('.expos').value = '{ms}';
+             form.requestSubmit();
+             return true;"
+        ),
+    );
+}
+
+const CHANGE: &str = "const c = document.querySelector('#port-0 .change');
+return { text: c.textContent, refused: c.dataset.refused || null,
+         landing: c.dataset.landing ? Number(c.dataset.landing) : null,
+         effective: c.dataset.effective ? Number(c.dataset.effective) : null };";
+
+#[test]
+fn the_page_changes_exposure_with_its_token_and_says_when_a_change_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camd.toml");
+    let text = format!(
+        "{}\n[control]\ntoken = \"page-secret-token-1\"\n",
+        common::LIVE_TILEPROC_CONFIG
+    );
+    std::fs::write(&config, text).unwrap();
+    let camd = common::start(&["--config", config.to_str().unwrap()]);
+    let expos = |camd: &common::Camd| {
+        common::get(camd.addr, "/api/v1/ports/0/params?names=EXPOS").json()["values"]["EXPOS"]
+            .as_u64()
+            .unwrap()
+    };
+    let before = expos(&camd);
+    let driver = chromedriver();
+    let session = open_page(&driver, &camd);
+
+    // Without the token: refused, the page says why, nothing changed.
+    submit_exposure(&driver, &session, "7");
+    let refused = wait_for(&driver, &session, CHANGE, |c| !c["refused"].is_null());
+    assert_eq!(refused["refused"], "unauthorized", "{refused}");
+    assert!(
+        refused["text"]
+            .as_str()
+            .is_some_and(|t| t.contains("token")),
+        "{refused}"
+    );
+    assert_eq!(expos(&camd), before, "a refused change changed nothing");
+
+    // The token, typed in once: kept for the tab, never in the page's URL.
+    let kept = run(
+        &driver,
+        &session,
+        "document.getElementById('token').value = 'page-secret-token-1';
+         document.getElementById('auth').requestSubmit();
+         return { stored: sessionStorage.getItem('camd-token'), url: location.href,
+                  field: document.getElementById('token').value };",
+    );
+    assert_eq!(kept["stored"], "page-secret-token-1", "{kept}");
+    assert_eq!(kept["field"], "", "{kept}");
+    assert!(!kept["url"].as_str().unwrap().contains("secret"), "{kept}");
+
+    // Now the change goes through: the page names the frame it lands on, then confirms it.
+    submit_exposure(&driver, &session, "7");
+    let landed = wait_for(&driver, &session, CHANGE, |c| !c["effective"].is_null());
+    let frame = landed["landing"].as_u64().expect("a landing frame");
+    assert_eq!(landed["effective"].as_u64(), Some(frame), "{landed}");
+    assert!(
+        landed["text"]
+            .as_str()
+            .is_some_and(|t| t.contains(&format!("in effect from frame {frame}"))),
+        "{landed}"
+    );
+    // The frame the page announced is the first with the exposure: the first image from it on
+    // (the compressor may skip a frame on a loaded machine) has it in its Exif and metadata,
+    // the last image before it does not.
+    let image = |frame: u64| {
+        let reply = common::get(camd.addr, &format!("/ports/0/img?frame={frame}"));
+        (reply.status == 200).then(|| {
+            let exif = common::exif::read(&reply.body).expect("Exif");
+            assert_eq!(exif.frame as u64, frame);
+            let meta = common::get(camd.addr, &format!("/ports/0/meta?frame={frame}")).json();
+            (
+                exif.exposure_us.unwrap(),
+                meta["settings"]["exposure_us"].as_f64().unwrap(),
+            )
+        })
+    };
+    let (after, (exif_us, meta_us)) = (frame..frame + 16)
+        .find_map(|f| image(f).map(|e| (f, e)))
+        .expect("a compressed frame from the announced one on");
+    assert!(
+        (exif_us - 7000.0).abs() < 100.0,
+        "Exif of frame {after}: {exif_us} µs"
+    );
+    assert!(
+        (meta_us - 7000.0).abs() < 100.0,
+        "meta of frame {after}: {meta_us} µs"
+    );
+    let (earlier, (exif_before, _)) = (frame - 16..frame)
+        .rev()
+        .find_map(|f| image(f).map(|e| (f, e)))
+        .expect("a compressed frame before the announced one");
+    assert!(
+        (exif_before - 7000.0).abs() > 100.0,
+        "frame {earlier} had it already"
+    );
+    assert_eq!(expos(&camd), 7000);
+
+    command(&driver, "DELETE", &format!("/session/{session}"), json!({}));
+    assert!(camd.terminate().success());
+}

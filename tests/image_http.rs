@@ -100,6 +100,7 @@ fn camera(ring_bytes: usize, fps: f64) -> Camera {
         dsi: None,
         rtsp_port: None,
         status_sections: Vec::new(),
+        metrics: None,
     });
     let listener = runtime
         .block_on(camd::http::bind("127.0.0.1:0".parse().unwrap()))

@@ -57,6 +57,8 @@ pub enum AppError {
     Images(crate::hw::IrqError),
     #[error("auto-exposure threads: {0}")]
     Loops(std::io::Error),
+    #[error("metrics: {0}")]
+    Metrics(prometheus::Error),
     #[error("{0}")]
     TileProcessor(LiveError),
     #[error("cannot open imgsrv listeners from port {base}: {source}")]
@@ -302,6 +304,19 @@ impl App {
         // the "listening" log line) must shut down in order, not kill.
         let signals = stop_signals();
 
+        let metrics = if settings.metrics {
+            let sources = crate::http::metrics::MetricSources {
+                camera: camera.status().clone(),
+                images: Some(images.service.clone()),
+                loops: Some(loops.status.clone()),
+                live: Some(live.clone()),
+            };
+            Some(Arc::new(
+                crate::http::metrics::Metrics::new(sources).map_err(AppError::Metrics)?,
+            ))
+        } else {
+            None
+        };
         let state = Arc::new(crate::http::HttpState {
             camera: link,
             images: Some(images.service.clone()),
@@ -313,6 +328,7 @@ impl App {
             dsi: Some(dsi),
             rtsp_port: rtsp_addr.map(|a| a.port()),
             status_sections,
+            metrics,
         });
         endpoints.insert(0, crate::http::Endpoint::api(listener, state));
         let (stop_http, http_stopped) = oneshot::channel::<()>();

@@ -170,6 +170,8 @@ pub struct HttpSection {
     /// First TCP port of the Elphel-compatible imgsrv listeners (one per sensor port, on the
     /// HTTP listen address); none if unset.
     pub imgsrv_base: Option<u16>,
+    /// `GET /metrics` (Prometheus text format, no token); on unless set to false.
+    pub metrics: Option<bool>,
 }
 
 /// `[record]`: recording to files (see `record`); off unless a root is configured.
@@ -858,6 +860,8 @@ pub struct Settings {
     pub sim_circbuf_bytes: usize,
     /// First port of the imgsrv listeners (ports base..base+ports), if enabled.
     pub imgsrv_base: Option<u16>,
+    /// Whether `GET /metrics` is served.
+    pub metrics: bool,
     /// Scene image(s) for the simulation, instead of the synthetic scene.
     pub sim_scene: Option<PathBuf>,
     pub hw: HwDescription,
@@ -1041,6 +1045,7 @@ impl Settings {
             log_level,
             sim_circbuf_bytes: circbuf,
             imgsrv_base,
+            metrics: file.http.metrics.unwrap_or(true),
             sim_scene,
             hw,
         })

@@ -194,6 +194,7 @@ pub fn run(setup: &LoadSetup) -> Result<LoadReport, String> {
         dsi: None,
         rtsp_port: None,
         status_sections: Vec::new(),
+        metrics: None,
     });
     let (stop_http, http_stopped) = tokio::sync::oneshot::channel::<()>();
     let http = runtime.spawn(camd::http::serve(

@@ -52,6 +52,7 @@ impl FpsMeter {
 pub struct WorkTimes {
     max_ns: AtomicU64,
     count: AtomicU64,
+    sum_ns: AtomicU64,
     buckets: Box<[AtomicU32]>,
 }
 
@@ -60,6 +61,7 @@ impl Default for WorkTimes {
         WorkTimes {
             max_ns: AtomicU64::new(0),
             count: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
             buckets: (0..Self::BUCKETS).map(|_| AtomicU32::new(0)).collect(),
         }
     }
@@ -71,12 +73,34 @@ impl WorkTimes {
     pub fn record(&self, ns: u64) {
         self.max_ns.fetch_max(ns, Ordering::Relaxed);
         self.count.fetch_add(1, Ordering::Relaxed);
+        self.sum_ns.fetch_add(ns, Ordering::Relaxed);
         let bucket = ((ns / 1000) as usize).min(Self::BUCKETS - 1);
         self.buckets[bucket].fetch_add(1, Ordering::Relaxed);
     }
 
     pub fn count(&self) -> u64 {
         self.count.load(Ordering::Relaxed)
+    }
+
+    /// Total recorded time, seconds.
+    pub fn sum_seconds(&self) -> f64 {
+        self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9
+    }
+
+    /// How many recorded times were at most `us` µs, for each bound (ascending): cumulative
+    /// counts to 1 µs resolution (a time counts in the bucket of its whole microseconds).
+    pub fn cumulative_at(&self, bounds_us: &[usize]) -> Vec<u64> {
+        let mut out = Vec::with_capacity(bounds_us.len());
+        let mut seen = 0u64;
+        let mut bucket = 0;
+        for &bound in bounds_us {
+            while bucket < bound.min(Self::BUCKETS) {
+                seen += self.buckets[bucket].load(Ordering::Relaxed) as u64;
+                bucket += 1;
+            }
+            out.push(seen);
+        }
+        out
     }
 
     pub fn max_us(&self) -> f64 {

@@ -120,8 +120,9 @@ fn file_head(exif_segment: &Bytes, tables: &Bytes, exif: bool) -> [Bytes; 3] {
 /// Counters of one port's store.
 #[derive(Debug, Default, Clone, Copy, Serialize)]
 pub struct StoreStats {
-    /// Frames indexed and snapshotted.
+    /// Frames indexed and snapshotted, and their compressed bytes.
     pub frames: u64,
+    pub bytes: u64,
     /// Frames whose copy was found overwritten afterwards (never delivered).
     pub overrun: u64,
     /// Frame numbers the compressor skipped or that were overwritten before being seen.
@@ -406,6 +407,7 @@ impl PortStore {
         }
         for snap in &fresh {
             inner.stats.frames += 1;
+            inner.stats.bytes += snap.data.len() as u64;
             inner.snapshot_bytes += snap.data.len();
             inner.snapshots.push_back(snap.clone());
         }

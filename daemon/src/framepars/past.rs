@@ -21,10 +21,10 @@ use crate::seqlock::SeqLock;
 pub const PAST_FRAMES: usize = 2048;
 
 /// The parameters kept for past frames, in the order of [`PastFrame::values`].
-pub const PAST_PARAMS: [ParamId; 37] = joined(&SETTINGS_KEPT, &LOOP_PARAMS);
+pub const PAST_PARAMS: [ParamId; 41] = joined(&SETTINGS_KEPT, &LOOP_PARAMS);
 
 /// The acquisition settings kept for past frames.
-const SETTINGS_KEPT: [ParamId; 28] = [
+const SETTINGS_KEPT: [ParamId; 32] = [
     p::EXPOS,
     p::ACTUAL_EXPOS,
     p::VEXPOS,
@@ -53,6 +53,11 @@ const SETTINGS_KEPT: [ParamId; 28] = [
     p::SENSOR_RUN,
     p::COMPRESSOR_RUN,
     p::DAEMON_EN,
+    // The window each frame's histograms were counted over.
+    p::HISTWND_LEFT,
+    p::HISTWND_TOP,
+    p::HISTWND_WIDTH,
+    p::HISTWND_HEIGHT,
 ];
 
 const KEPT: usize = PAST_PARAMS.len();

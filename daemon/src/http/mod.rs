@@ -11,6 +11,7 @@ pub mod connections;
 pub mod dsi;
 pub mod images;
 pub mod imgsrv;
+pub mod metrics;
 pub mod page;
 pub mod params;
 pub mod zerocopy;
@@ -64,6 +65,8 @@ pub struct HttpState {
     pub rtsp_port: Option<u16>,
     /// Further sections of `/api/v1/status` (e.g. `zenoh`), by name.
     pub status_sections: Vec<(&'static str, Arc<dyn crate::api::StatusSource>)>,
+    /// `GET /metrics` and the request counters behind it; `None`: off.
+    pub metrics: Option<Arc<metrics::Metrics>>,
 }
 
 pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
@@ -113,8 +116,27 @@ pub fn error_response(status: StatusCode, code: &str, message: impl Into<String>
     )
 }
 
+/// [`route`], counted by route and status for `/metrics`.
+async fn route_counted(request: Request<Incoming>, state: Arc<HttpState>) -> HttpResponse {
+    let Some(metrics) = state.metrics.clone() else {
+        return route(request, state).await;
+    };
+    let label = metrics::route_label(request.uri().path());
+    let response = route(request, state).await;
+    metrics.count(label, response.status());
+    response
+}
+
 async fn route(request: Request<Incoming>, state: Arc<HttpState>) -> HttpResponse {
     let path = request.uri().path();
+    if path == "/metrics" {
+        if let Some(metrics) = &state.metrics {
+            return match *request.method() {
+                Method::GET | Method::HEAD => metrics.response(),
+                _ => method_not_allowed(request.method(), path),
+            };
+        }
+    }
     if let Some(service) = &state.dsi {
         if dsi::handles(path) {
             if request.method() != Method::GET && request.method() != Method::HEAD {
@@ -206,7 +228,7 @@ impl Endpoint {
         let connect: Connect = Arc::new(move |stream, peer| {
             let state = state.clone();
             Box::pin(serve_http1(stream, peer, "HTTP", move |request| {
-                route(request, state.clone())
+                route_counted(request, state.clone())
             }))
         });
         Endpoint::new(listener, MAX_CONNECTIONS, connect)

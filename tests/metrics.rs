@@ -1,0 +1,184 @@
+//! `GET /metrics` of the running daemon: checked by Prometheus's own `promtool check metrics`,
+//! read family by family by the Prometheus project's Python parser, counters that only rise
+//! across a run with traffic in between, request counts by route and code, and the switch
+//! that turns the route off.
+
+mod common;
+
+use std::collections::BTreeMap;
+
+use serde_json::Value;
+
+/// Every family camd serves (with a tile processor, as `--sim` starts one).
+const FAMILIES: [&str; 27] = [
+    "camd_http_requests",
+    "camd_port_frame",
+    "camd_port_fps",
+    "camd_port_missed_irqs",
+    "camd_port_late_commands",
+    "camd_port_frames_compressed",
+    "camd_port_compressed_bytes",
+    "camd_port_frames_overrun",
+    "camd_port_frames_missed",
+    "camd_frame_work_seconds",
+    "camd_frame_sync_delay_seconds",
+    "camd_ae_measured",
+    "camd_ae_corrections",
+    "camd_ae_refused",
+    "camd_ae_level",
+    "camd_ae_error_ratio",
+    "camd_ae_exposure_seconds",
+    "camd_ae_gain",
+    "camd_tileproc_dsi",
+    "camd_tileproc_skipped",
+    "camd_tileproc_errors",
+    "process_resident_memory_bytes",
+    "process_cpu_seconds",
+    "process_open_fds",
+    "process_threads",
+    "process_start_time_seconds",
+    // Present once the first DSI is done (the test waits for it).
+    "camd_tileproc_pass_seconds",
+];
+
+/// The families as `prometheus_client.parser` reads them: name → (type, samples).
+fn parse_with_python(text: &str) -> BTreeMap<String, Value> {
+    let script = r#"
+import json, sys
+from prometheus_client.parser import text_string_to_metric_families
+out = {}
+for family in text_string_to_metric_families(sys.stdin.read()):
+    out[family.name] = {"type": family.type,
+                        "samples": [[s.name, s.labels, s.value] for s in family.samples]}
+print(json.dumps(out))
+"#;
+    let (ok, stdout, stderr) = common::run_bounded(
+        "python3",
+        &["-c".into(), script.into()],
+        Some(text.as_bytes()),
+    );
+    assert!(ok, "the Python parser rejected /metrics: {stderr}");
+    serde_json::from_str(&stdout).expect("parser output")
+}
+
+/// `name{labels}` → value of every counter-like sample (counters, histogram buckets and
+/// counts), as the parser read them.
+fn rising_samples(families: &BTreeMap<String, Value>) -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    for family in families.values() {
+        let kind = family["type"].as_str().unwrap_or("");
+        if kind != "counter" && kind != "histogram" {
+            continue;
+        }
+        for sample in family["samples"].as_array().unwrap() {
+            let name = sample[0].as_str().unwrap();
+            if kind == "histogram" && name.ends_with("_sum") {
+                continue;
+            }
+            out.insert(format!("{name}{}", sample[1]), sample[2].as_f64().unwrap());
+        }
+    }
+    out
+}
+
+fn scrape(addr: std::net::SocketAddr) -> String {
+    let reply = common::get(addr, "/metrics");
+    assert_eq!(reply.status, 200);
+    assert_eq!(
+        reply.header("content-type"),
+        Some("text/plain; version=0.0.4; charset=utf-8")
+    );
+    String::from_utf8(reply.body).expect("utf-8")
+}
+
+fn requests(families: &BTreeMap<String, Value>, route: &str, code: &str) -> f64 {
+    families["camd_http_requests"]["samples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s[1]["route"] == route && s[1]["code"] == code)
+        .map_or(0.0, |s| s[2].as_f64().unwrap())
+}
+
+#[test]
+fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
+    let camd = common::start(&["--sim"]);
+    // The tile processor's pass time appears with the first DSI.
+    let deadline = std::time::Instant::now() + common::PATIENCE;
+    let first = loop {
+        let text = scrape(camd.addr);
+        if text.contains("camd_tileproc_pass_seconds") {
+            break text;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no DSI within the patience"
+        );
+        // Waits for the next frame rather than for a time.
+        common::get(camd.addr, "/ports/0/img?frame=next");
+    };
+    let (ok, stdout, stderr) = common::run_bounded(
+        "promtool",
+        &["check".into(), "metrics".into()],
+        Some(first.as_bytes()),
+    );
+    assert!(ok, "promtool check metrics: {stdout}{stderr}");
+    let before = parse_with_python(&first);
+    for name in FAMILIES {
+        assert!(
+            before.contains_key(name),
+            "family {name} missing: {:?}",
+            before.keys()
+        );
+    }
+    assert_eq!(before["camd_frame_work_seconds"]["type"], "histogram");
+    assert_eq!(before["camd_port_missed_irqs"]["type"], "counter");
+
+    // Traffic: images, a refused write, unknown paths.
+    for _ in 0..20 {
+        assert_eq!(common::get(camd.addr, "/ports/0/img").status, 200);
+    }
+    for _ in 0..3 {
+        assert_eq!(common::get(camd.addr, "/no/such/thing").status, 404);
+    }
+    common::get(camd.addr, "/ports/1/img?frame=next");
+    let second = scrape(camd.addr);
+    let (ok, stdout, stderr) = common::run_bounded(
+        "promtool",
+        &["check".into(), "metrics".into()],
+        Some(second.as_bytes()),
+    );
+    assert!(ok, "promtool check metrics: {stdout}{stderr}");
+    let after = parse_with_python(&second);
+    let (then, now) = (rising_samples(&before), rising_samples(&after));
+    for (sample, value) in &then {
+        let later = now
+            .get(sample)
+            .unwrap_or_else(|| panic!("{sample} disappeared"));
+        assert!(later >= value, "{sample} fell from {value} to {later}");
+    }
+    let images =
+        requests(&after, "/ports/{p}/img", "200") - requests(&before, "/ports/{p}/img", "200");
+    assert!(images >= 20.0, "{images} image requests counted");
+    assert!(requests(&after, "other", "404") >= 3.0);
+    // Frames went on: the compressed-frame counters rose.
+    let frames = |f: &BTreeMap<String, f64>| f["camd_port_frames_compressed_total{\"port\":\"0\"}"];
+    assert!(
+        frames(&now) > frames(&then),
+        "{} → {}",
+        frames(&then),
+        frames(&now)
+    );
+    let _ = camd.terminate();
+}
+
+#[test]
+fn metrics_can_be_turned_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camd.toml");
+    std::fs::write(&config, "[http]\nmetrics = false\n").unwrap();
+    let camd = common::start(&["--sim", "--config", config.to_str().unwrap()]);
+    let reply = common::get(camd.addr, "/metrics");
+    assert_eq!(reply.status, 404);
+    let _ = camd.terminate();
+}
