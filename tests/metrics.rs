@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use serde_json::Value;
 
 /// Every family camd serves (with a tile processor, as `--sim` starts one).
-const FAMILIES: [&str; 27] = [
+const FAMILIES: [&str; 30] = [
     "camd_http_requests",
     "camd_port_frame",
     "camd_port_fps",
@@ -32,6 +32,9 @@ const FAMILIES: [&str; 27] = [
     "camd_tileproc_dsi",
     "camd_tileproc_skipped",
     "camd_tileproc_errors",
+    "camd_server_connections",
+    "camd_server_sessions",
+    "camd_server_requests",
     "process_resident_memory_bytes",
     "process_cpu_seconds",
     "process_open_fds",
@@ -157,6 +160,15 @@ fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
             .unwrap_or_else(|| panic!("{sample} disappeared"));
         assert!(later >= value, "{sample} fell from {value} to {later}");
     }
+    // Every server's connections are there: HTTP's own, the control socket's, RTSP's.
+    let mut servers: Vec<&str> = after["camd_server_connections"]["samples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s[1]["server"].as_str().unwrap())
+        .collect();
+    servers.sort();
+    assert_eq!(servers, ["control", "http", "rtsp"]);
     let images =
         requests(&after, "/ports/{p}/img", "200") - requests(&before, "/ports/{p}/img", "200");
     assert!(images >= 20.0, "{images} image requests counted");

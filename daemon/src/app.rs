@@ -310,6 +310,9 @@ impl App {
                 images: Some(images.service.clone()),
                 loops: Some(loops.status.clone()),
                 live: Some(live.clone()),
+                servers: std::iter::once(("control", control.counts()))
+                    .chain(rtsp.as_ref().map(|r| ("rtsp", r.counts())))
+                    .collect(),
             };
             Some(Arc::new(
                 crate::http::metrics::Metrics::new(sources).map_err(AppError::Metrics)?,

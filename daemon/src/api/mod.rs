@@ -18,6 +18,21 @@ pub trait StatusSource: Send + Sync {
     fn status(&self) -> serde_json::Value;
 }
 
+/// A server's connection and request counts for `/metrics` (implemented by the control and
+/// RTSP servers), so the HTTP server can export them without depending on either.
+pub trait ServerCounts: Send + Sync {
+    /// Connections open now.
+    fn connections(&self) -> usize;
+    /// Sessions (RTSP), if the server has them.
+    fn sessions(&self) -> Option<usize> {
+        None
+    }
+    /// Requests answered since start, if the server counts them.
+    fn requests(&self) -> Option<u64> {
+        None
+    }
+}
+
 /// The recorder as the servers see it (implemented by `record`), so that the control socket,
 /// HTTP and Zenoh offer recording without depending on it. Every method returns at once: the
 /// writing happens on the recorder's own threads.

@@ -75,6 +75,15 @@ impl Shared {
     }
 }
 
+impl crate::api::ServerCounts for Shared {
+    fn connections(&self) -> usize {
+        self.clients_connected()
+    }
+    fn requests(&self) -> Option<u64> {
+        Some(self.requests.load(std::sync::atomic::Ordering::Relaxed))
+    }
+}
+
 /// The socket file this server created, removed on stop only if it is still the same file.
 struct SocketFile {
     path: PathBuf,
@@ -168,6 +177,11 @@ pub struct ControlServer {
 }
 
 impl ControlServer {
+    /// Its connection and request counts, for `/metrics`.
+    pub fn counts(&self) -> Arc<dyn crate::api::ServerCounts> {
+        self.shared.clone()
+    }
+
     /// Binds the Unix socket (and the TCP address, if configured) and starts accepting.
     pub async fn start(
         path: &Path,

@@ -9,6 +9,7 @@
 //! docs/metrics.md lists every family.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use hyper::StatusCode;
 use hyper::header::{CONTENT_TYPE, HeaderValue};
@@ -19,6 +20,7 @@ use prometheus::proto::{
 use prometheus::{Encoder, IntCounterVec, Opts, Registry, TextEncoder};
 
 use super::{HttpResponse, error_response, full_body};
+use crate::api::ServerCounts;
 use crate::autoexp::LoopStatus;
 use crate::camera::status::{CameraStatus, WorkTimes};
 use crate::images::ImageService;
@@ -33,12 +35,25 @@ pub struct MetricSources {
     pub images: Option<Arc<ImageService>>,
     pub loops: Option<Arc<Vec<LoopStatus>>>,
     pub live: Option<Arc<LiveProcessor>>,
+    /// The other servers' counts, by name (`control`, `rtsp`).
+    pub servers: Vec<(&'static str, Arc<dyn ServerCounts>)>,
 }
 
 /// The `/metrics` route's registry.
 pub struct Metrics {
     registry: Registry,
     requests: IntCounterVec,
+    /// HTTP connections open now (the API listener's).
+    http_connections: Arc<AtomicUsize>,
+}
+
+/// An open HTTP connection, counted until it is dropped.
+pub struct ConnectionGuard(Arc<AtomicUsize>);
+
+impl Drop for ConnectionGuard {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
 }
 
 impl Metrics {
@@ -52,8 +67,19 @@ impl Metrics {
             &["route", "code"],
         )?;
         registry.register(Box::new(requests.clone()))?;
-        registry.register(Box::new(Scrape::new(sources)?))?;
-        Ok(Metrics { registry, requests })
+        let http_connections = Arc::new(AtomicUsize::new(0));
+        registry.register(Box::new(Scrape::new(sources, http_connections.clone())?))?;
+        Ok(Metrics {
+            registry,
+            requests,
+            http_connections,
+        })
+    }
+
+    /// Counts a connection of the API listener as open until the guard is dropped.
+    pub fn connection(&self) -> ConnectionGuard {
+        self.http_connections.fetch_add(1, Ordering::Relaxed);
+        ConnectionGuard(self.http_connections.clone())
     }
 
     /// Counts an answered request (`route`: one of [`route_label`]'s bounded names).
@@ -118,6 +144,7 @@ pub fn route_label(path: &str) -> &'static str {
 /// The families read at each scrape.
 struct Scrape {
     sources: MetricSources,
+    http_connections: Arc<AtomicUsize>,
     descs: Vec<Desc>,
 }
 
@@ -229,6 +256,21 @@ const FAMILIES: &[(&str, &str, MetricType)] = &[
         MetricType::GAUGE,
     ),
     (
+        "camd_server_connections",
+        "connections open now, by server (http: the API listener)",
+        MetricType::GAUGE,
+    ),
+    (
+        "camd_server_sessions",
+        "sessions open now (RTSP)",
+        MetricType::GAUGE,
+    ),
+    (
+        "camd_server_requests_total",
+        "requests answered since start (control socket)",
+        MetricType::COUNTER,
+    ),
+    (
         "process_resident_memory_bytes",
         "resident memory of the camd process",
         MetricType::GAUGE,
@@ -256,7 +298,10 @@ const FAMILIES: &[(&str, &str, MetricType)] = &[
 ];
 
 impl Scrape {
-    fn new(sources: MetricSources) -> Result<Scrape, prometheus::Error> {
+    fn new(
+        sources: MetricSources,
+        http_connections: Arc<AtomicUsize>,
+    ) -> Result<Scrape, prometheus::Error> {
         let descs = FAMILIES
             .iter()
             .map(|(name, help, _)| {
@@ -268,7 +313,11 @@ impl Scrape {
                 )
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Scrape { sources, descs })
+        Ok(Scrape {
+            sources,
+            http_connections,
+            descs,
+        })
     }
 }
 
@@ -417,6 +466,24 @@ impl Collector for Scrape {
                 add("camd_tileproc_pass_seconds", gauge(seconds, &[]));
             }
         }
+        let open = self.http_connections.load(Ordering::Relaxed) as f64;
+        add(
+            "camd_server_connections",
+            gauge(open, &[("server", "http".into())]),
+        );
+        for (name, server) in &s.servers {
+            let l = [("server", name.to_string())];
+            add(
+                "camd_server_connections",
+                gauge(server.connections() as f64, &l),
+            );
+            if let Some(sessions) = server.sessions() {
+                add("camd_server_sessions", gauge(sessions as f64, &l));
+            }
+            if let Some(requests) = server.requests() {
+                add("camd_server_requests_total", counter(requests as f64, &l));
+            }
+        }
         let process = ProcessStats::read();
         if let Some(p) = process {
             add("process_resident_memory_bytes", gauge(p.rss_bytes, &[]));
@@ -457,10 +524,15 @@ impl ProcessStats {
         let fields: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
         // Numbered as in proc(5), whose field 3 is fields[0].
         let field = |n: usize| -> Option<f64> { fields.get(n - 3)?.parse().ok() };
-        let sysconf =
-            |var, usual: i64| nix::unistd::sysconf(var).ok().flatten().unwrap_or(usual) as f64;
-        let ticks = sysconf(nix::unistd::SysconfVar::CLK_TCK, 100);
-        let page = sysconf(nix::unistd::SysconfVar::PAGE_SIZE, 4096);
+        // c_long: 32 bits on armv7, 64 on x86-64.
+        let sysconf = |var, usual: f64| {
+            nix::unistd::sysconf(var)
+                .ok()
+                .flatten()
+                .map_or(usual, |v| v as f64)
+        };
+        let ticks = sysconf(nix::unistd::SysconfVar::CLK_TCK, 100.0);
+        let page = sysconf(nix::unistd::SysconfVar::PAGE_SIZE, 4096.0);
         let boot_time = std::fs::read_to_string("/proc/stat")
             .ok()?
             .lines()

@@ -227,9 +227,14 @@ impl Endpoint {
     pub fn api(listener: TcpListener, state: Arc<HttpState>) -> Endpoint {
         let connect: Connect = Arc::new(move |stream, peer| {
             let state = state.clone();
-            Box::pin(serve_http1(stream, peer, "HTTP", move |request| {
-                route_counted(request, state.clone())
-            }))
+            let open = state.metrics.as_ref().map(|m| m.connection());
+            Box::pin(async move {
+                let _open = open;
+                serve_http1(stream, peer, "HTTP", move |request| {
+                    route_counted(request, state.clone())
+                })
+                .await
+            })
         });
         Endpoint::new(listener, MAX_CONNECTIONS, connect)
     }

@@ -77,6 +77,15 @@ pub(crate) async fn stopped(mut stopping: watch::Receiver<bool>) {
     let _ = stopping.wait_for(|&s| s).await;
 }
 
+impl crate::api::ServerCounts for Shared {
+    fn connections(&self) -> usize {
+        self.connections.load(Ordering::Relaxed)
+    }
+    fn sessions(&self) -> Option<usize> {
+        Some(self.sessions().len())
+    }
+}
+
 impl Shared {
     pub fn sessions(&self) -> std::sync::MutexGuard<'_, HashMap<String, SessionEntry>> {
         // A panic elsewhere while holding the table leaves it consistent (entries are whole).
@@ -180,6 +189,11 @@ impl RtspServer {
     /// Sessions set up now.
     pub fn sessions(&self) -> usize {
         self.shared.sessions().len()
+    }
+
+    /// Its connection and session counts, for `/metrics`.
+    pub fn counts(&self) -> Arc<dyn crate::api::ServerCounts> {
+        self.shared.clone()
     }
 
     /// Stops accepting, ends every session (BYE to each playing client) and connection.
