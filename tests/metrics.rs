@@ -104,9 +104,13 @@ fn requests(families: &BTreeMap<String, Value>, route: &str, code: &str) -> f64 
 
 #[test]
 fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
-    let camd = common::start(&["--sim"]);
-    // A frame compressed, so that every per-port family has moved at least once.
-    common::get(camd.addr, "/ports/0/img?frame=next");
+    // The defaults natively; under qemu the small window the emulated camera keeps up with.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("camd.toml");
+    std::fs::write(&config, common::LIVE_TILEPROC_CONFIG).unwrap();
+    let camd = common::start(&["--sim", "--config", config.to_str().unwrap()]);
+    // A frame compressed (waited for), so that the image path's counters have moved.
+    common::first_frame_meta(camd.addr, 0);
     let first = scrape(camd.addr);
     let (ok, stdout, stderr) = common::run_bounded(
         "promtool",
@@ -135,7 +139,11 @@ fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
     for _ in 0..3 {
         assert_eq!(common::get(camd.addr, "/no/such/thing").status, 404);
     }
-    common::get(camd.addr, "/ports/1/img?frame=next");
+    // Port 0 compresses at least one more frame (served once it is indexed).
+    assert_eq!(
+        common::get(camd.addr, "/ports/0/img?frame=next").status,
+        200
+    );
     let second = scrape(camd.addr);
     let (ok, stdout, stderr) = common::run_bounded(
         "promtool",
