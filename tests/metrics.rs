@@ -139,10 +139,19 @@ fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
     for _ in 0..3 {
         assert_eq!(common::get(camd.addr, "/no/such/thing").status, 404);
     }
-    // Port 0 compresses at least one more frame (served once it is indexed).
-    assert_eq!(
-        common::get(camd.addr, "/ports/0/img?frame=next").status,
-        200
+    // Port 0 compresses at least one more frame: a later frame is served once it is indexed
+    // (the compressor may skip one on a loaded machine: then the one after).
+    let newest = common::get(camd.addr, "/ports/0/meta").json()["frame"]
+        .as_u64()
+        .expect("a newest frame");
+    assert!(
+        (newest + 1..newest + 8).any(|f| common::get(
+            camd.addr,
+            &format!("/ports/0/img?frame={f}")
+        )
+        .status
+            == 200),
+        "no frame after {newest} was served"
     );
     let second = scrape(camd.addr);
     let (ok, stdout, stderr) = common::run_bounded(
