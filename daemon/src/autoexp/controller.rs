@@ -249,11 +249,6 @@ impl Controller {
     pub fn landed(&mut self, correction: Correction) {
         self.scheduled = Some(correction);
     }
-
-    /// The frame of the correction in flight.
-    pub fn scheduled(&self) -> Option<&Correction> {
-        self.scheduled.as_ref()
-    }
 }
 
 fn to_code(gain: f64) -> u32 {

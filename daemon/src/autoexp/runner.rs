@@ -119,14 +119,6 @@ impl Loops {
         })
     }
 
-    pub fn reports(&self) -> Vec<LoopReport> {
-        self.status
-            .iter()
-            .enumerate()
-            .map(|(port, s)| s.report(port))
-            .collect()
-    }
-
     pub fn stop(self) {
         self.stop.store(true, Relaxed);
         for thread in self.threads {
