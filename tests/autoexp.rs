@@ -539,6 +539,26 @@ fn the_daemon_runs_the_loop_and_refuses_scripts_with_ae_active() {
         "set",
         json!({"port": 0, "frame": "asap", "params": {"AE_ON": 1, "AE_TARGET": 160}}),
     );
+    // Loop parameters are checked like any other: out of range, nothing changes.
+    call_err(
+        &mut client,
+        "set",
+        json!({"port": 0, "frame": "asap", "params": {"AE_TARGET": 300}}),
+        "out_of_range",
+    );
+    call_err(
+        &mut client,
+        "set",
+        json!({"port": 0, "frame": "asap", "params": {"AE_FLICKER": 55}}),
+        "out_of_range",
+    );
+    // (Read ahead: the asap write lands on a frame after the current one.)
+    let target = call(
+        &mut client,
+        "get",
+        json!({"port": 0, "frame": "+15", "names": ["AE_TARGET"]}),
+    );
+    assert_eq!(target["values"]["AE_TARGET"], 160);
     let error = call_err(
         &mut client,
         "set",

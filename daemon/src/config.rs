@@ -1138,6 +1138,14 @@ mod tests {
     }
 
     #[test]
+    fn the_metrics_switch_is_a_boolean() {
+        assert!(resolve_text("").unwrap().metrics, "on by default");
+        assert!(!resolve_text("[http]\nmetrics = false\n").unwrap().metrics);
+        let error = resolve_text("[http]\nmetrics = \"yes\"\n").unwrap_err();
+        assert!(error.contains("metrics"), "{error}");
+    }
+
+    #[test]
     fn record_settings_are_checked() {
         assert!(
             resolve_text("").unwrap().record.is_none(),
