@@ -20,6 +20,8 @@ for tool in mount fsfreeze; do
   command -v "$tool" >/dev/null 2>&1 || need_apt+=(util-linux)
 done
 command -v mkfs.ext4 >/dev/null 2>&1 || need_apt+=(e2fsprogs)
+# The sequencer co-simulation runs Elphel's x393 RTL in Icarus Verilog (tests/rtl_*.rs).
+command -v iverilog >/dev/null 2>&1 || need_apt+=(iverilog)
 if [ ${#need_apt[@]} -gt 0 ]; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq

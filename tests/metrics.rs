@@ -1,13 +1,15 @@
 //! `GET /metrics` of the running daemon: checked by Prometheus's own `promtool check metrics`,
 //! read family by family by the Prometheus project's Python parser, counters that only rise
-//! across a run with traffic in between, request counts by route and code, and the switch
-//! that turns the route off.
+//! across a run with traffic in between, request counts by route and code (HTTP), op and code
+//! (control socket), method and status (RTSP), and the switch that turns the route off.
 
 mod common;
 
 use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpStream;
 
-use serde_json::Value;
+use serde_json::{Value, json};
 
 /// Every family camd serves (with a tile processor, as `--sim` starts one), but for the tile
 /// processor's pass time, which appears with the first DSI.
@@ -190,6 +192,120 @@ fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
         frames(&now)
     );
     let _ = camd.terminate();
+}
+
+/// The count of `family`'s sample whose labels are `labels` (0 if there is none yet).
+fn sample(families: &BTreeMap<String, Value>, family: &str, labels: &[(&str, &str)]) -> f64 {
+    let Some(found) = families.get(family) else {
+        return 0.0;
+    };
+    found["samples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| labels.iter().all(|(name, value)| s[1][*name] == *value))
+        .map_or(0.0, |s| s[2].as_f64().unwrap())
+}
+
+/// Sends one RTSP request and reads its answer's status line (the headers follow; no body).
+fn rtsp_status(addr: std::net::SocketAddr, request: &str) -> u16 {
+    let mut stream = TcpStream::connect(addr).expect("connect to RTSP");
+    stream.set_read_timeout(Some(common::PATIENCE)).unwrap();
+    stream.write_all(request.as_bytes()).expect("send");
+    let mut line = String::new();
+    BufReader::new(stream)
+        .read_line(&mut line)
+        .expect("status line");
+    line.split(' ')
+        .nth(1)
+        .and_then(|code| code.parse().ok())
+        .unwrap_or_else(|| panic!("no status in {line:?}"))
+}
+
+#[test]
+fn control_and_rtsp_requests_are_counted_by_op_and_code_and_by_method_and_status() {
+    let rig = common::control::ControlRig::start(&[], Some(common::LIVE_TILEPROC_CONFIG));
+    let rtsp = rig.camd.rtsp.expect("the RTSP server runs");
+    let before = parse_with_python(&scrape(rig.camd.addr));
+
+    // Control: two good requests, a refused set, a line that is not a request.
+    let mut client = rig.client();
+    common::control::call(&mut client, "status", json!({}));
+    common::control::call(&mut client, "params", json!({}));
+    common::control::call_err(
+        &mut client,
+        "set",
+        json!({"port": 0, "frame": "+2", "params": {"NO_SUCH_PARAM": 1}}),
+        "unknown_parameter",
+    );
+    client.send_raw(b"not json\n").unwrap();
+    let refused = client.next_message().unwrap();
+    assert_eq!(refused["error"], "invalid_json", "{refused}");
+    // RTSP: OPTIONS, a DESCRIBE of a port that does not exist, a method camd does not know.
+    let url = format!("rtsp://{rtsp}/ports/0");
+    assert_eq!(
+        rtsp_status(rtsp, &format!("OPTIONS {url} RTSP/1.0\r\nCSeq: 1\r\n\r\n")),
+        200
+    );
+    let missing = format!("rtsp://{rtsp}/ports/9");
+    assert_eq!(
+        rtsp_status(
+            rtsp,
+            &format!("DESCRIBE {missing} RTSP/1.0\r\nCSeq: 2\r\n\r\n")
+        ),
+        404
+    );
+    assert_eq!(
+        rtsp_status(rtsp, &format!("FROB {url} RTSP/1.0\r\nCSeq: 3\r\n\r\n")),
+        501
+    );
+
+    let second = scrape(rig.camd.addr);
+    let (ok, stdout, stderr) = common::run_bounded(
+        "promtool",
+        &["check".into(), "metrics".into()],
+        Some(second.as_bytes()),
+    );
+    assert!(ok, "promtool check metrics: {stdout}{stderr}");
+    let after = parse_with_python(&second);
+    let rose = |family: &str, labels: &[(&str, &str)]| {
+        sample(&after, family, labels) - sample(&before, family, labels)
+    };
+    let control = "camd_control_requests";
+    assert_eq!(rose(control, &[("op", "status"), ("code", "ok")]), 1.0);
+    assert_eq!(rose(control, &[("op", "params"), ("code", "ok")]), 1.0);
+    assert_eq!(
+        rose(control, &[("op", "set"), ("code", "unknown_parameter")]),
+        1.0
+    );
+    assert_eq!(
+        rose(control, &[("op", "invalid"), ("code", "invalid_json")]),
+        1.0
+    );
+    let rtsp_family = "camd_rtsp_requests";
+    assert_eq!(
+        rose(rtsp_family, &[("method", "OPTIONS"), ("status", "200")]),
+        1.0
+    );
+    assert_eq!(
+        rose(rtsp_family, &[("method", "DESCRIBE"), ("status", "404")]),
+        1.0
+    );
+    assert_eq!(
+        rose(rtsp_family, &[("method", "other"), ("status", "501")]),
+        1.0
+    );
+    // The per-server totals are the sums of the breakdowns.
+    for (server, family) in [("control", control), ("rtsp", rtsp_family)] {
+        let total = sample(&after, "camd_server_requests", &[("server", server)]);
+        let parts: f64 = after[family]["samples"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s[2].as_f64().unwrap())
+            .sum();
+        assert_eq!(total, parts, "{server}");
+    }
 }
 
 #[test]

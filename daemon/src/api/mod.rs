@@ -4,11 +4,13 @@
 //! - [`protocol`]: the request types and their pure parser, the stable error codes;
 //! - [`ops`]: what each operation does (names to parameters, frame specs to frames, typed
 //!   errors to codes), returning JSON the servers send as they are;
-//! - [`link`]: the async link to the frame thread the operations post to.
+//! - [`link`]: the async link to the frame thread the operations post to;
+//! - [`tally`]: the servers' answered requests by op or method and outcome.
 
 pub mod link;
 pub mod ops;
 pub mod protocol;
+pub mod tally;
 
 pub use link::CameraLink;
 
@@ -27,8 +29,9 @@ pub trait ServerCounts: Send + Sync {
     fn sessions(&self) -> Option<usize> {
         None
     }
-    /// Requests answered since start, if the server counts them.
-    fn requests(&self) -> Option<u64> {
+    /// Requests answered since start by what was asked and how it was answered, if the
+    /// server counts them.
+    fn requests(&self) -> Option<&tally::RequestTally> {
         None
     }
 }

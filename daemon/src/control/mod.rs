@@ -27,6 +27,7 @@ use tokio::task::JoinSet;
 
 use crate::api::CameraLink;
 use crate::api::RecordControl;
+use crate::api::tally::RequestTally;
 use crate::images::ImageService;
 use server::Transport;
 
@@ -65,7 +66,8 @@ pub struct Shared {
     pub settings: ControlSettings,
     clients: Arc<Semaphore>,
     refusing: Arc<Semaphore>,
-    pub requests: AtomicU64,
+    /// Requests answered, by op and code.
+    pub requests: RequestTally,
     pub events_skipped: AtomicU64,
 }
 
@@ -79,8 +81,8 @@ impl crate::api::ServerCounts for Shared {
     fn connections(&self) -> usize {
         self.clients_connected()
     }
-    fn requests(&self) -> Option<u64> {
-        Some(self.requests.load(std::sync::atomic::Ordering::Relaxed))
+    fn requests(&self) -> Option<&RequestTally> {
+        Some(&self.requests)
     }
 }
 
@@ -215,7 +217,7 @@ impl ControlServer {
             settings,
             clients,
             refusing: Arc::new(Semaphore::new(MAX_REFUSING)),
-            requests: AtomicU64::new(0),
+            requests: RequestTally::new(["op", "code"]),
             events_skipped: AtomicU64::new(0),
         });
         let (stop, stopped) = watch::channel(false);

@@ -33,6 +33,7 @@ use crate::api::protocol::{
     MAX_LINE_BYTES, Op, RequestId, SubscribeRequest, WaitRequest, code, parse_request,
     token_matches,
 };
+use crate::api::tally::Outcome;
 use crate::camera::Camera;
 use crate::frameno::FrameNo;
 use crate::framepars::params::ParamDef;
@@ -71,17 +72,27 @@ fn message(value: &Value) -> Message {
     bytes
 }
 
-/// A successful response (see [`ops::response`]).
-pub fn ok_message(id: &RequestId, result: Value) -> Message {
-    message(&ops::response(id, Ok(result)))
-}
-
-/// A failed response (see [`ops::response`]).
+/// A failed response (see [`ops::response`]) to no request (a refused connection).
 pub fn error_message(id: &RequestId, error: &OpError) -> Message {
     message(&ops::response(id, Err(error.clone())))
 }
 
-fn reply_message(id: &RequestId, result: Result<Value, OpError>) -> Message {
+/// The op label of requests that did not parse (their code says why).
+const INVALID_OP: &str = "invalid";
+
+/// The answer to a request for `op`, counted in the server's tally as it is made: every
+/// answer to a request is made here, so each is counted exactly once.
+fn answer(
+    shared: &Shared,
+    op: &'static str,
+    id: &RequestId,
+    result: Result<Value, OpError>,
+) -> Message {
+    let outcome = match &result {
+        Ok(_) => Outcome::Code("ok"),
+        Err(error) => Outcome::Code(error.code),
+    };
+    shared.requests.count(op, outcome);
     message(&ops::response(id, result))
 }
 
@@ -206,8 +217,9 @@ where
     };
     // A client that half-closes after its last request still reads the answers.
     if session.pay_owed().await {
-        if let Some(error) = &framing_error {
-            session.send(error_message(&RequestId::none(), error)).await;
+        if let Some(error) = framing_error.clone() {
+            let message = answer(&session.shared, INVALID_OP, &RequestId::none(), Err(error));
+            session.send(message).await;
         }
     }
     // Cancels the waits and the subscription; the writer ends once their queue handles are
@@ -224,8 +236,8 @@ where
 
 /// An answer the connection owes, in request order.
 enum Owed {
-    /// Posted to the frame thread, not yet answered.
-    Posted(RequestId, PostedOp),
+    /// Posted to the frame thread (by op `.1`), not yet answered.
+    Posted(RequestId, &'static str, PostedOp),
     /// Known already, but behind a posted one.
     Ready(Message),
 }
@@ -247,8 +259,13 @@ impl Session {
         self.out.send(message).await.is_ok()
     }
 
-    async fn reply(&self, id: &RequestId, result: Result<Value, OpError>) -> bool {
-        self.send(reply_message(id, result)).await
+    async fn reply(
+        &self,
+        op: &'static str,
+        id: &RequestId,
+        result: Result<Value, OpError>,
+    ) -> bool {
+        self.send(answer(&self.shared, op, id, result)).await
     }
 
     /// Sends `message` now, or behind the answers still owed; false once the writer is gone.
@@ -268,7 +285,7 @@ impl Session {
         let mut batch: Option<Message> = None;
         while let Some(owed) = self.owed.pop_front() {
             let message = match owed {
-                Owed::Posted(id, op) => reply_message(&id, op.answer().await),
+                Owed::Posted(id, name, op) => answer(&self.shared, name, &id, op.answer().await),
                 Owed::Ready(message) => message,
             };
             match &mut batch {
@@ -284,13 +301,21 @@ impl Session {
 
     /// A posted `set`/`get` joins the answers owed; one refused before posting is answered in
     /// its turn.
-    async fn owe(&mut self, id: RequestId, posted: Result<PostedOp, OpError>) -> bool {
+    async fn owe(
+        &mut self,
+        name: &'static str,
+        id: RequestId,
+        posted: Result<PostedOp, OpError>,
+    ) -> bool {
         match posted {
             Ok(op) => {
-                self.owed.push_back(Owed::Posted(id, op));
+                self.owed.push_back(Owed::Posted(id, name, op));
                 true
             }
-            Err(error) => self.answer_in_order(error_message(&id, &error)).await,
+            Err(error) => {
+                let message = answer(&self.shared, name, &id, Err(error));
+                self.answer_in_order(message).await
+            }
         }
     }
 
@@ -309,19 +334,19 @@ impl Session {
 
     /// Answers one line; false when the connection should end.
     async fn handle_line(&mut self, line: &[u8]) -> bool {
-        self.shared.requests.fetch_add(1, Ordering::Relaxed);
         let request = match parse_request(line) {
             Ok(request) => request,
             Err(e) => {
                 let id = e.id.clone();
-                return self
-                    .answer_in_order(error_message(&id, &OpError::from(e)))
-                    .await;
+                let message = answer(&self.shared, INVALID_OP, &id, Err(OpError::from(e)));
+                return self.answer_in_order(message).await;
             }
         };
         let id = request.id;
+        let name = request.op.name();
         if let Err(e) = self.authorize(request.token.as_deref()) {
-            return self.answer_in_order(error_message(&id, &e)).await;
+            let message = answer(&self.shared, name, &id, Err(e));
+            return self.answer_in_order(message).await;
         }
         // Ops other than set/get see (and answer after) everything before them.
         if !matches!(request.op, Op::Set(_) | Op::Get(_)) && !self.pay_owed().await {
@@ -330,26 +355,27 @@ impl Session {
         match request.op {
             Op::Set(set) => {
                 let posted = ops::post_set(&self.shared.link, &set);
-                self.owe(id, posted).await
+                self.owe(name, id, posted).await
             }
             Op::Get(get) => {
                 let posted = ops::post_get(&self.shared.link, &get);
-                self.owe(id, posted).await
+                self.owe(name, id, posted).await
             }
-            Op::Params { all } => self.reply(&id, Ok(ops::param_table(all))).await,
-            Op::Status {} => self.reply(&id, Ok(self.status())).await,
+            Op::Params { all } => self.reply(name, &id, Ok(ops::param_table(all))).await,
+            Op::Status {} => self.reply(name, &id, Ok(self.status())).await,
             Op::Wait(wait) => match self.start_wait(&id, &wait) {
                 Ok(()) => true,
-                Err(e) => self.send(error_message(&id, &e)).await,
+                Err(e) => self.reply(name, &id, Err(e)).await,
             },
             Op::Subscribe(sub) => self.subscribe(id, &sub).await,
             Op::Unsubscribe {} => {
                 let was = self.subscription.take().is_some();
-                self.reply(&id, Ok(json!({ "unsubscribed": was }))).await
+                self.reply(name, &id, Ok(json!({ "unsubscribed": was })))
+                    .await
             }
             op @ (Op::RecordStart(_) | Op::RecordStop(_) | Op::RecordStatus { .. }) => {
                 let result = ops::record(self.shared.record.as_deref(), &op).await;
-                self.reply(&id, result).await
+                self.reply(name, &id, result).await
             }
         }
     }
@@ -364,7 +390,7 @@ impl Session {
             "control": {
                 "clients": shared.clients_connected(),
                 "max_clients": shared.settings.max_clients,
-                "requests": shared.requests.load(Ordering::Relaxed),
+                "requests": shared.requests.total(),
                 "events_skipped": shared.events_skipped.load(Ordering::Relaxed),
                 "tcp": shared.settings.tcp.map(|a| a.to_string()),
             },
@@ -384,10 +410,11 @@ impl Session {
         let (clock, target) = ops::wait_target(self.shared.link.camera(), wait)?;
         let timeout_ms = wait.timeout_ms;
         let out = self.out.clone();
+        let shared = self.shared.clone();
         let id = id.clone();
         self.waits.spawn(async move {
-            let reply = reply_message(&id, ops::wait_on(clock, target, timeout_ms).await);
-            let _ = out.send(reply).await;
+            let result = ops::wait_on(clock, target, timeout_ms).await;
+            let _ = out.send(answer(&shared, "wait", &id, result)).await;
         });
         Ok(())
     }
@@ -401,12 +428,12 @@ impl Session {
         };
         for &port in &ports {
             if let Err(e) = ops::check_port(&camera, port) {
-                return self.send(error_message(&id, &e)).await;
+                return self.reply("subscribe", &id, Err(e)).await;
             }
         }
         let defs = match ops::event_names(&sub.names) {
             Ok(defs) => defs,
-            Err(e) => return self.send(error_message(&id, &e)).await,
+            Err(e) => return self.reply("subscribe", &id, Err(e)).await,
         };
         let images = self.shared.images.clone().filter(|_| sub.images);
         let record = self.shared.record.clone().filter(|_| sub.record);
@@ -415,7 +442,7 @@ impl Session {
                 code::RECORDING_OFF,
                 "recording is off: no [record] roots are configured",
             );
-            return self.send(error_message(&id, &e)).await;
+            return self.reply("subscribe", &id, Err(e)).await;
         }
         // A new subscription replaces the old one; its answer precedes its first event.
         self.subscription = None;
@@ -427,7 +454,7 @@ impl Session {
             "record": record.is_some(),
             "names": defs.iter().map(|d| d.name.clone()).collect::<Vec<_>>(),
         });
-        if !self.reply(&id, Ok(reply)).await {
+        if !self.reply("subscribe", &id, Ok(reply)).await {
             return false;
         }
         let sink = Arc::new(EventSink {

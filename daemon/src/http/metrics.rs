@@ -267,7 +267,17 @@ const FAMILIES: &[(&str, &str, MetricType)] = &[
     ),
     (
         "camd_server_requests_total",
-        "requests answered since start (control socket)",
+        "requests answered since start, by server (control, rtsp)",
+        MetricType::COUNTER,
+    ),
+    (
+        "camd_control_requests_total",
+        "control-socket requests answered, by op and code (ok or the error code)",
+        MetricType::COUNTER,
+    ),
+    (
+        "camd_rtsp_requests_total",
+        "RTSP requests answered, by method and status code",
         MetricType::COUNTER,
     ),
     (
@@ -480,8 +490,19 @@ impl Collector for Scrape {
             if let Some(sessions) = server.sessions() {
                 add("camd_server_sessions", gauge(sessions as f64, &l));
             }
-            if let Some(requests) = server.requests() {
-                add("camd_server_requests_total", counter(requests as f64, &l));
+            if let Some(tally) = server.requests() {
+                let rows = tally.rows();
+                let total: u64 = rows.iter().map(|row| row.count).sum();
+                add("camd_server_requests_total", counter(total as f64, &l));
+                let family = format!("camd_{name}_requests_total");
+                let [asked, outcome] = tally.labels;
+                for row in rows {
+                    let l = [
+                        (asked, row.asked.into()),
+                        (outcome, row.outcome.to_string()),
+                    ];
+                    add(&family, counter(row.count as f64, &l));
+                }
             }
         }
         let process = ProcessStats::read();

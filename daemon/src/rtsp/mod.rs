@@ -31,6 +31,7 @@ use tokio::net::TcpListener;
 use tokio::sync::{oneshot, watch};
 use tokio::task::JoinHandle;
 
+use crate::api::tally::RequestTally;
 use crate::images::ImageService;
 
 pub const DEFAULT_PORT: u16 = 8554;
@@ -68,6 +69,8 @@ pub(crate) struct Shared {
     pub settings: RtspSettings,
     pub sessions: Mutex<HashMap<String, SessionEntry>>,
     pub connections: AtomicUsize,
+    /// Requests answered, by method and status.
+    pub requests: RequestTally,
     /// True once the server stops: every connection and stream ends.
     pub stopping: watch::Receiver<bool>,
 }
@@ -83,6 +86,9 @@ impl crate::api::ServerCounts for Shared {
     }
     fn sessions(&self) -> Option<usize> {
         Some(self.sessions().len())
+    }
+    fn requests(&self) -> Option<&RequestTally> {
+        Some(&self.requests)
     }
 }
 
@@ -169,6 +175,7 @@ impl RtspServer {
             settings,
             sessions: Mutex::new(HashMap::new()),
             connections: AtomicUsize::new(0),
+            requests: RequestTally::new(["method", "status"]),
             stopping,
         });
         let accept = tokio::spawn(accept_loop(listener, shared.clone()));

@@ -24,6 +24,7 @@ use super::rtp::{RtpSender, rtp_time};
 use super::stream::{self, Sink, Stream, UdpPair};
 use super::wire::{self, Input, Wanted, session_of, target_of};
 use super::{Delivery, SessionEntry, Shared};
+use crate::api::tally::Outcome;
 use crate::hw::cmprs::ColorMode;
 use crate::images::Located;
 
@@ -180,6 +181,7 @@ pub async fn serve(shared: Arc<Shared>, socket: TcpStream, peer: SocketAddr, id:
                                 Some(_) => connection.handle(&request).await,
                                 None => Answer::error(StatusCode::BadRequest, "Bad Request: no valid CSeq"),
                             };
+                            shared.requests.count(method_label(request.method()), Outcome::Status(answer.status.into()));
                             if send(&mut writer, &answer.encode(cseq.as_deref())).await.is_err() {
                                 break 'connection;
                             }
@@ -194,6 +196,7 @@ pub async fn serve(shared: Arc<Shared>, socket: TcpStream, peer: SocketAddr, id:
                         Input::Incomplete => break,
                         Input::Invalid(error) => {
                             let answer = Answer::error(StatusCode::BadRequest, error.to_string());
+                            shared.requests.count("invalid", Outcome::Status(answer.status.into()));
                             let _ = send(&mut writer, &answer.encode(None)).await;
                             break 'connection;
                         }
@@ -203,6 +206,26 @@ pub async fn serve(shared: Arc<Shared>, socket: TcpStream, peer: SocketAddr, id:
         }
     }
     connection.end();
+}
+
+/// A request's method as the `/metrics` label: the methods RTSP 1.0 and 2.0 define, and
+/// `other` for any extension, so a client cannot grow the label set.
+fn method_label(method: &Method) -> &'static str {
+    match method {
+        Method::Options => "OPTIONS",
+        Method::Describe => "DESCRIBE",
+        Method::Setup => "SETUP",
+        Method::Play => "PLAY",
+        Method::Pause => "PAUSE",
+        Method::Teardown => "TEARDOWN",
+        Method::GetParameter => "GET_PARAMETER",
+        Method::SetParameter => "SET_PARAMETER",
+        Method::Announce => "ANNOUNCE",
+        Method::Record => "RECORD",
+        Method::Redirect => "REDIRECT",
+        Method::PlayNotify => "PLAY_NOTIFY",
+        Method::Extension(_) => "other",
+    }
 }
 
 async fn send(writer: &mut OwnedWriteHalf, bytes: &[u8]) -> std::io::Result<()> {
