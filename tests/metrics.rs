@@ -85,6 +85,16 @@ fn rising_samples(families: &BTreeMap<String, Value>) -> BTreeMap<String, f64> {
     out
 }
 
+/// Prometheus's own checker accepts the exposition.
+fn promtool_check(text: &str) {
+    let (ok, stdout, stderr) = common::run_bounded(
+        "promtool",
+        &["check".into(), "metrics".into()],
+        Some(text.as_bytes()),
+    );
+    assert!(ok, "promtool check metrics: {stdout}{stderr}");
+}
+
 fn scrape(addr: std::net::SocketAddr) -> String {
     let reply = common::get(addr, "/metrics");
     assert_eq!(reply.status, 200);
@@ -114,12 +124,7 @@ fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
     // A frame compressed (waited for), so that the image path's counters have moved.
     common::first_frame_meta(camd.addr, 0);
     let first = scrape(camd.addr);
-    let (ok, stdout, stderr) = common::run_bounded(
-        "promtool",
-        &["check".into(), "metrics".into()],
-        Some(first.as_bytes()),
-    );
-    assert!(ok, "promtool check metrics: {stdout}{stderr}");
+    promtool_check(&first);
     let before = parse_with_python(&first);
     for name in FAMILIES {
         assert!(
@@ -156,12 +161,7 @@ fn metrics_pass_promtool_parse_in_python_and_counters_only_rise() {
         "no frame after {newest} was served"
     );
     let second = scrape(camd.addr);
-    let (ok, stdout, stderr) = common::run_bounded(
-        "promtool",
-        &["check".into(), "metrics".into()],
-        Some(second.as_bytes()),
-    );
-    assert!(ok, "promtool check metrics: {stdout}{stderr}");
+    promtool_check(&second);
     let after = parse_with_python(&second);
     let (then, now) = (rising_samples(&before), rising_samples(&after));
     for (sample, value) in &then {
@@ -261,12 +261,7 @@ fn control_and_rtsp_requests_are_counted_by_op_and_code_and_by_method_and_status
     );
 
     let second = scrape(rig.camd.addr);
-    let (ok, stdout, stderr) = common::run_bounded(
-        "promtool",
-        &["check".into(), "metrics".into()],
-        Some(second.as_bytes()),
-    );
-    assert!(ok, "promtool check metrics: {stdout}{stderr}");
+    promtool_check(&second);
     let after = parse_with_python(&second);
     let rose = |family: &str, labels: &[(&str, &str)]| {
         sample(&after, family, labels) - sample(&before, family, labels)

@@ -130,22 +130,18 @@ fn just_missed_page_is_redirected_to_asap() {
     let history = sequenced(&sim);
     assert_eq!(history.len(), 1);
     assert_eq!(history[0].via, WriteVia::Asap { port: 0 });
-    // A page one behind is "15 frames ahead" to the hardware: it waits for that frame.
+    // The page one behind (the page just passed) is redirected to ASAP too (x393 RTL).
     let behind = cmdseq::base(0) + cmdseq::ABS + (current + 15).slot(16) as u32;
     hw.regs.write_word(behind, TARGET).unwrap();
     hw.regs.write_word(behind, 0x66).unwrap();
-    step(&sim, &mut seq, 14);
-    assert_eq!(sequenced(&sim).len(), 1);
-    step(&sim, &mut seq, 1);
     let history = sequenced(&sim);
     assert_eq!(history.len(), 2);
     assert_eq!(
-        history[1].via,
-        WriteVia::Page {
-            port: 0,
-            frame: current + 15
-        }
+        (history[1].data, history[1].via),
+        (0x66, WriteVia::Asap { port: 0 })
     );
+    step(&sim, &mut seq, 16);
+    assert_eq!(sequenced(&sim).len(), 2, "and not again 15 frames on");
 }
 
 #[test]
@@ -208,31 +204,37 @@ fn pages_wrap_modulo_16_over_many_frames() {
 }
 
 #[test]
-fn sixty_four_slots_per_page_and_the_65th_is_flagged() {
+fn sixty_three_commands_per_page_and_a_64th_wraps_it() {
     let (sim, hw) = stepped(1_000_000);
     let mut seq = port0(&hw);
     let frame = seq.frame() + 3;
-    for i in 0..64 {
+    for i in 0..63 {
         seq.command(FrameTarget::Absolute(frame), TARGET, i)
             .unwrap();
     }
     assert_eq!(seq.free_command_slots(frame), 0);
     assert_eq!(
-        seq.command(FrameTarget::Absolute(frame), TARGET, 64),
-        Err(SeqError::PageFull { frame, slots: 64 })
+        seq.command(FrameTarget::Absolute(frame), TARGET, 63),
+        Err(SeqError::PageFull { frame, slots: 63 })
     );
-    // Bypassing the driver, the hardware takes no 65th command and says so.
+    step(&sim, &mut seq, 3);
+    let data: Vec<u32> = sequenced(&sim).iter().map(|w| w.data).collect();
+    assert_eq!(data, (0..63).collect::<Vec<_>>());
+    // Bypassing the driver: a 64th command wraps the page's 6-bit write pointer, so the page
+    // looks empty and nothing of it is sent (x393 RTL); the simulator flags it.
+    let frame = seq.frame() + 3;
     let location = cmdseq::base(0) + cmdseq::ABS + frame.slot(16) as u32;
-    hw.regs.write_word(location, TARGET).unwrap();
-    hw.regs.write_word(location, 999).unwrap();
+    for i in 0..64 {
+        hw.regs.write_word(location, TARGET).unwrap();
+        hw.regs.write_word(location, i).unwrap();
+    }
     let (errors, _, _) = seq.hardware_errors().unwrap();
     assert_eq!(errors.rejected(), 1);
     assert_eq!(errors.pages(), 1 << frame.slot(16));
     step(&sim, &mut seq, 3);
-    let data: Vec<u32> = sequenced(&sim).iter().map(|w| w.data).collect();
-    assert_eq!(data, (0..64).collect::<Vec<_>>());
-    // The next frame mapping to the same page has all 64 slots again.
-    assert_eq!(seq.free_command_slots(frame + 16), 64);
+    assert!(sequenced(&sim).iter().all(|w| w.data < 63));
+    // The next frame mapping to the same page has all 63 slots again.
+    assert_eq!(seq.free_command_slots(frame + 16), 63);
 }
 
 #[test]
@@ -402,14 +404,14 @@ fn sensor_latencies_show_in_the_captured_settings() {
 fn hardware_error_registers_clear() {
     let (_sim, hw) = stepped(1_000_000);
     let mut seq = port0(&hw);
-    // Overflow an I2C page through raw writes, then clear.
+    // Overflow an I2C page (63 words) through raw writes, then clear.
     let page = (seq.frame() + 3).slot(16) as u32;
     let location = regmap::sensor::base(0) + regmap::sensor::I2C_ABS + page;
     for _ in 0..65 {
         hw.regs.write_word(location, 0).unwrap();
     }
     let (_, i2c_errors, _) = seq.hardware_errors().unwrap();
-    assert_eq!((i2c_errors.rejected(), i2c_errors.pages()), (1, 1 << page));
+    assert_eq!((i2c_errors.rejected(), i2c_errors.pages()), (2, 1 << page));
     seq.clear_errors().unwrap();
     let (cmd, i2c_errors, late) = seq.hardware_errors().unwrap();
     assert_eq!((cmd.0, i2c_errors.0, late), (0, 0, 0));

@@ -7,6 +7,7 @@ pub mod control;
 pub mod exif;
 pub mod load;
 pub mod mjpeg;
+pub mod rtl;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};

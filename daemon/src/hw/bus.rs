@@ -64,6 +64,11 @@ impl Region {
         &self.name
     }
 
+    /// The backend behind this region (e.g. to put a [`super::tap::BusTap`] in front of it).
+    pub fn backend(&self) -> Arc<dyn RegisterBackend> {
+        self.backend.clone()
+    }
+
     pub fn len(&self) -> usize {
         self.backend.len()
     }

@@ -2,9 +2,10 @@
 //!
 //! It owns the register-bus abstraction ([`bus`]), the real backend over memory-mapped device
 //! files ([`mmio`], [`uio`]), interrupt sources ([`irq`]), raw shared buffers ([`buffer`]) and the
-//! facts both sides of the bus agree on ([`regmap`], [`mt9p006`]). It knows nothing of camd's
-//! drivers and nothing of the simulator: `main` decides whether a [`Hardware`] comes from
-//! [`open`] (the camera) or from `sim::Simulator` (everywhere else); drivers cannot tell.
+//! facts both sides of the bus agree on ([`regmap`], [`mt9p006`]), and a recording tap on the
+//! bus ([`tap`]). It knows nothing of camd's drivers and nothing of the simulator: `main`
+//! decides whether a [`Hardware`] comes from [`open`] (the camera) or from `sim::Simulator`
+//! (everywhere else); drivers cannot tell.
 
 pub mod buffer;
 pub mod bus;
@@ -14,6 +15,7 @@ pub mod irq;
 pub mod mmio;
 pub mod mt9p006;
 pub mod regmap;
+pub mod tap;
 pub mod uio;
 
 use std::collections::HashMap;

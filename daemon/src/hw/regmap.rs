@@ -20,8 +20,11 @@ pub const WORD_ADDR_MASK: u32 = (1 << WORD_ADDR_BITS) - 1;
 
 /// Pages of both sequencers: absolute frame modulo 16.
 pub const SEQ_PAGES: u32 = 16;
-/// Command slots per page.
-pub const SEQ_SLOTS: usize = 64;
+/// The RAM words of a sequencer page: x393's write pointer per page is 6 bits.
+pub const SEQ_PAGE_WORDS: usize = 64;
+/// Commands (I²C: words) a page holds: one less than its RAM, because the 6-bit write pointer
+/// wraps at 64 and a page with 64 entries looks empty to the reader (x393 RTL).
+pub const SEQ_SLOTS: usize = SEQ_PAGE_WORDS - 1;
 /// Farthest relative page (+14): +15 would alias the page of the frame just passed.
 pub const SEQ_MAX_AHEAD: u32 = 14;
 
@@ -266,6 +269,12 @@ pub mod ext {
     pub const fn port_base(port: usize) -> u32 {
         0xe10 + 0x10 * port as u32
     }
+    /// Words of the extension block (identification and the four ports' registers).
+    pub const END: u32 = 0xe4f;
+    /// Whether `word` is in the extension block.
+    pub const fn contains(word: u32) -> bool {
+        word >= ID && word <= END
+    }
     /// Per-port frame-sync period in 10 ns units (the camsync period sets all four).
     pub const FRAME_PERIOD: u32 = 0x0;
     /// Full 32-bit frame counter of the port (x393 shows 4 bits): lets a restarted camd
@@ -452,8 +461,9 @@ impl CmdSeqMuxStatus {
 
 /// The I²C sequencer: table entries, data words, control and status.
 pub mod i2c {
-    /// `I2C_CTRL` writes select a mode in bits 31:30 (x393 `tbl_mode`).
-    pub const MODE_SHIFT: u32 = 30;
+    /// `I2C_CTRL` writes select a mode in bits 29:28 (x393 `SENSI2C_CMD_TABLE` = 29, a table
+    /// write, and `SENSI2C_CMD_TAND` = 28, its address rather than its data).
+    pub const MODE_SHIFT: u32 = 28;
     /// Control (run/stop/reset in the same bits as the command sequencer's control).
     pub const MODE_CONTROL: u32 = 0;
     /// Write table entry at the current table address (auto-increment).

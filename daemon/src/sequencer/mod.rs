@@ -21,6 +21,10 @@ use crate::hw::regmap::{
     ext, i2c, sensor, status,
 };
 
+/// Times the driver repeats the command sequencer's run word when the interrupt mask shows it
+/// was not taken (it arrived while the reset was still clearing the pages).
+const RUN_RETRIES: usize = 3;
+
 /// When a sequencer command should take effect.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrameTarget {
@@ -48,6 +52,10 @@ pub enum SeqError {
     PageFull { frame: FrameNo, slots: usize },
     #[error("register word address {0:#x} does not fit in {bits} bits", bits = regmap::WORD_ADDR_BITS)]
     RegisterOutOfRange(u32),
+    #[error(
+        "register {0:#x} is in camd's extension block, which this bitstream does not have (on a stock x393 it is the memory controller's command memory)"
+    )]
+    NoExtensions(u32),
     #[error("I2C table entry {0} is not configured")]
     NoTableEntry(u8),
     #[error("I2C payload of {len} bytes does not match table entry {index} ({expected} bytes)")]
@@ -214,22 +222,38 @@ impl PortSequencers {
     pub fn init(&mut self) -> Result<FrameNo, SeqError> {
         let cmd_ctrl = cmdseq::base(self.port) + cmdseq::CTRL;
         self.regs.write_word(cmd_ctrl, cmdseq::CTRL_RESET)?;
-        self.regs
-            .write_word(cmd_ctrl, cmdseq::CTRL_RUN | cmdseq::CTRL_IRQ_ENABLE)?;
+        // x393 clears its pages for 16 mclk cycles (80 ns) after a reset and ignores control
+        // words meanwhile. Writes are posted, reads are not: one read (an AXI round trip of
+        // more than 100 ns) lets the reset finish before the run word arrives.
+        self.read_hw_frame()?;
+        let run = cmdseq::CTRL_RUN | cmdseq::CTRL_IRQ_ENABLE;
+        self.regs.write_word(cmd_ctrl, run)?;
+        // The interrupt mask shows whether the run word was taken; a slower bus gets it again.
+        for _ in 0..RUN_RETRIES {
+            let mux = CmdSeqMuxStatus(self.regs.read_word(status::CMDSEQMUX)?);
+            if mux.irq_enabled(self.port) {
+                break;
+            }
+            self.regs.write_word(cmd_ctrl, run)?;
+        }
         let i2c_ctrl = sensor::base(self.port) + sensor::I2C_CTRL;
         self.regs.write_word(
             i2c_ctrl,
             (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RESET,
         )?;
+        // The I²C sequencer takes its run word and table writes while its reset (≈ 33 mclk
+        // cycles) clears the pages; only page writes would be lost, and they come later.
         self.regs.write_word(
             i2c_ctrl,
             (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RUN,
         )?;
-        self.clear_errors()?;
         self.cmd_slots = PageSlots::new();
         self.i2c_slots = PageSlots::new();
         // A bitstream with camd's extensions says the full frame count; x393 only 4 bits.
+        // Read before anything is written there: on a stock x393 the extension block's
+        // addresses belong to the memory controller's (write-only) command memory.
         self.full_count = self.regs.read_word(ext::ID)? >> 16 == ext::ID_MAGIC;
+        self.clear_errors()?;
         let full = match self.read_full_count()? {
             Some(full) => full,
             None => FrameNo(self.read_hw_frame()?),
@@ -353,6 +377,9 @@ impl PortSequencers {
         if register > WORD_ADDR_MASK {
             return Err(SeqError::RegisterOutOfRange(register));
         }
+        if !self.full_count && ext::contains(register) {
+            return Err(SeqError::NoExtensions(register));
+        }
         let base = cmdseq::base(self.port);
         let frame = self.resolve(target)?;
         let location = match frame {
@@ -461,7 +488,11 @@ impl PortSequencers {
         ))
     }
 
+    /// Clears the error registers of camd's extension block (nothing without it).
     pub fn clear_errors(&mut self) -> Result<(), SeqError> {
+        if !self.full_count {
+            return Ok(());
+        }
         let base = ext::port_base(self.port);
         for reg in [ext::CMDSEQ_ERRORS, ext::I2C_ERRORS, ext::I2C_LATE] {
             self.regs.write_word(base + reg, 0)?;

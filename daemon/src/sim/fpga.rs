@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use super::cmdseq::{CmdSeq, CmdSeqAction};
+use super::cmdseq::{CmdSeq, Command};
 use super::compressor::{CompressorRegs, ImagePath};
 use super::i2cseq::I2cSeq;
 use super::irq::SimIrqLines;
@@ -91,7 +91,9 @@ pub struct Fpga {
     pub ports: Vec<PortState>,
     regfile: Vec<u32>,
     /// The buffer a frame sync's command page is taken into (swapped with the page's).
-    page_buffer: Vec<super::cmdseq::Command>,
+    page_buffer: Vec<Command>,
+    /// Commands a sequencer write sends at once (ASAP, the reader's page), reused.
+    asap_buffer: Vec<Command>,
     pub history: VecDeque<RegWrite>,
     /// I²C transactions as they completed on the buses.
     pub i2c_log: VecDeque<I2cDelivery>,
@@ -121,7 +123,8 @@ impl Fpga {
             regfile: vec![0; regmap::REGS_BYTES / 4],
             history: VecDeque::new(),
             // Swapped with the page being sent: as large as a page can be (see `CmdSeq`).
-            page_buffer: Vec::with_capacity(crate::hw::regmap::SEQ_SLOTS),
+            page_buffer: Vec::with_capacity(crate::hw::regmap::SEQ_PAGE_WORDS),
+            asap_buffer: Vec::with_capacity(crate::hw::regmap::SEQ_PAGE_WORDS),
             i2c_log: VecDeque::new(),
             inspection: InspectionLimits::default(),
             epoch_us,
@@ -220,7 +223,6 @@ impl Fpga {
         let p = &mut self.ports[port];
         p.i2c.on_frame_sync(t, frame);
         if p.cmdseq.irq_enabled {
-            p.cmdseq.irq_pending = true;
             self.irq.raise(IrqKind::FrameSync(port));
         }
         self.mux_seq = self.mux_seq.wrapping_add(1);
@@ -280,11 +282,14 @@ impl Fpga {
             // Recorded too: the bus writes that built each command (address, then data).
             self.record(word, value, via);
             let frame = self.ports[port].frame;
-            if let CmdSeqAction::ExecuteNow { target, data } =
-                self.ports[port].cmdseq.write(loc, value, frame)
-            {
-                self.write_word(target, data, WriteVia::Asap { port });
+            // A buffer kept with room, so sending ASAP commands does not allocate (only a
+            // command that writes the sequencer itself, nested here, finds it taken).
+            let mut now = std::mem::take(&mut self.asap_buffer);
+            self.ports[port].cmdseq.write(loc, value, frame, &mut now);
+            for command in now.drain(..) {
+                self.write_word(command.target, command.data, WriteVia::Asap { port });
             }
+            self.asap_buffer = now;
             return;
         }
         if let Some((port, loc)) = Self::sensor_location(word) {
