@@ -1,7 +1,7 @@
 //! Finding Elphel's x393 RTL and Icarus Verilog for the co-simulation tests: `X393_RTL=DIR`,
-//! else `../shared/reference/x393-rtl` beside the project. Without either (or without
-//! `iverilog`) a test prints one line saying it was skipped and why, except under CI
-//! (`CI=true`), where that fails the run. On the armv7 build (run under qemu) the
+//! else `../shared/reference/x393-rtl` beside the project (or `/work/shared/...`). Without the
+//! RTL (or without `iverilog`) a test prints one line saying it was skipped and why, except
+//! under CI (`CI=true`), where that fails the run. On the armv7 build (run under qemu) the
 //! co-simulation is skipped: it runs in the x86 suite.
 
 use std::path::{Path, PathBuf};
@@ -27,16 +27,25 @@ pub fn find(test: &str) -> Option<Rtl> {
         eprintln!("{test}: skipped: {why}");
         None
     };
-    let dir = match std::env::var_os("X393_RTL") {
-        Some(dir) => PathBuf::from(dir),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/x393-rtl"),
+    // `X393_RTL`, else the reference set beside the project (its checkout, or the
+    // workplace's shared directory when the project is cloned elsewhere).
+    let candidates: Vec<PathBuf> = match std::env::var_os("X393_RTL") {
+        Some(dir) => vec![PathBuf::from(dir)],
+        None => vec![
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/x393-rtl"),
+            PathBuf::from("/work/shared/reference/x393-rtl"),
+        ],
     };
-    if !dir.join("util_modules/cmd_frame_sequencer.v").is_file() {
+    let Some(dir) = candidates
+        .iter()
+        .find(|dir| dir.join("util_modules/cmd_frame_sequencer.v").is_file())
+        .cloned()
+    else {
         return missing(format!(
             "no x393 RTL at {} (set X393_RTL=DIR)",
-            dir.display()
+            candidates[0].display()
         ));
-    }
+    };
     let found = Command::new("iverilog").arg("-V").output();
     if !found.is_ok_and(|o| o.status.success() || !o.stdout.is_empty()) {
         return missing(
