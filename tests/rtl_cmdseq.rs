@@ -10,7 +10,7 @@
 mod common;
 
 use std::path::PathBuf;
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 
 use camd::frameno::FrameNo;
 use camd::hw::Region;
@@ -18,29 +18,21 @@ use camd::hw::regmap::{CmdSeqMuxStatus, cmdseq, status};
 use camd::hw::tap::BusTap;
 use camd::sequencer::{FrameTarget, PortSequencers, Scheduled, SeqError};
 use camd::sim::{Simulator, WriteVia};
-use common::rtl::{self, Trace};
+use common::rtl::{self, SavedTrace, Trace, XorShift};
 
 /// Plain registers (no side effects in the simulator) that the commands write.
 const TARGETS: std::ops::Range<u32> = 0x100..0x200;
 
 /// The testbench, compiled once per test binary.
 fn testbench() -> Option<&'static (PathBuf, tempfile::TempDir)> {
-    static BENCH: OnceLock<Option<(PathBuf, tempfile::TempDir)>> = OnceLock::new();
-    BENCH
-        .get_or_init(|| {
-            let rtl = rtl::find("rtl_cmdseq")?;
-            let dir = tempfile::tempdir().expect("temporary directory");
-            let vvp = rtl.compile(
-                "cmdseq_tb.v",
-                &[
-                    "util_modules/cmd_frame_sequencer.v",
-                    "util_modules/cmd_deser.v",
-                ],
-                dir.path(),
-            );
-            Some((vvp, dir))
-        })
-        .as_ref()
+    rtl::testbench(
+        "rtl_cmdseq",
+        "cmdseq_tb.v",
+        &[
+            "util_modules/cmd_frame_sequencer.v",
+            "util_modules/cmd_deser.v",
+        ],
+    )
 }
 
 /// A command as it left a sequencer: in which frame of the trace, to which register, what.
@@ -256,18 +248,7 @@ fn run_rtl(trace: &Trace) -> Option<Record> {
 
 /// Where the two records first differ, with the neighbourhood of the difference.
 fn compare(rtl: &Record, camd: &Record) -> Result<(), String> {
-    if let Some(i) =
-        (0..rtl.sent.len().max(camd.sent.len())).find(|&i| rtl.sent.get(i) != camd.sent.get(i))
-    {
-        let around = |r: &Record| r.sent[i.saturating_sub(2)..(i + 3).min(r.sent.len())].to_vec();
-        return Err(format!(
-            "command {i} differs ({} sent by the RTL, {} by camd's simulator)\n  RTL:  {:?}\n  camd: {:?}",
-            rtl.sent.len(),
-            camd.sent.len(),
-            around(rtl),
-            around(camd)
-        ));
-    }
+    rtl::first_difference("command", &rtl.sent, &camd.sent)?;
     if let Some(i) =
         (0..rtl.syncs.len().max(camd.syncs.len())).find(|&i| rtl.syncs.get(i) != camd.syncs.get(i))
     {
@@ -283,32 +264,18 @@ fn compare(rtl: &Record, camd: &Record) -> Result<(), String> {
 /// Runs the script's trace through the RTL and compares; `None` when the RTL cannot run here.
 fn cosimulate(cosim: CoSim) -> Option<(Trace, Record, Record)> {
     let (trace, camd, promised) = cosim.finish();
-    // Saved first, so that a failure in the RTL's run can be replayed by hand.
-    let name = std::thread::current()
-        .name()
-        .unwrap_or("rtl_cmdseq")
-        .replace("::", "-");
-    let saved = std::env::temp_dir().join(format!("{name}.trace"));
-    let _ = std::fs::write(&saved, &trace.text);
+    let saved = SavedTrace::new(&trace);
     let rtl = run_rtl(&trace)?;
-    if let Err(difference) = compare(&rtl, &camd) {
-        panic!("{difference}\n(trace saved in {})", saved.display());
-    }
+    let mut comparisons = vec![("camd's simulator", compare(&rtl, &camd))];
     // The driver's own account: each command leaves in the frame it said.
     if let Some(promised) = promised {
         let kept = Record {
             sent: promised,
             syncs: rtl.syncs.clone(),
         };
-        if let Err(difference) = compare(&rtl, &kept) {
-            panic!(
-                "the driver's schedule is not what the RTL did: {}\n(trace saved in {})",
-                difference.replace("camd's simulator", "the driver's schedule"),
-                saved.display()
-            );
-        }
+        comparisons.push(("the driver's schedule", compare(&rtl, &kept)));
     }
-    let _ = std::fs::remove_file(&saved);
+    saved.judge(comparisons);
     Some((trace, rtl, camd))
 }
 
@@ -499,21 +466,6 @@ fn writes_to_the_current_page_while_stopped_replay_stale_entries_on_the_rtl() {
     assert!(sent[3..].iter().all(|l| l.contains("xxxx")), "{sent:?}");
 }
 
-/// A small deterministic generator for the random scripts (seeded, so a failure repeats).
-struct XorShift(u64);
-
-impl XorShift {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn below(&mut self, n: u64) -> u32 {
-        (self.next() % n) as u32
-    }
-}
-
 /// `frames` frames of random driver commands (absolute, relative and ASAP, up to full pages)
 /// and raw writes (relative pages, the page just passed, stop/run, interrupt control).
 fn random_script(seed: u64, frames: u32, raw: bool) -> CoSim {
@@ -623,7 +575,7 @@ fn a_mutated_trace_fails_the_comparison() {
     let to = format!("w {:04x} ", cmdseq::base(0) + cmdseq::REL + 4);
     let mutated = Trace {
         text: trace.text.replace(&from, &to),
-        syncs: trace.syncs,
+        ..trace.clone()
     };
     assert_ne!(mutated.text, trace.text);
     let bad = run_rtl(&mutated).unwrap();

@@ -294,7 +294,7 @@ fn i2c_transactions_arrive_in_order_during_their_frame() {
         "not sent before its frame"
     );
     step(&sim, &mut seq, 1);
-    // Four transactions of 38 bit times at 400 kHz: 0.38 ms after the sync all have arrived.
+    // Four transactions of 93.75 µs at 400 kHz: 0.38 ms after the sync all have arrived.
     sim.advance_ns(400_000);
     assert_eq!(
         sim.sensor_register(0, reg::SHUTTER_WIDTH_LOWER),
@@ -327,8 +327,9 @@ fn i2c_page_longer_than_a_frame_delays_the_next_page() {
         30,
     );
     step(&sim, &mut seq, 3); // syncs of frame - 1, frame (the long page starts), frame + 1
-    let status = seq.i2c_status().unwrap();
-    assert!(status.waiting(), "frame advance waits for the long page");
+    // camd's model waits with the frame advance (x393 does not: docs/registers.md).
+    let lagging = seq.i2c_frame().unwrap();
+    assert_eq!(lagging, frame, "frame advance waits for the long page");
     assert_eq!(
         sim.i2c_frame(0),
         frame,
@@ -345,7 +346,11 @@ fn i2c_page_longer_than_a_frame_delays_the_next_page() {
         .find(|&f| sim.captured(0, f).unwrap().gain_codes[0] == 30)
         .expect("the delayed page is still delivered");
     assert!(landed >= frame + 3);
-    assert!(!seq.i2c_status().unwrap().waiting(), "caught up afterwards");
+    assert_eq!(
+        seq.i2c_frame().unwrap(),
+        seq.frame(),
+        "caught up afterwards"
+    );
 }
 
 #[test]

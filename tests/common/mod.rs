@@ -401,7 +401,17 @@ pub fn run_to_exit(args: &[&str]) -> (Option<i32>, String) {
 /// Runs `program` with `args` under coreutils' `timeout` (a player that hangs fails the test
 /// instead of hanging it); its status, stdout and stderr.
 pub fn run_bounded(program: &str, args: &[String], stdin: Option<&[u8]>) -> (bool, String, String) {
-    let limit = PATIENCE.as_secs().to_string();
+    run_bounded_for(PATIENCE, program, args, stdin)
+}
+
+/// [`run_bounded`] with its own time limit (for long simulations).
+pub fn run_bounded_for(
+    limit: Duration,
+    program: &str,
+    args: &[String],
+    stdin: Option<&[u8]>,
+) -> (bool, String, String) {
+    let limit = limit.as_secs().to_string();
     let mut child = Command::new("timeout")
         .arg(&limit)
         .arg(program)

@@ -81,15 +81,31 @@ pub struct Trace {
     pub text: String,
     /// Frame syncs so far: the frame count the testbench is in.
     pub syncs: u32,
+    /// mclk cycles the testbench takes for the trace since its last sync (writes, idles).
+    pub cycles_since_sync: u64,
 }
+
+/// Cycles the trace player takes for one bus write (6 bytes, its end and `WRITE_GAP`) and for a
+/// frame sync up to its record lines (`trace_player.vh`, the testbenches' `SYNC_SETTLE`).
+const WRITE_CYCLES: u64 = 7 + 2;
+const SYNC_CYCLES: u64 = 2 + 8;
 
 impl Trace {
     pub fn write(&mut self, word: u32, value: u32) {
         self.text.push_str(&format!("w {word:04x} {value:08x}\n"));
+        self.cycles_since_sync += WRITE_CYCLES;
     }
 
     pub fn idle(&mut self, cycles: u32) {
         self.text.push_str(&format!("i {cycles}\n"));
+        self.cycles_since_sync += cycles as u64;
+    }
+
+    /// Idles until `cycles` have passed since the last sync (the frame period, in mclk).
+    pub fn idle_until(&mut self, cycles: u64) {
+        if cycles > self.cycles_since_sync {
+            self.idle((cycles - self.cycles_since_sync) as u32);
+        }
     }
 
     /// Waits until the block has sent what it can (tests/rtl/README.md).
@@ -100,6 +116,7 @@ impl Trace {
     pub fn sync(&mut self) {
         self.text.push_str("s\n");
         self.syncs += 1;
+        self.cycles_since_sync = SYNC_CYCLES;
     }
 
     /// What a driver did on the bus: writes as they were, reads as the time they take.
@@ -158,7 +175,9 @@ pub fn run(vvp: &Path, trace: &Trace, dir: &Path, plusargs: &[String]) -> Vec<St
         format!("+trace={}", file.display()),
     ];
     args.extend(plusargs.iter().cloned());
-    let (ok, stdout, stderr) = super::run_bounded("vvp", &args, None);
+    // A bound for a hung simulation only: the longest trace takes about a minute.
+    let limit = std::time::Duration::from_secs(900);
+    let (ok, stdout, stderr) = super::run_bounded_for(limit, "vvp", &args, None);
     assert!(ok, "vvp: {stderr}{stdout}");
     let lines: Vec<String> = stdout.lines().map(str::to_string).collect();
     assert_eq!(
@@ -167,4 +186,93 @@ pub fn run(vvp: &Path, trace: &Trace, dir: &Path, plusargs: &[String]) -> Vec<St
         "the testbench did not finish the trace: {stderr}"
     );
     lines
+}
+
+/// A trace saved under the running test's name before the RTL runs it, so that a failure (or a
+/// crash of the simulation) can be replayed by hand.
+pub struct SavedTrace(PathBuf);
+
+impl SavedTrace {
+    pub fn new(trace: &Trace) -> SavedTrace {
+        let test = std::thread::current()
+            .name()
+            .unwrap_or("rtl")
+            .replace("::", "-");
+        let path = std::env::temp_dir().join(format!("{test}.trace"));
+        let _ = std::fs::write(&path, &trace.text);
+        SavedTrace(path)
+    }
+
+    /// Fails with the first difference (`what` says what was compared) and the trace's path;
+    /// once every comparison holds, removes the trace.
+    pub fn judge(self, comparisons: Vec<(&str, Result<(), String>)>) {
+        for (what, result) in comparisons {
+            if let Err(difference) = result {
+                panic!(
+                    "{what}: {difference}\n(trace saved in {})",
+                    self.0.display()
+                );
+            }
+        }
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Testbench `tb` compiled with `sources`, once per test binary (each binary has one).
+pub fn testbench(
+    test: &str,
+    tb: &str,
+    sources: &[&str],
+) -> Option<&'static (PathBuf, tempfile::TempDir)> {
+    static BENCH: std::sync::OnceLock<Option<(PathBuf, tempfile::TempDir)>> =
+        std::sync::OnceLock::new();
+    BENCH
+        .get_or_init(|| {
+            let rtl = find(test)?;
+            let dir = tempfile::tempdir().expect("temporary directory");
+            let vvp = rtl.compile(tb, sources, dir.path());
+            Some((vvp, dir))
+        })
+        .as_ref()
+}
+
+/// A small deterministic generator for the random scripts (seeded, so a failure repeats).
+pub struct XorShift(pub u64);
+
+impl XorShift {
+    pub fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    pub fn below(&mut self, n: u64) -> u32 {
+        (self.next() % n) as u32
+    }
+}
+
+/// Where two lists of what left a block first differ (`what` names an item: "command",
+/// "transaction"), with the neighbourhood of the difference.
+pub fn first_difference<T: PartialEq + std::fmt::Debug>(
+    what: &str,
+    rtl: &[T],
+    other: &[T],
+) -> Result<(), String> {
+    let Some(i) = (0..rtl.len().max(other.len())).find(|&i| rtl.get(i) != other.get(i)) else {
+        return Ok(());
+    };
+    let around = |list: &[T]| {
+        format!(
+            "{:?}",
+            &list[i.saturating_sub(2).min(list.len())..(i + 3).min(list.len())]
+        )
+    };
+    Err(format!(
+        "{what} {i} differs ({} from the RTL, {} from the other side)\n  RTL:   {}\n  other: {}",
+        rtl.len(),
+        other.len(),
+        around(rtl),
+        around(other)
+    ))
 }

@@ -39,6 +39,9 @@ pub mod sensor {
     pub const MODE_HIST: u32 = 1 << 1;
     /// I²C sequencer control and table writes (x393 `x393_sensi2c_ctrl`), see [`super::i2c`].
     pub const I2C_CTRL: u32 = 0x02;
+    /// I²C status control (x393 `SENSI2C_STATUS`, the word after `I2C_CTRL`): `[7:6]` mode;
+    /// x393 sends no status updates until it is written.
+    pub const I2C_STATUS_CTRL: u32 = 0x03;
     /// I²C absolute pages 0..15 (x393 `SENSI2C_ABS_RADDR` = 0x10).
     pub const I2C_ABS: u32 = 0x10;
     /// I²C relative pages: +0 = ASAP .. +14 (x393 `SENSI2C_REL_RADDR` = 0x20).
@@ -473,88 +476,118 @@ pub mod i2c {
     pub const CTRL_RESET: u32 = 1 << 14;
     pub const CTRL_RUN: u32 = 3 << 12;
     pub const CTRL_STOP: u32 = 2 << 12;
+    /// Status control: report every change (x393 status mode 3, "auto").
+    pub const STATUS_AUTO: u32 = 3 << 6;
 
     pub const TABLE_ENTRIES: usize = 256;
-    /// Payload bytes a write entry can carry (register address bytes + data bytes).
-    pub const MAX_PAYLOAD: u8 = 10;
+    /// Payload bytes a write entry can carry (register address bytes + data bytes). The field
+    /// is 4 bits, but x393's protocol engine takes the first byte of a continuation word from
+    /// the wrong place with 9 or 10 bytes (RTL co-simulation), so 8 is the most that works.
+    pub const MAX_PAYLOAD: u8 = 8;
     /// Payload bytes carried by the first data word (its top byte is the table index).
     pub const FIRST_WORD_BYTES: u8 = 3;
+    /// x393's `mclk` (200 MHz): the SCL timing counts its cycles.
+    pub const MCLK_HZ: u64 = 200_000_000;
+    /// Smallest usable SCL delay: 1 hangs x393's bit engine, 0 counts as 256.
+    pub const MIN_SCL_DELAY: u8 = 2;
 
-    /// One entry of the per-port transaction table: who to talk to and how.
+    /// One entry of the per-port transaction table (x393 layout): who to talk to and how.
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
     pub struct TableEntry {
         /// 7-bit slave address.
         pub slave: u8,
         /// Payload bytes after the slave address: register address bytes, then data.
         pub payload_bytes: u8,
-        /// SCL period in 40 ns units minus one (x393 `dly`): 61 ≈ 400 kHz, 249 = 100 kHz.
+        /// SCL timing (x393 `DLY`): each quarter of an SCL bit is `2·DLY + 1` mclk cycles, so
+        /// 62 is 400 kHz and 250 is 100 kHz.
         pub scl_div: u8,
+        /// The first payload byte of transactions of 4 or more bytes, which x393 sends from
+        /// the table (`RAH`, a register-address high byte) rather than from the data words.
+        pub rah: u8,
     }
 
     impl TableEntry {
         pub fn for_speed(slave: u8, payload_bytes: u8, scl_hz: u32) -> Self {
-            let div = (1_000_000_000 / 40 / scl_hz.max(1))
-                .saturating_sub(1)
-                .min(255) as u8;
+            // quarter = 2·DLY + 1 cycles of MCLK_HZ: DLY = (MCLK_HZ / (4·f) − 1) / 2, rounded.
+            let quarter = MCLK_HZ as f64 / 4.0 / scl_hz.max(1) as f64;
+            let dly = ((quarter - 1.0) / 2.0).round();
             TableEntry {
                 slave,
                 payload_bytes,
-                scl_div: div,
+                scl_div: dly.clamp(MIN_SCL_DELAY as f64, 255.0) as u8,
+                rah: 0,
             }
         }
 
-        /// Table-data control word (mode 2): [6:0] slave, [7] read (0), [11:8] payload bytes,
-        /// [19:12] SCL divider.
+        /// Table-data control word (mode 2): `[27:20]` DLY, `[19:16]` payload bytes, `[15:9]`
+        /// slave address, `[8]` read (0: camd writes only), `[7:0]` RAH (x393
+        /// `SENSI2C_TBL_*`).
         pub fn encode(self) -> u32 {
             (MODE_TABLE_DATA << MODE_SHIFT)
-                | (self.slave as u32 & 0x7f)
-                | ((self.payload_bytes as u32 & 0xf) << 8)
-                | ((self.scl_div as u32) << 12)
+                | ((self.scl_div as u32) << 20)
+                | ((self.payload_bytes as u32 & 0xf) << 16)
+                | ((self.slave as u32 & 0x7f) << 9)
+                | self.rah as u32
         }
 
         pub fn decode(word: u32) -> Self {
             TableEntry {
-                slave: (word & 0x7f) as u8,
-                payload_bytes: ((word >> 8) & 0xf) as u8,
-                scl_div: ((word >> 12) & 0xff) as u8,
+                slave: ((word >> 9) & 0x7f) as u8,
+                payload_bytes: ((word >> 16) & 0xf) as u8,
+                scl_div: ((word >> 20) & 0xff) as u8,
+                rah: word as u8,
             }
         }
 
+        /// Whether x393 would read a table word as this write entry (the read flag clear).
+        pub fn is_write(word: u32) -> bool {
+            word & (1 << 8) == 0
+        }
+
         pub fn valid(self) -> bool {
-            (1..=MAX_PAYLOAD).contains(&self.payload_bytes)
+            (1..=MAX_PAYLOAD).contains(&self.payload_bytes) && self.scl_div >= MIN_SCL_DELAY
+        }
+
+        /// mclk cycles of a quarter SCL bit.
+        fn quarter_cycles(self) -> u64 {
+            2 * self.scl_div as u64 + 1
         }
 
         /// SCL period in nanoseconds.
         pub fn bit_ns(self) -> u64 {
-            (self.scl_div as u64 + 1) * 40
+            4 * self.quarter_cycles() * 1_000_000_000 / MCLK_HZ
         }
 
-        /// Bus time of one write transaction: start, slave address, payload (9 bit times per
-        /// byte with ACK), stop.
+        /// Bus time of one write transaction, START to the end of STOP, as x393 takes it: 36
+        /// quarter bits per byte (address and payload, with ACK) and 6 for START and STOP;
+        /// the next transaction follows without a gap.
         pub fn transaction_ns(self) -> u64 {
-            let bits = 1 + 9 * (1 + self.payload_bytes as u64) + 1;
-            bits * self.bit_ns()
+            let quarters = 6 + 36 * (1 + self.payload_bytes as u64);
+            quarters * self.quarter_cycles() * 1_000_000_000 / MCLK_HZ
         }
 
-        /// 32-bit words one transaction occupies in a sequencer page.
+        /// 32-bit words one transaction occupies in a sequencer page: one for up to 4 bytes
+        /// (3 from the word, the first from the table when there are 4), then 4 per word.
         pub fn words(self) -> usize {
-            let extra = self.payload_bytes.saturating_sub(FIRST_WORD_BYTES) as usize;
-            1 + extra.div_ceil(4)
+            (self.payload_bytes as usize).div_ceil(4).max(1)
         }
     }
 
-    /// Packs a transaction into sequencer data words: the first word is
-    /// `[31:24] table index, [23:0] up to 3 payload bytes, most significant first, low-aligned`;
-    /// longer payloads continue in whole words, low-aligned in the last one.
+    /// Packs a transaction into sequencer data words: the first word is `[31:24] table index,
+    /// [23:0] up to 3 payload bytes, most significant first, low-aligned`. With 4 or more
+    /// bytes the first byte is the table's RAH (the caller checks it), the first word has the
+    /// next three, and the rest follow in whole words, low-aligned in the last one.
     pub fn pack(index: u8, entry: TableEntry, payload: &[u8], out: &mut Vec<u32>) {
         let n = payload.len().min(entry.payload_bytes as usize);
-        let first = n.min(FIRST_WORD_BYTES as usize);
+        let payload = &payload[..n];
+        let from_table = usize::from(n > FIRST_WORD_BYTES as usize);
+        let first = (n - from_table).min(FIRST_WORD_BYTES as usize);
         let mut word = (index as u32) << 24;
-        for &byte in &payload[..first] {
+        for &byte in &payload[from_table..from_table + first] {
             word = (word & 0xff00_0000) | ((word << 8) & 0x00ff_ffff) | byte as u32;
         }
         out.push(word);
-        for chunk in payload[first..n].chunks(4) {
+        for chunk in payload[from_table + first..].chunks(4) {
             let mut word = 0u32;
             for &byte in chunk {
                 word = (word << 8) | byte as u32;
@@ -569,29 +602,24 @@ pub mod i2c {
         [reg, hi, lo]
     }
 
-    /// I²C status word (read at `status::i2c(port)`).
+    /// I²C status word (read at `status::i2c(port)`), x393's layout: `[15:12]` the
+    /// sequencer's 4-bit frame number, `[10]` busy, `[23]` reset in progress.
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
     pub struct Status(pub u32);
 
     impl Status {
-        pub fn encode(frame: u32, busy: bool, waiting: bool, running: bool) -> Self {
-            Status(
-                (frame & 0xf) | (busy as u32) << 4 | (waiting as u32) << 5 | (running as u32) << 6,
-            )
+        pub fn encode(frame: u32, busy: bool, resetting: bool) -> Self {
+            Status((frame & 0xf) << 12 | (busy as u32) << 10 | (resetting as u32) << 23)
         }
-        /// The I²C sequencer's own 4-bit frame number (lags when a page overran its frame).
+        /// The I²C sequencer's own 4-bit frame number.
         pub fn frame(self) -> u32 {
-            self.0 & 0xf
+            (self.0 >> 12) & 0xf
         }
         pub fn busy(self) -> bool {
-            self.0 & (1 << 4) != 0
+            self.0 & (1 << 10) != 0
         }
-        /// The frame advance is waiting for the previous page to finish sending.
-        pub fn waiting(self) -> bool {
-            self.0 & (1 << 5) != 0
-        }
-        pub fn running(self) -> bool {
-            self.0 & (1 << 6) != 0
+        pub fn resetting(self) -> bool {
+            self.0 & (1 << 23) != 0
         }
     }
 }
@@ -623,18 +651,27 @@ mod tests {
         let entry = TableEntry::for_speed(0x48, 3, 400_000);
         assert_eq!(TableEntry::decode(entry.encode()), entry);
         assert!(entry.valid());
+        // The MT9P006 entry as x393 takes it: DLY 62, 3 bytes, slave 0x48 (RTL co-simulation).
+        assert_eq!(entry.encode(), 0x23e3_9000);
         let mut words = Vec::new();
         pack(7, entry, &reg8_data16(0x09, 0xbeef), &mut words);
         assert_eq!(words, vec![0x0709_beef]);
         assert_eq!(entry.words(), 1);
-        // 38 bit times at ~400 kHz.
-        assert_eq!(entry.transaction_ns(), 38 * 2480);
+        // 400 kHz exactly; 150 quarter bits of 125 mclk cycles.
+        assert_eq!(entry.bit_ns(), 2500);
+        assert_eq!(entry.transaction_ns(), 93_750);
 
-        let long = TableEntry::for_speed(0x10, 9, 100_000);
+        // 8 bytes: the first from the table (RAH), three in the first word, four after.
+        let long = TableEntry {
+            rah: 1,
+            ..TableEntry::for_speed(0x10, 8, 100_000)
+        };
+        assert_eq!(long.scl_div, 250);
         words.clear();
-        pack(1, long, &[1, 2, 3, 4, 5, 6, 7, 8, 9], &mut words);
-        assert_eq!(words, vec![0x0101_0203, 0x0405_0607, 0x0809]);
-        assert_eq!(long.words(), 3);
+        pack(1, long, &[1, 2, 3, 4, 5, 6, 7, 8], &mut words);
+        assert_eq!(words, vec![0x0102_0304, 0x0506_0708]);
+        assert_eq!(long.words(), 2);
+        assert!(!TableEntry::for_speed(0x10, 9, 100_000).valid());
 
         let short = TableEntry::for_speed(0x10, 2, 100_000);
         words.clear();

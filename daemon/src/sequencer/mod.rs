@@ -60,6 +60,10 @@ pub enum SeqError {
     NoTableEntry(u8),
     #[error("I2C payload of {len} bytes does not match table entry {index} ({expected} bytes)")]
     PayloadLength { index: u8, len: usize, expected: u8 },
+    #[error(
+        "I2C payloads of 4 bytes or more start with table entry {index}'s byte {table:#04x}, not {byte:#04x}"
+    )]
+    TableByte { index: u8, byte: u8, table: u8 },
     #[error("invalid I2C table entry: {0}")]
     BadTableEntry(String),
     #[error(
@@ -220,6 +224,11 @@ impl PortSequencers {
     /// Resets both sequencers, starts them and enables the frame-sync interrupt. Reads the
     /// hardware frame number so the full counter starts consistent with it.
     pub fn init(&mut self) -> Result<FrameNo, SeqError> {
+        let i2c_ctrl = sensor::base(self.port) + sensor::I2C_CTRL;
+        self.regs.write_word(
+            i2c_ctrl,
+            (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RESET,
+        )?;
         let cmd_ctrl = cmdseq::base(self.port) + cmdseq::CTRL;
         self.regs.write_word(cmd_ctrl, cmdseq::CTRL_RESET)?;
         // x393 clears its pages for 16 mclk cycles (80 ns) after a reset and ignores control
@@ -236,16 +245,17 @@ impl PortSequencers {
             }
             self.regs.write_word(cmd_ctrl, run)?;
         }
-        let i2c_ctrl = sensor::base(self.port) + sensor::I2C_CTRL;
-        self.regs.write_word(
-            i2c_ctrl,
-            (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RESET,
-        )?;
         // The I²C sequencer takes its run word and table writes while its reset (≈ 33 mclk
-        // cycles) clears the pages; only page writes would be lost, and they come later.
+        // cycles, longer with other writes between) clears the pages; page writes would be
+        // lost. It was reset first, and is checked below before any page write.
         self.regs.write_word(
             i2c_ctrl,
             (i2c::MODE_CONTROL << i2c::MODE_SHIFT) | i2c::CTRL_RUN,
+        )?;
+        // x393 updates the I²C status word only once its status mode is set.
+        self.regs.write_word(
+            sensor::base(self.port) + sensor::I2C_STATUS_CTRL,
+            i2c::STATUS_AUTO,
         )?;
         self.cmd_slots = PageSlots::new();
         self.i2c_slots = PageSlots::new();
@@ -254,6 +264,12 @@ impl PortSequencers {
         // addresses belong to the memory controller's (write-only) command memory.
         self.full_count = self.regs.read_word(ext::ID)? >> 16 == ext::ID_MAGIC;
         self.clear_errors()?;
+        // No page write before the I²C reset is over (x393 status bit 23).
+        for _ in 0..RUN_RETRIES {
+            if !self.i2c_status()?.resetting() {
+                break;
+            }
+        }
         let full = match self.read_full_count()? {
             Some(full) => full,
             None => FrameNo(self.read_hw_frame()?),
@@ -402,9 +418,11 @@ impl PortSequencers {
     pub fn set_i2c_entry(&mut self, index: u8, entry: i2c::TableEntry) -> Result<(), SeqError> {
         if !entry.valid() {
             return Err(SeqError::BadTableEntry(format!(
-                "{} payload bytes (1..={})",
+                "{} payload bytes (1..={}), SCL delay {} (at least {})",
                 entry.payload_bytes,
-                i2c::MAX_PAYLOAD
+                i2c::MAX_PAYLOAD,
+                entry.scl_div,
+                i2c::MIN_SCL_DELAY
             )));
         }
         if entry.slave > 0x7f {
@@ -440,6 +458,14 @@ impl PortSequencers {
                 index,
                 len: payload.len(),
                 expected: entry.payload_bytes,
+            });
+        }
+        // With 4 bytes or more x393 sends the first from the table entry, not from the page.
+        if payload.len() > i2c::FIRST_WORD_BYTES as usize && payload[0] != entry.rah {
+            return Err(SeqError::TableByte {
+                index,
+                byte: payload[0],
+                table: entry.rah,
             });
         }
         let frame = self.resolve(target)?;

@@ -305,7 +305,7 @@ impl Fpga {
                     self.i2c_word(port, l - sensor::I2C_ABS, false, value);
                     return;
                 }
-                l if (sensor::I2C_REL..sensor::I2C_REL + 15).contains(&l) => {
+                l if (sensor::I2C_REL..sensor::I2C_REL + SEQ_PAGES).contains(&l) => {
                     self.i2c_word(port, l - sensor::I2C_REL, true, value);
                     return;
                 }
@@ -399,13 +399,7 @@ impl Fpga {
         }
         if let Some(port) = (0..PORTS).find(|&p| status::i2c(p) == word) {
             let i2c = &self.ports[port].i2c;
-            return regmap::i2c::Status::encode(
-                i2c.frame.get(),
-                i2c.busy(),
-                i2c.waiting,
-                i2c.running,
-            )
-            .0;
+            return regmap::i2c::Status::encode(i2c.frame.get(), i2c.busy(), false).0;
         }
         if super::tileproc::TileProcessor::decodes(word) {
             return self.tileproc.as_ref().map_or(0, |tp| tp.read(word));

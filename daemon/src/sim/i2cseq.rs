@@ -1,7 +1,10 @@
-//! Model of one port's x393 I²C sequencer: a 256-entry transaction table, 16 pages × 64 data
-//! words with the command sequencer's paging, an ASAP queue, and a bus that takes real time
-//! per transaction. The sequencer sends one page per frame; if a page is still being sent when
-//! the next frame starts, the frame advance waits (as on the FPGA) and the lag is counted.
+//! Model of one port's x393 I²C sequencer: a 256-entry transaction table in x393's layout,
+//! 16 pages × 63 data words with the command sequencer's paging (the current page and the page
+//! just passed go out at once, behind what the current page still holds), and a bus that takes
+//! x393's time per transaction. The sequencer sends one page per frame. A page still being sent
+//! when the next frame starts makes camd's model wait with the frame advance and count it;
+//! x393 does not wait (its frame number follows the command sequencer's, and a page not sent
+//! two frames on is cut off): docs/registers.md lists this departure.
 
 use crate::frameno::FrameNo;
 use std::collections::VecDeque;
@@ -46,9 +49,10 @@ pub struct I2cSeq {
     table: Vec<u32>,
     table_addr: u8,
     pages: Vec<Vec<u32>>,
-    asap: VecDeque<u32>,
-    /// Words of the page being sent.
+    /// Words of the page being sent, with the ASAP words written since it was loaded.
     sending: VecDeque<u32>,
+    /// Words the current page has taken (loaded and ASAP): x393's page holds 63.
+    current_words: usize,
     /// The sequencer's own frame counter (full width; the status shows 4 bits).
     pub frame: FrameNo,
     pub running: bool,
@@ -77,8 +81,8 @@ impl I2cSeq {
                 .collect(),
             // The FPGA's queues are fixed memories: sized once, so that a write that just
             // missed its page (queued at once, on camd's frame thread) allocates nothing.
-            asap: VecDeque::with_capacity(SEQ_SLOTS),
             sending: VecDeque::with_capacity(SEQ_PAGES as usize * SEQ_SLOTS),
+            current_words: 0,
             frame: FrameNo(0),
             running: false,
             in_flight: None,
@@ -100,8 +104,8 @@ impl I2cSeq {
             i2c::MODE_CONTROL => {
                 if value & i2c::CTRL_RESET != 0 {
                     self.pages.iter_mut().for_each(Vec::clear);
-                    self.asap.clear();
                     self.sending.clear();
+                    self.current_words = 0;
                     self.running = false;
                 }
                 match value & (3 << 12) {
@@ -118,18 +122,32 @@ impl I2cSeq {
     /// offset `page` (0 = ASAP).
     pub fn write(&mut self, page: u32, relative: bool, word: u32) {
         let current = self.frame.slot(SEQ_PAGES) as u32;
+        let just_passed = (current + SEQ_PAGES - 1) % SEQ_PAGES;
         let target = if relative {
-            (page != 0).then_some((current + page) % SEQ_PAGES)
+            match page {
+                0 => None,
+                // x393 writes relative +15 into the page just passed, which is cleared at the
+                // next sync: the word is lost (counted here, silent on the FPGA).
+                15 => {
+                    self.errors.record(just_passed);
+                    return;
+                }
+                _ => Some((current + page) % SEQ_PAGES),
+            }
+        } else if page == current || page == just_passed {
+            // The current page is being sent, and x393 redirects the page just passed to it:
+            // both go out at once, behind what the current page still holds.
+            None
         } else {
-            // The page of the frame being sent has been loaded already: just missed → ASAP.
-            (page != current).then_some(page)
+            Some(page)
         };
         match target {
             None => {
-                if self.asap.len() >= SEQ_SLOTS {
+                if self.current_words >= SEQ_SLOTS {
                     self.errors.record(current);
                 } else {
-                    self.asap.push_back(word);
+                    self.current_words += 1;
+                    self.sending.push_back(word);
                 }
             }
             Some(page) => {
@@ -147,8 +165,10 @@ impl I2cSeq {
     /// names; malformed words (empty table entries) are counted and skipped.
     fn decode(table: &[u32], queue: &mut VecDeque<u32>, bad: &mut u32) -> Option<Transaction> {
         while let Some(first) = queue.pop_front() {
-            let entry = TableEntry::decode(table[(first >> 24) as usize]);
-            if table[(first >> 24) as usize] >> i2c::MODE_SHIFT != i2c::MODE_TABLE_DATA
+            let word = table[(first >> 24) as usize];
+            let entry = TableEntry::decode(word);
+            if word >> i2c::MODE_SHIFT != i2c::MODE_TABLE_DATA
+                || !TableEntry::is_write(word)
                 || !entry.valid()
             {
                 *bad += 1;
@@ -156,11 +176,16 @@ impl I2cSeq {
             }
             let n = entry.payload_bytes as usize;
             let mut payload = Payload::default();
-            let in_first = n.min(i2c::FIRST_WORD_BYTES as usize);
+            // With 4 bytes or more, the first comes from the table (x393 `RAH`).
+            let from_table = usize::from(n > i2c::FIRST_WORD_BYTES as usize);
+            if from_table == 1 {
+                payload.push(entry.rah);
+            }
+            let in_first = (n - from_table).min(i2c::FIRST_WORD_BYTES as usize);
             for k in (0..in_first).rev() {
                 payload.push((first >> (8 * k)) as u8);
             }
-            let mut remaining = n - in_first;
+            let mut remaining = n - from_table - in_first;
             while remaining > 0 {
                 let word = queue.pop_front().unwrap_or(0);
                 let here = remaining.min(4);
@@ -194,10 +219,6 @@ impl I2cSeq {
             return;
         }
         loop {
-            if let Some(tx) = Self::decode(&self.table, &mut self.asap, &mut self.bad_words) {
-                self.in_flight = Some((now + tx.duration_ns, tx));
-                return;
-            }
             if let Some(tx) = Self::decode(&self.table, &mut self.sending, &mut self.bad_words) {
                 self.in_flight = Some((now + tx.duration_ns, tx));
                 return;
@@ -209,6 +230,7 @@ impl I2cSeq {
             // Page done: follow the command sequencer's frame, one page at a time.
             self.frame += 1;
             let page = self.frame.slot(SEQ_PAGES);
+            self.current_words = self.pages[page].len();
             self.sending.extend(self.pages[page].drain(..));
         }
     }
@@ -232,6 +254,6 @@ impl I2cSeq {
     }
 
     pub fn busy(&self) -> bool {
-        self.in_flight.is_some() || !self.sending.is_empty() || !self.asap.is_empty()
+        self.in_flight.is_some() || !self.sending.is_empty()
     }
 }
