@@ -213,8 +213,8 @@ fn run_rtl(trace: &Trace) -> Option<Record> {
                     .collect();
                 record.sent.push(OnBus {
                     frame,
-                    address: bytes[0],
-                    bytes: bytes[1..].to_vec(),
+                    address: bytes.first().copied().unwrap_or(0),
+                    bytes: bytes.get(1..).unwrap_or(&[]).to_vec(),
                 });
             }
             Some("n") if fields[1] != "0" => {
@@ -364,9 +364,17 @@ fn a_page_holds_63_words() {
         c.write(FrameTarget::Absolute(now + 2), 0x09, 63),
         Err(SeqError::PageFull { slots: 63, .. })
     ));
-    c.syncs(4);
+    // Raw writes past that: 64 words in a page leave none, 65 leave only the last.
+    for (ahead, count) in [(4u32, 64u32), (6, 65)] {
+        let page = (now + ahead).slot(16) as u32;
+        for k in 0..count {
+            c.raw_word(false, page, 0x0009_0000 | ahead << 8 | k);
+        }
+    }
+    c.syncs(8);
     if let Some((_, rtl)) = cosimulate(c) {
-        assert_eq!(rtl.sent.len(), 63);
+        assert_eq!(rtl.sent.len(), 63 + 1);
+        assert_eq!(rtl.sent[63].bytes, [0x09, 6, 64]);
     }
 }
 
@@ -568,4 +576,80 @@ fn read_entries_are_not_modelled() {
     assert!(camd.sent.is_empty(), "{:?}", camd.sent);
     assert_eq!(rtl.sent.len(), 1, "{:?}", rtl.sent);
     assert_eq!(rtl.sent[0].address, 0x90);
+}
+
+/// A departure: camd's model skips a word whose table entry is empty (and counts it); x393
+/// checks nothing and sends it through the zero entry: a general call (address 0x00) at the
+/// slowest SCL, left without a STOP, so the next transaction follows as a repeated START. The
+/// driver only writes words of entries it programmed.
+#[test]
+fn a_word_of_an_empty_table_entry_goes_out_as_a_general_call_on_the_rtl() {
+    let mut c = CoSim::new(SENSOR_FRAME_NS, 400_000);
+    c.sync();
+    // Index 9 was never programmed; a sensor write follows in the same page.
+    c.raw_word(true, 1, 0x0900_0000);
+    c.raw_word(true, 1, 0x0009_0123);
+    c.syncs(3);
+    let (trace, camd, _) = c.finish();
+    let Some(rtl) = run_rtl(&trace) else {
+        return;
+    };
+    assert_eq!(camd.sent.len(), 1, "{:?}", camd.sent);
+    assert_eq!(rtl.sent.len(), 1, "{:?}", rtl.sent);
+    assert_eq!(rtl.sent[0].address, 0x00, "a general call: {:?}", rtl.sent);
+}
+
+/// A departure: more ASAP words than the current page holds, faster than the bus sends them.
+/// camd's model sends the first 63 and refuses the rest (counted); x393 wraps the page's write
+/// pointer past its reader, loses the words in between and then sends never-written (zero)
+/// words. The driver schedules its writes on pages it accounts for.
+#[test]
+fn asap_words_past_a_full_page_are_lost_differently() {
+    let mut c = CoSim::new(FAST_FRAME_NS, FAST_SCL);
+    c.sync();
+    for k in 0..80u32 {
+        c.raw_word(true, 0, 0x0009_0000 | k);
+    }
+    c.syncs(16);
+    let (trace, camd, _) = c.finish();
+    let Some(rtl) = run_rtl(&trace) else {
+        return;
+    };
+    let last = |r: &Record| r.sent.iter().map(|s| s.bytes[2]).collect::<Vec<_>>();
+    eprintln!("RTL: {:?}\ncamd: {:?}", last(&rtl), last(&camd));
+    assert_ne!(last(&rtl), last(&camd));
+    assert!(last(&camd).starts_with(&[0, 1, 2]), "{:?}", last(&camd));
+}
+
+/// Control bits camd's model ignores: soft SCL/SDA (x393 drives the lines by hand while
+/// stopped: a START and a STOP with nothing between show on the bus) and the active-SDA options
+/// (how SDA is driven, not what is sent: the transactions agree).
+#[test]
+fn soft_lines_and_active_sda_are_not_modelled() {
+    let mut c = CoSim::new(FAST_FRAME_NS, FAST_SCL);
+    let ctrl = sensor::base(0) + sensor::I2C_CTRL;
+    c.sync();
+    c.raw(ctrl, i2c::CTRL_STOP);
+    c.raw(ctrl, 1 << 6); // SDA low while SCL is high: a START
+    c.raw(ctrl, 3 << 6); // SDA released: a STOP
+    c.raw(ctrl, i2c::CTRL_RUN | 0x7); // run, with early release and active SDA
+    let now = c.seq.frame();
+    c.write(FrameTarget::Absolute(now + 2), 0x09, 0x0123)
+        .unwrap();
+    c.syncs(4);
+    let (trace, camd, _) = c.finish();
+    let Some(rtl) = run_rtl(&trace) else {
+        return;
+    };
+    assert_eq!(camd.sent.len(), 1, "{:?}", camd.sent);
+    assert_eq!(rtl.sent.len(), 2, "{:?}", rtl.sent);
+    assert!(
+        rtl.sent[0].bytes.is_empty(),
+        "START and STOP alone: {:?}",
+        rtl.sent
+    );
+    assert_eq!(
+        rtl.sent[1], camd.sent[0],
+        "the write agrees with active SDA on"
+    );
 }

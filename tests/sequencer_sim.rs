@@ -409,14 +409,15 @@ fn sensor_latencies_show_in_the_captured_settings() {
 fn hardware_error_registers_clear() {
     let (_sim, hw) = stepped(1_000_000);
     let mut seq = port0(&hw);
-    // Overflow an I2C page (63 words) through raw writes, then clear.
+    // Overflow an I2C page (63 words; the 64th empties it, as on x393) through raw writes,
+    // then clear.
     let page = (seq.frame() + 3).slot(16) as u32;
     let location = regmap::sensor::base(0) + regmap::sensor::I2C_ABS + page;
     for _ in 0..65 {
         hw.regs.write_word(location, 0).unwrap();
     }
     let (_, i2c_errors, _) = seq.hardware_errors().unwrap();
-    assert_eq!((i2c_errors.rejected(), i2c_errors.pages()), (2, 1 << page));
+    assert_eq!((i2c_errors.rejected(), i2c_errors.pages()), (1, 1 << page));
     seq.clear_errors().unwrap();
     let (cmd, i2c_errors, late) = seq.hardware_errors().unwrap();
     assert_eq!((cmd.0, i2c_errors.0, late), (0, 0, 0));

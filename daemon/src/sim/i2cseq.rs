@@ -153,7 +153,10 @@ impl I2cSeq {
             Some(page) => {
                 let words = &mut self.pages[page as usize];
                 if words.len() >= SEQ_SLOTS {
+                    // A 64th word wraps x393's 6-bit write pointer: the page looks empty and
+                    // all 64 are lost (a 65th is then the page's only word). Counted here.
                     self.errors.record(page);
+                    words.clear();
                 } else {
                     words.push(word);
                 }
