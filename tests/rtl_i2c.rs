@@ -653,3 +653,29 @@ fn soft_lines_and_active_sda_are_not_modelled() {
         "the write agrees with active SDA on"
     );
 }
+
+/// A departure: of x393's status word camd's model fills the frame number (`[15:12]`), busy
+/// (`[10]`) and reset (`[23]`) only; the sequence number, the SCL/SDA levels and the FIFO fill
+/// read as 0. camd's driver reads only the frame number.
+#[test]
+fn the_status_words_other_fields_are_not_modelled() {
+    let mut c = CoSim::new(FAST_FRAME_NS, FAST_SCL);
+    c.syncs(2);
+    let status = c.seq.i2c_status().unwrap().0;
+    let (trace, _, _) = c.finish();
+    let Some((vvp, dir)) = testbench() else {
+        return;
+    };
+    let run_dir = tempfile::tempdir_in(dir.path()).unwrap();
+    let lines = rtl::run(vvp, &trace, run_dir.path(), &[]);
+    let words: Vec<u32> = lines
+        .iter()
+        .filter_map(|l| l.strip_prefix("# status "))
+        .filter_map(|l| u32::from_str_radix(l.split_whitespace().nth(1)?, 16).ok())
+        .collect();
+    let last = *words.last().expect("the RTL reports its status");
+    let modelled = 0xf << 12 | 1 << 10 | 1 << 23;
+    assert_eq!(status & !modelled, 0, "camd: {status:#010x}");
+    assert_eq!(last & 0xf000, status & 0xf000, "the frame numbers agree");
+    assert_ne!(last & !modelled, 0, "x393's other fields: {last:#010x}");
+}
