@@ -551,6 +551,58 @@ impl PortSequencers {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::hw::RegisterBackend;
+    use crate::hw::tap::{Access, BusTap};
+    use std::sync::{Arc, Mutex};
+
+    /// Plain registers: a bitstream without camd's extensions (`ext::ID` reads 0).
+    struct Ram(Mutex<Vec<u32>>);
+    impl RegisterBackend for Ram {
+        fn len(&self) -> usize {
+            regmap::REGS_BYTES
+        }
+        fn read32(&self, offset: usize) -> u32 {
+            self.0.lock().unwrap()[offset / 4]
+        }
+        fn write32(&self, offset: usize, value: u32) {
+            self.0.lock().unwrap()[offset / 4] = value;
+        }
+    }
+
+    #[test]
+    fn without_extensions_nothing_is_written_to_their_block_and_bad_entries_are_refused() {
+        let ram = Arc::new(Ram(Mutex::new(vec![0; regmap::REGS_BYTES / 4])));
+        let tap = Arc::new(BusTap::new(ram));
+        let mut seq = PortSequencers::new(Region::new("regs", tap.clone()), 0);
+        seq.init().unwrap();
+        let written_in_ext = |accesses: Vec<Access>| {
+            accesses
+                .iter()
+                .any(|a| matches!(a, Access::Write { word, .. } if ext::contains(*word)))
+        };
+        assert!(
+            !written_in_ext(tap.take()),
+            "init wrote the extension block"
+        );
+        let register = ext::port_base(0) + ext::FRAME_PERIOD;
+        let next = seq.frame() + 2;
+        assert_eq!(
+            seq.command(FrameTarget::Absolute(next), register, 1000),
+            Err(SeqError::NoExtensions(register))
+        );
+        assert!(tap.take().is_empty(), "a refused command writes nothing");
+        // An SCL delay below 2 hangs x393's bit engine: refused before anything is written.
+        let hanging = i2c::TableEntry {
+            scl_div: 1,
+            ..i2c::TableEntry::for_speed(0x48, 3, 400_000)
+        };
+        assert!(matches!(
+            seq.set_i2c_entry(0, hanging),
+            Err(SeqError::BadTableEntry(_))
+        ));
+        assert!(seq.i2c_entry(0).is_none());
+        assert!(tap.take().is_empty());
+    }
 
     #[test]
     fn frame_counter_extends_nibbles() {
