@@ -12,6 +12,8 @@
 # gir1.2-gst-rtsp-server-1.0. Not part of CI; figures go in docs/benchmarks.md.
 #
 #   scripts/bench-latency.sh [--fps N (6)] [--frames N (300)] [--cases "rtsp-early mjpeg ..."]
+#                            [--logs DIR (camd's log of each case kept as DIR/CASE.log, and
+#                             each frame's completion time and latency, µs, as DIR/CASE.frames)]
 #
 # 6 fps is the highest rate at which the simulation's CPU JPEG encoder (≈ 100 ms a frame at
 # 1920×1088) still lands every frame progressively.
@@ -21,12 +23,14 @@ cd "$(dirname "$0")/.."
 fps=6
 frames=300
 cases="rtsp-early rtsp-done mjpeg gst-peer"
+logs=
 while [ $# -gt 0 ]; do
   case "$1" in
     --fps) fps=${2:?}; shift 2 ;;
     --frames) frames=${2:?}; shift 2 ;;
     --cases) cases=${2:?}; shift 2 ;;
-    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    --logs) logs=${2:?}; mkdir -p "$logs"; shift 2 ;;
+    -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "bench-latency: unknown argument '$1'" >&2; exit 2 ;;
   esac
 done
@@ -107,7 +111,11 @@ EOF
   exit 1
 }
 
-client() { ip netns exec "$cli" timeout 300 python3 scripts/latency_client.py "$@" --frames "$frames"; }
+client() {
+  local dump=()
+  if [ -n "$logs" ]; then dump=(--dump "$logs/$case.frames"); fi
+  ip netns exec "$cli" timeout 300 python3 scripts/latency_client.py "$@" --frames "$frames" "${dump[@]}"
+}
 
 # What the camera does at this rate: frames per second compressed and their size.
 camera_figures() {
@@ -142,4 +150,5 @@ for case in $cases; do
   esac
   echo "$case $result camera=$(camera_figures)"
   stop_all
+  if [ -n "$logs" ]; then cp "$work/camd.log" "$logs/$case.log"; fi
 done

@@ -7,6 +7,7 @@ every network namespace). Used by scripts/bench-latency.sh; prints one JSON line
   latency_client.py rtsp  rtsp://HOST:PORT/ports/0 --meta http://HOST:PORT --frames N
   latency_client.py mjpeg http://HOST:PORT/ports/0/mjpeg --frames N
   latency_client.py rtsp  rtsp://HOST:PORT/peer --peer-log FILE --frames N
+  (any mode: --dump FILE writes each frame's completion time and latency, µs)
 
 rtsp: TCP-interleaved RTP/JPEG; a frame has arrived with its marker packet. Its completion
 time comes from camd's /ports/0/meta?frame=F, matched by RTP time (camd's RTP time is the
@@ -197,9 +198,15 @@ def main():
     ap.add_argument("--peer-log", help="a peer server's log of the JPEGs it was handed")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--skip", type=int, default=10, help="frames not counted at the start")
+    ap.add_argument("--dump", help="write each frame's completion time and latency (µs) here")
     args = ap.parse_args()
     pairs = rtsp_latencies(args) if args.mode == "rtsp" else mjpeg_latencies(args)
     latencies = [(arrived - done) / 1000 for done, arrived in pairs if done is not None]
+    if args.dump:
+        with open(args.dump, "w") as f:
+            for done, arrived in pairs:
+                if done is not None:
+                    f.write(f"{done} {arrived - done}\n")
     span_s = (pairs[-1][1] - pairs[0][1]) / 1e6 if len(pairs) > 1 else 0
     unmatched = sum(1 for done, _ in pairs if done is None)
     print(
