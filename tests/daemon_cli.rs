@@ -325,3 +325,21 @@ fn bad_scene_files_fail_with_one_line() {
     // An empty path, from the command line.
     assert_one_line_failure(&["--scene", ""], "--scene");
 }
+
+/// A world that does not exist, or a world beside a scene image, stops the start with one line.
+#[test]
+fn bad_worlds_fail_with_one_line() {
+    assert_one_line_failure(
+        &["--world", "moon"],
+        "one of: default, poles, boards, low-texture",
+    );
+    let unknown = config_file("[sim]\nworld = \"moon\"\n");
+    assert_one_line_failure(&["--config", unknown.path().to_str().unwrap()], "moon");
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("scene.png");
+    write_grey_png(&png, 300, 200, |x, _| x as u8);
+    assert_one_line_failure(
+        &["--world", "poles", "--scene", png.to_str().unwrap()],
+        "set one",
+    );
+}

@@ -310,3 +310,79 @@ fn software_backend_on_request() {
     drop(stream);
     camd.terminate();
 }
+
+/// The worlds rich in depth edges (`--world`): the truth shows their structure on the DSI's tile
+/// grid, and the first DSI of each is scored against it as docs/tileproc.md reports (tiles at
+/// or above `min_strength`: how many are more than 1 px off, on single-surface tiles and at
+/// depth edges).
+#[test]
+fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
+    if cfg!(target_arch = "arm") {
+        // Three full first DSIs under qemu cost minutes; the worlds' code is the same there.
+        eprintln!("skipped on armv7: the worlds are measured by the x86 suite");
+        return;
+    }
+    for (world, near) in [("poles", 24.0), ("boards", 31.5), ("low-texture", 20.0)] {
+        let camd = start_live("[tileproc]\ntimeout_ms = 120000\n", &["--world", world]);
+        let addr = camd.addr;
+        let mut stream = Stream::open(addr, "bin");
+        let (frame, body) = stream.next();
+        let dsi = parse_bin(&body);
+        let truth = get(addr, &format!("/api/v1/sim/truth?frame={frame}"));
+        assert_eq!(truth.status, 200, "{world}");
+        let truth = parse_bin(&truth.body);
+        let decimation = dsi.header["window"]["decimation"].as_f64().unwrap_or(1.0) as f32;
+        let (want, disparity, strength) = (&truth.layers[0], &dsi.layers[0], &dsi.layers[1]);
+        let min_strength = dsi.header["min_strength"].as_f64().unwrap() as f32;
+        // The world is what the cameras see: its nearest surface (full-sensor pixels; board 4
+        // is slanted, 30 px at its centre) is on the tile grid, and a good share of the tiles
+        // see more than one surface (or none with texture).
+        let tiles = want.len();
+        let nearest = want
+            .iter()
+            .copied()
+            .filter(|d| d.is_finite())
+            .fold(0.0f32, f32::max);
+        assert!(
+            (nearest * decimation - near).abs() < 1.5,
+            "{world}: nearest surface at {nearest} px"
+        );
+        let mixed = (0..tiles).filter(|&i| truth.layers[2][i] != 1.0).count();
+        assert!(
+            mixed * 20 >= tiles,
+            "{world}: {mixed} of {tiles} tiles not single-surface"
+        );
+        let mut rows = [(0usize, 0usize); 3]; // (count, > 1 px off)
+        for i in 0..tiles {
+            if !want[i].is_finite() {
+                continue;
+            }
+            let single = truth.layers[2][i] == 1.0;
+            let confident = disparity[i].is_finite() && strength[i] >= min_strength;
+            let off = confident && (disparity[i] - want[i]).abs() > 1.0;
+            for (row, member) in [(0, single), (1, confident), (2, confident && !single)] {
+                if member {
+                    rows[row].0 += 1;
+                    rows[row].1 += off as usize;
+                }
+            }
+        }
+        let single_measured = (0..tiles)
+            .filter(|&i| truth.layers[2][i] == 1.0 && disparity[i].is_finite())
+            .filter(|&i| strength[i] >= min_strength)
+            .count();
+        println!(
+            "{world}, frame {frame}: single-surface textured {} tiles ({single_measured} at or above \
+             min_strength, {} > 1 px off); at or above min_strength {} tiles ({} > 1 px off, \
+             {:.1} %); of those at depth edges {} ({} > 1 px off)",
+            rows[0].0,
+            rows[0].1,
+            rows[1].0,
+            rows[1].1,
+            100.0 * rows[1].1 as f64 / rows[1].0.max(1) as f64,
+            rows[2].0,
+            rows[2].1,
+        );
+        assert!(rows[1].0 > 0, "{world}: no tile at or above min_strength");
+    }
+}

@@ -151,6 +151,10 @@ fn open_backend(settings: &Settings) -> Result<(Hardware, Option<Arc<Simulator>>
                 let files = crate::sim::imaging::ImageFiles::load(scene, settings.ports, sensor)
                     .map_err(AppError::Scene)?;
                 simulator.set_radiance_source(Arc::new(files));
+            } else if settings.sim_world != crate::sim::scene::World::Default {
+                simulator.set_radiance_source(Arc::new(crate::sim::imaging::SyntheticScene::quad(
+                    settings.sim_world,
+                )));
             }
             simulator.configure_tile_processor(settings.sim_tileproc);
             // The daemon inspects only recent captured settings (`/api/v1/sim/captured`):

@@ -611,6 +611,8 @@ pub struct SimSection {
     /// PNG replayed as every camera's scene (a path containing `{camera}` gives one file per
     /// camera) instead of the synthetic 3-D scene.
     pub scene: Option<PathBuf>,
+    /// The synthetic world the cameras see (`default`, `poles`, `boards`, `low-texture`).
+    pub world: Option<crate::sim::scene::World>,
     /// The simulated bitstream has a tile processor (default true).
     pub tileproc: Option<bool>,
     /// Simulated tile-processor time per task, ns.
@@ -836,6 +838,8 @@ pub struct Overrides {
     pub log_level: Option<String>,
     pub imgsrv_base: Option<u16>,
     pub scene: Option<PathBuf>,
+    /// `--world NAME`.
+    pub world: Option<crate::sim::scene::World>,
     /// `--tileproc auto|fpga|software`.
     pub tileproc: Option<crate::tileproc::live::BackendChoice>,
 }
@@ -864,6 +868,8 @@ pub struct Settings {
     pub metrics: bool,
     /// Scene image(s) for the simulation, instead of the synthetic scene.
     pub sim_scene: Option<PathBuf>,
+    /// The synthetic world, when no scene image is given.
+    pub sim_world: crate::sim::scene::World,
     pub hw: HwDescription,
     pub realtime: crate::service::RealtimeSettings,
     /// Live tile processing.
@@ -1003,6 +1009,13 @@ impl Settings {
         if sim_scene.as_ref().is_some_and(|s| s.as_os_str().is_empty()) {
             return Err(ConfigError::Invalid("[sim] scene path is empty".into()));
         }
+        let sim_world = flags.world.or(file.sim.world).unwrap_or_default();
+        if sim_scene.is_some() && sim_world != crate::sim::scene::World::Default {
+            return Err(ConfigError::Invalid(format!(
+                "[sim] scene (an image) and world = \"{}\" both say what the cameras see: set one",
+                sim_world.name()
+            )));
+        }
         let tileproc = file.tileproc.resolve(flags.tileproc)?;
         let sim_defaults = crate::sim::tileproc::TileProcessorConfig::default();
         let ns_per_task = file
@@ -1047,6 +1060,7 @@ impl Settings {
             imgsrv_base,
             metrics: file.http.metrics.unwrap_or(true),
             sim_scene,
+            sim_world,
             hw,
         })
     }

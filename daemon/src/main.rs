@@ -62,6 +62,9 @@ struct Cli {
     /// per camera) instead of the synthetic 3-D scene.
     #[arg(long, value_name = "FILE")]
     scene: Option<PathBuf>,
+    /// Simulation: the synthetic world the cameras see (default, poles, boards, low-texture).
+    #[arg(long, value_name = "WORLD")]
+    world: Option<camd::sim::scene::World>,
     /// Tile-processor backend: the FPGA's if the bitstream has one (auto), or always software.
     #[arg(long, value_enum, value_name = "BACKEND")]
     tileproc: Option<camd::tileproc::live::BackendChoice>,
@@ -161,6 +164,7 @@ impl Cli {
             log_level: self.log_level,
             imgsrv_base: self.imgsrv_base,
             scene: self.scene,
+            world: self.world,
             tileproc: self.tileproc,
         }
     }

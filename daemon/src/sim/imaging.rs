@@ -18,7 +18,7 @@ use std::sync::Arc;
 use thiserror::Error;
 
 use super::light::Light;
-use super::scene::{RgbImage, Scene, Window};
+use super::scene::{RgbImage, Scene, Window, World};
 use super::sensor::CapturedSettings;
 use crate::hw::cmprs::bayer_color;
 use crate::tileproc::geometry::{Rig, tile_centre};
@@ -99,8 +99,13 @@ impl SyntheticScene {
     /// The default scene seen by the default quad (2×2 cameras, 150 mm baseline, 4.5 mm lens,
     /// 2.2 µm pixels, 2592×1936).
     pub fn default_quad() -> Self {
+        Self::quad(World::Default)
+    }
+
+    /// One of the worlds seen by the default quad.
+    pub fn quad(world: World) -> Self {
         SyntheticScene {
-            scene: Scene::default_scene(),
+            scene: Scene::world(world),
             rig: Rig::default_quad(),
         }
     }

@@ -7,6 +7,9 @@
 //! - [`Scene::default_scene`]: a background at ~400 m and fronto-parallel planes at disparities
 //!   from ~0.75 to ~29.3 px (fractional values) in [`Rig::default_quad`], a plane slanted by 50°
 //!   (disparity ~13…21 px across it) and an untextured grey patch (for "low strength" checks).
+//! - [`Scene::world`]`(`[`World`]`)`: that scene or one of three rich in depth edges — thin
+//!   poles and fence rails in front of a far wall, overlapping slanted boards, and an untextured
+//!   wall with a few textured features — chosen by `[sim] world` (`--world`).
 //! - [`Scene::render`]`(rig, camera, window)`: linear RGB radiance (~0..1) of one camera over a
 //!   sensor window, optionally decimated (`width/decimation × height/decimation` output pixels,
 //!   each the average footprint of `decimation²` sensor pixels). Pinhole + the camera's radial
@@ -411,6 +414,86 @@ pub struct Scene {
 /// Disparity × depth product of the default quad (150 mm × 4.5 mm / 2.2 µm).
 const DEFAULT_BF: f64 = 0.150 * 4.5 / 0.0022;
 
+/// The synthetic worlds the simulation can show (`[sim] world`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum World {
+    /// [`Scene::default_scene`].
+    #[default]
+    Default,
+    /// Thin vertical poles (10–28 px wide, disparity 24 px) and two fence rails (16 px) in
+    /// front of a textured wall (2 px): a depth edge every few tiles.
+    Poles,
+    /// Four textured boards turned 25–45° about the vertical or horizontal axis, overlapping
+    /// one another in the view (disparities ≈ 7–32 px), in front of a background (1.5 px).
+    Boards,
+    /// An untextured wall (disparity 10 px) filling the view with six small textured features
+    /// on it (24–48 px squares) and one textured board in front (20 px).
+    LowTexture,
+}
+
+impl World {
+    pub const ALL: [World; 4] = [
+        World::Default,
+        World::Poles,
+        World::Boards,
+        World::LowTexture,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            World::Default => "default",
+            World::Poles => "poles",
+            World::Boards => "boards",
+            World::LowTexture => "low-texture",
+        }
+    }
+}
+
+impl std::str::FromStr for World {
+    type Err = String;
+    fn from_str(s: &str) -> Result<World, String> {
+        World::ALL
+            .into_iter()
+            .find(|w| w.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = World::ALL.iter().map(|w| w.name()).collect();
+                format!("unknown world '{s}' (one of: {})", names.join(", "))
+            })
+    }
+}
+
+/// A rectangle centred on the reference view's ray through normalised image point `(x, y)` at
+/// disparity `disparity`, turned by `yaw` about the vertical and `pitch` about the horizontal
+/// axis (degrees); half sizes in metres.
+#[allow(clippy::too_many_arguments)]
+fn board(
+    name: &str,
+    disparity: f64,
+    centre: [f64; 2],
+    yaw_deg: f64,
+    pitch_deg: f64,
+    half_extent: [f64; 2],
+    texel_px: f64,
+    texture: Arc<Texture>,
+) -> Surface {
+    let z = DEFAULT_BF / disparity;
+    let (yaw, pitch) = (yaw_deg.to_radians(), pitch_deg.to_radians());
+    Surface {
+        name: name.to_string(),
+        origin: [centre[0] * z, centre[1] * z, z],
+        u_axis: [yaw.cos(), 0.0, yaw.sin()],
+        v_axis: [
+            -yaw.sin() * pitch.sin(),
+            pitch.cos(),
+            yaw.cos() * pitch.sin(),
+        ],
+        half_extent,
+        texel_m: z * texel_px / (4.5 / 0.0022),
+        texture,
+    }
+}
+
 impl Scene {
     /// The default scene (see the module doc). Depths are set from disparities of the default
     /// quad rig.
@@ -494,6 +577,155 @@ impl Scene {
             texture: tex(61, [0.20, 0.25, 0.50], [0.85, 0.75, 0.65], 0.8),
         });
         Scene { surfaces }
+    }
+
+    /// One of the worlds (see [`World`]), for the default quad.
+    pub fn world(world: World) -> Scene {
+        let f = 4.5 / 0.0022;
+        let z = |d: f64| DEFAULT_BF / d;
+        let tex = |seed, low, high, rough| Arc::new(Texture::noise(256, seed, low, high, rough));
+        let wall = |name: &str, disparity: f64, seed| {
+            Surface::fronto_parallel(
+                name,
+                z(disparity),
+                [-2.0, 2.0],
+                [-2.0, 2.0],
+                f,
+                1.4,
+                Arc::new(Texture::noise(
+                    512,
+                    seed,
+                    [0.25, 0.30, 0.45],
+                    [0.85, 0.80, 0.70],
+                    0.7,
+                )),
+            )
+        };
+        match world {
+            World::Default => Scene::default_scene(),
+            World::Poles => {
+                let mut surfaces = vec![wall("far wall", 2.0, 71)];
+                // Widths in pixels at the reference view: 10, 14, 20 and 28, twice over.
+                let widths = [10.0, 20.0, 14.0, 28.0, 10.0, 20.0, 14.0, 28.0];
+                for (i, w) in widths.iter().enumerate() {
+                    let x = -0.56 + 0.16 * i as f64;
+                    let half = 0.5 * w / f;
+                    surfaces.push(Surface::fronto_parallel(
+                        &format!("pole {}", i + 1),
+                        z(24.0),
+                        [x - half, x + half],
+                        [-0.46, 0.46],
+                        f,
+                        1.1,
+                        tex(80 + i as u64, [0.55, 0.45, 0.20], [0.95, 0.90, 0.75], 0.9),
+                    ));
+                }
+                for (i, y) in [0.18, 0.32].iter().enumerate() {
+                    let half = 0.5 * 12.0 / f;
+                    surfaces.push(Surface::fronto_parallel(
+                        &format!("rail {}", i + 1),
+                        z(16.0),
+                        [-0.62, 0.62],
+                        [y - half, y + half],
+                        f,
+                        1.1,
+                        tex(90 + i as u64, [0.20, 0.45, 0.25], [0.75, 0.95, 0.60], 0.9),
+                    ));
+                }
+                Scene { surfaces }
+            }
+            World::Boards => {
+                let board_tex = |seed| tex(seed, [0.30, 0.20, 0.15], [0.95, 0.85, 0.60], 0.8);
+                Scene {
+                    surfaces: vec![
+                        wall("background", 1.5, 101),
+                        board(
+                            "board 1",
+                            8.0,
+                            [-0.30, -0.10],
+                            40.0,
+                            0.0,
+                            [9.6, 7.7],
+                            1.2,
+                            board_tex(111),
+                        ),
+                        board(
+                            "board 2",
+                            14.0,
+                            [-0.05, 0.05],
+                            -30.0,
+                            10.0,
+                            [3.9, 3.1],
+                            1.2,
+                            board_tex(112),
+                        ),
+                        board(
+                            "board 3",
+                            22.0,
+                            [0.22, -0.12],
+                            0.0,
+                            35.0,
+                            [1.7, 1.7],
+                            1.2,
+                            board_tex(113),
+                        ),
+                        board(
+                            "board 4",
+                            30.0,
+                            [0.05, 0.22],
+                            25.0,
+                            -25.0,
+                            [1.0, 0.6],
+                            1.2,
+                            board_tex(114),
+                        ),
+                    ],
+                }
+            }
+            World::LowTexture => {
+                let mut surfaces = vec![Surface::fronto_parallel(
+                    "untextured wall",
+                    z(10.0),
+                    [-2.0, 2.0],
+                    [-2.0, 2.0],
+                    f,
+                    1.0,
+                    Arc::new(Texture::uniform([0.55, 0.53, 0.50])),
+                )];
+                // Features a hair in front of the wall (same disparity to 0.001 px).
+                let features = [
+                    (-0.45, -0.30, 24.0),
+                    (0.10, -0.35, 32.0),
+                    (0.40, -0.05, 48.0),
+                    (-0.25, 0.10, 40.0),
+                    (0.05, 0.30, 24.0),
+                    (0.50, 0.35, 32.0),
+                ];
+                for (i, (x, y, side)) in features.iter().enumerate() {
+                    let half = 0.5 * side / f;
+                    surfaces.push(Surface::fronto_parallel(
+                        &format!("feature {}", i + 1),
+                        z(10.0) * 0.9999,
+                        [x - half, x + half],
+                        [y - half, y + half],
+                        f,
+                        1.0,
+                        tex(120 + i as u64, [0.10, 0.10, 0.15], [0.95, 0.90, 0.85], 0.9),
+                    ));
+                }
+                surfaces.push(board(
+                    "near board",
+                    20.0,
+                    [-0.10, -0.05],
+                    0.0,
+                    0.0,
+                    [2.3, 1.2],
+                    1.2,
+                    tex(130, [0.40, 0.25, 0.20], [0.95, 0.80, 0.70], 0.8),
+                ));
+                Scene { surfaces }
+            }
+        }
     }
 
     /// Nearest hit along a ray: `(surface index, t, u, v)`.
@@ -591,6 +823,129 @@ mod tests {
             .disparity_center(&rig, cx + 0.38 * f * 0.985, cy + 0.26 * f * 0.985)
             .expect("hit");
         assert!((d - 29.3).abs() < 0.05, "{d}");
+    }
+
+    /// Names of the surfaces seen on a grid of reference pixels (every `step` pixels), row by row.
+    fn seen(scene: &Scene, rig: &Rig, step: usize) -> Vec<Vec<String>> {
+        (0..1936)
+            .step_by(step)
+            .map(|y| {
+                (0..2592)
+                    .step_by(step)
+                    .map(|x| {
+                        let name = scene.surface_center(rig, x as f64 + 0.5, y as f64 + 0.5);
+                        name.unwrap_or("nothing").to_string()
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn worlds_have_the_names_they_are_chosen_by() {
+        for world in World::ALL {
+            assert_eq!(world.name().parse::<World>(), Ok(world));
+        }
+        let error = "moon".parse::<World>().unwrap_err();
+        assert!(
+            error.contains("moon") && error.contains("low-texture"),
+            "{error}"
+        );
+    }
+
+    #[test]
+    fn poles_world_has_thin_poles_of_the_stated_widths_in_front_of_the_wall() {
+        let rig = Rig::default_quad();
+        let scene = Scene::world(World::Poles);
+        let y = rig.reference.principal_point[1];
+        // Along the centre row: runs of the poles' disparity between runs of the wall's.
+        let row: Vec<f64> = (0..2592)
+            .map(|x| {
+                scene
+                    .disparity_center(&rig, x as f64 + 0.5, y)
+                    .expect("hit")
+            })
+            .collect();
+        let mut runs = Vec::new();
+        let mut start = None;
+        for (x, d) in row.iter().enumerate() {
+            match (start, (d - 24.0).abs() < 0.5) {
+                (None, true) => start = Some(x),
+                (Some(s), false) => {
+                    runs.push(x - s);
+                    start = None;
+                }
+                _ => {}
+            }
+        }
+        assert_eq!(runs.len(), 8, "{runs:?}");
+        for (run, width) in runs.iter().zip([10, 20, 14, 28, 10, 20, 14, 28]) {
+            // The view's distortion stretches widths a little towards the edges.
+            assert!(run.abs_diff(width) <= 2, "{runs:?}");
+        }
+        assert!(
+            row.iter()
+                .all(|d| (d - 24.0).abs() < 0.5 || (d - 2.0).abs() < 0.05)
+        );
+        // The rails cross behind the poles.
+        let grid = seen(&scene, &rig, 8);
+        assert!(grid.iter().flatten().any(|n| n == "rail 1"));
+        assert!(grid.iter().flatten().any(|n| n == "rail 2"));
+    }
+
+    #[test]
+    fn boards_world_has_four_slanted_boards_that_overlap() {
+        let rig = Rig::default_quad();
+        let scene = Scene::world(World::Boards);
+        let grid = seen(&scene, &rig, 8);
+        // Each board is seen, and meets another board (not only the background) somewhere.
+        for i in 1..=4 {
+            let name = format!("board {i}");
+            let cells = grid.iter().flatten().filter(|n| **n == name).count();
+            assert!(cells > 100, "{name}: {cells}");
+            let meets = grid.windows(2).any(|rows| {
+                (0..rows[0].len()).any(|x| {
+                    let (a, b) = (&rows[0][x], &rows[1][x]);
+                    let right = rows[0].get(x + 1);
+                    let other = |n: &String| n != &name && n.starts_with("board");
+                    (a == &name && (other(b) || right.is_some_and(other)))
+                        || (other(a) && (b == &name || right == Some(&name)))
+                })
+            });
+            assert!(meets, "{name} meets no other board");
+        }
+        // Slanted: the disparity changes across a board turned about the vertical axis (board
+        // 1, left to right) and one turned about the horizontal axis (board 3, top to bottom).
+        let f = rig.focal_px();
+        let [cx, cy] = rig.reference.principal_point;
+        for ([x0, y0], [x1, y1]) in [
+            ([-0.50, -0.10], [-0.10, -0.10]),
+            ([0.22, -0.20], [0.22, -0.04]),
+        ] {
+            let d0 = scene
+                .disparity_center(&rig, cx + x0 * f, cy + y0 * f)
+                .unwrap();
+            let d1 = scene
+                .disparity_center(&rig, cx + x1 * f, cy + y1 * f)
+                .unwrap();
+            assert!((d0 - d1).abs() > 1.0, "{d0} {d1}");
+        }
+    }
+
+    #[test]
+    fn low_texture_world_is_mostly_an_untextured_wall_with_features() {
+        let rig = Rig::default_quad();
+        let scene = Scene::world(World::LowTexture);
+        let grid = seen(&scene, &rig, 8);
+        let all: Vec<&String> = grid.iter().flatten().collect();
+        let wall = all.iter().filter(|n| **n == "untextured wall").count();
+        assert!(wall * 10 >= all.len() * 8, "{wall} of {}", all.len());
+        for name in (1..=6)
+            .map(|i| format!("feature {i}"))
+            .chain(["near board".to_string()])
+        {
+            assert!(all.iter().any(|n| **n == name), "{name} not seen");
+        }
     }
 
     #[test]
