@@ -314,7 +314,7 @@ fn software_backend_on_request() {
 /// The worlds rich in depth edges (`--world`): the truth shows their structure on the DSI's tile
 /// grid, and the first DSI of each is scored against it as docs/tileproc.md reports (tiles at
 /// or above `min_strength`: how many are more than 1 px off, on single-surface tiles and at
-/// depth edges).
+/// depth edges); over all three, the error falls as the strength rises.
 #[test]
 fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
     if cfg!(target_arch = "arm") {
@@ -322,6 +322,7 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
         eprintln!("skipped on armv7: the worlds are measured by the x86 suite");
         return;
     }
+    let mut confident: Vec<(f32, f32)> = Vec::new(); // (strength, |error| px) at or above min_strength
     for (world, near) in [("poles", 24.0), ("boards", 31.5), ("low-texture", 20.0)] {
         let camd = start_live("[tileproc]\ntimeout_ms = 120000\n", &["--world", world]);
         let addr = camd.addr;
@@ -384,5 +385,38 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
             rows[2].1,
         );
         assert!(rows[1].0 > 0, "{world}: no tile at or above min_strength");
+        for i in 0..tiles {
+            if want[i].is_finite() && disparity[i].is_finite() && strength[i] >= min_strength {
+                confident.push((strength[i], (disparity[i] - want[i]).abs()));
+            }
+        }
+    }
+    // Strength predicts error: over the three worlds' confident tiles in six bins of equal
+    // count, the median error and the share more than 1 px off fall as the strength rises.
+    confident.sort_by(|a, b| a.0.total_cmp(&b.0));
+    println!("strength bin: tiles, median |error| px, p90 |error| px, share > 1 px off");
+    let mut last: Option<(f32, f64)> = None;
+    for chunk in confident.chunks(confident.len().div_ceil(6)) {
+        let mut errors: Vec<f32> = chunk.iter().map(|c| c.1).collect();
+        errors.sort_by(|a, b| a.total_cmp(b));
+        let median = errors[errors.len() / 2];
+        let off = errors.iter().filter(|e| **e > 1.0).count() as f64 / errors.len() as f64;
+        println!(
+            "{:.3}..{:.3}: {}, {median:.3}, {:.3}, {:.2} %",
+            chunk[0].0,
+            chunk[chunk.len() - 1].0,
+            errors.len(),
+            errors[errors.len() * 9 / 10],
+            100.0 * off
+        );
+        if let Some((last_median, last_off)) = last {
+            // Margins: a bin holds ~2,000 tiles, so ±0.5 % is ±10 tiles.
+            assert!(
+                median <= last_median + 0.005,
+                "median error rose to {median}"
+            );
+            assert!(off <= last_off + 0.005, "share off rose to {off}");
+        }
+        last = Some((median, off));
     }
 }
