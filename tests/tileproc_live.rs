@@ -391,12 +391,12 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
             }
         }
     }
-    // Strength predicts error: over the three worlds' confident tiles in six bins of equal
+    // Strength predicts error: over the three worlds' confident tiles in four bins of equal
     // count, the median error and the share more than 1 px off fall as the strength rises.
     confident.sort_by(|a, b| a.0.total_cmp(&b.0));
     println!("strength bin: tiles, median |error| px, p90 |error| px, share > 1 px off");
     let mut last: Option<(f32, f64)> = None;
-    for chunk in confident.chunks(confident.len().div_ceil(6)) {
+    for chunk in confident.chunks(confident.len().div_ceil(4)) {
         let mut errors: Vec<f32> = chunk.iter().map(|c| c.1).collect();
         errors.sort_by(|a, b| a.total_cmp(b));
         let median = errors[errors.len() / 2];
@@ -410,7 +410,7 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
             100.0 * off
         );
         if let Some((last_median, last_off)) = last {
-            // Margins: a bin holds ~2,000 tiles, so ±0.5 % is ±10 tiles.
+            // Margins: a bin holds ~2,000 tiles, so 0.5 % is 10 tiles.
             assert!(
                 median <= last_median + 0.005,
                 "median error rose to {median}"

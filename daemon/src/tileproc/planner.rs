@@ -271,6 +271,27 @@ fn refine_into<B: PassBackend>(
     Ok(())
 }
 
+/// Disagreement between the horizontal and the vertical pairs' refined disparities (px) that
+/// costs e^{-½} of a tile's strength. Refined on one textured surface the two agree to ≈ 0.1 px
+/// (p99 0.34 px at full resolution); a tile that sees two depths, whose directions lock onto
+/// different mixtures of them, parts by more.
+const REFINED_AGREEMENT_PX: f32 = 0.25;
+
+/// Lowers the strength of a refined tile whose two directions disagree (a mixed tile, never a
+/// blend reported with confidence). The sweep keeps the looser check of each correlation:
+/// away from the surface the two directions part anyway, and a strict check there would hide
+/// the surface from the sweep.
+fn weaken_if_directions_disagree(e: &mut DsiEntry) {
+    if e.disparity_h.is_finite()
+        && e.disparity_v.is_finite()
+        && e.strength_h > 0.0
+        && e.strength_v > 0.0
+    {
+        let d = (e.disparity_h - e.disparity_v) / REFINED_AGREEMENT_PX;
+        e.strength *= (-0.5 * d * d).exp();
+    }
+}
+
 /// Full sweep then refine passes.
 pub fn sweep_and_refine(
     backend: &SoftwareBackend,
@@ -345,6 +366,9 @@ fn plan_on<B: PassBackend>(
         "refine"
     };
     refine_into(backend, plan, &all, &mut dsi, &mut report, kind)?;
+    for e in dsi.entries.iter_mut() {
+        weaken_if_directions_disagree(e);
+    }
     report.seconds = start.elapsed().as_secs_f64();
     Ok((dsi, report))
 }
