@@ -322,7 +322,8 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
         eprintln!("skipped on armv7: the worlds are measured by the x86 suite");
         return;
     }
-    let mut confident: Vec<(f32, f32)> = Vec::new(); // (strength, |error| px) at or above min_strength
+    // (strength, |error| px) of the tiles at or above min_strength, over the three worlds.
+    let mut confident_errors: Vec<(f32, f32)> = Vec::new();
     for (world, near) in [("poles", 24.0), ("boards", 31.5), ("low-texture", 20.0)] {
         let camd = start_live("[tileproc]\ntimeout_ms = 120000\n", &["--world", world]);
         let addr = camd.addr;
@@ -353,7 +354,9 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
             mixed * 20 >= tiles,
             "{world}: {mixed} of {tiles} tiles not single-surface"
         );
-        let mut rows = [(0usize, 0usize); 3]; // (count, > 1 px off)
+        // Rows: single-surface, confident, confident at a depth edge, confident single-surface;
+        // each (tiles, > 1 px off).
+        let mut rows = [(0usize, 0usize); 4];
         for i in 0..tiles {
             if !want[i].is_finite() {
                 continue;
@@ -361,22 +364,23 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
             let single = truth.layers[2][i] == 1.0;
             let confident = disparity[i].is_finite() && strength[i] >= min_strength;
             let off = confident && (disparity[i] - want[i]).abs() > 1.0;
-            for (row, member) in [(0, single), (1, confident), (2, confident && !single)] {
+            if confident {
+                confident_errors.push((strength[i], (disparity[i] - want[i]).abs()));
+            }
+            let members = [single, confident, confident && !single, confident && single];
+            for (row, member) in rows.iter_mut().zip(members) {
                 if member {
-                    rows[row].0 += 1;
-                    rows[row].1 += off as usize;
+                    row.0 += 1;
+                    row.1 += off as usize;
                 }
             }
         }
-        let single_measured = (0..tiles)
-            .filter(|&i| truth.layers[2][i] == 1.0 && disparity[i].is_finite())
-            .filter(|&i| strength[i] >= min_strength)
-            .count();
         println!(
-            "{world}, frame {frame}: single-surface textured {} tiles ({single_measured} at or above \
+            "{world}, frame {frame}: single-surface textured {} tiles ({} at or above \
              min_strength, {} > 1 px off); at or above min_strength {} tiles ({} > 1 px off, \
              {:.1} %); of those at depth edges {} ({} > 1 px off)",
             rows[0].0,
+            rows[3].0,
             rows[0].1,
             rows[1].0,
             rows[1].1,
@@ -385,18 +389,13 @@ fn worlds_rich_in_depth_edges_are_measured_against_their_truth() {
             rows[2].1,
         );
         assert!(rows[1].0 > 0, "{world}: no tile at or above min_strength");
-        for i in 0..tiles {
-            if want[i].is_finite() && disparity[i].is_finite() && strength[i] >= min_strength {
-                confident.push((strength[i], (disparity[i] - want[i]).abs()));
-            }
-        }
     }
     // Strength predicts error: over the three worlds' confident tiles in four bins of equal
     // count, the median error and the share more than 1 px off fall as the strength rises.
-    confident.sort_by(|a, b| a.0.total_cmp(&b.0));
+    confident_errors.sort_by(|a, b| a.0.total_cmp(&b.0));
     println!("strength bin: tiles, median |error| px, p90 |error| px, share > 1 px off");
     let mut last: Option<(f32, f64)> = None;
-    for chunk in confident.chunks(confident.len().div_ceil(4)) {
+    for chunk in confident_errors.chunks(confident_errors.len().div_ceil(4)) {
         let mut errors: Vec<f32> = chunk.iter().map(|c| c.1).collect();
         errors.sort_by(|a, b| a.total_cmp(b));
         let median = errors[errors.len() / 2];

@@ -411,12 +411,24 @@ pub struct Scene {
     pub surfaces: Vec<Surface>,
 }
 
-/// Disparity × depth product of the default quad (150 mm × 4.5 mm / 2.2 µm).
-const DEFAULT_BF: f64 = 0.150 * 4.5 / 0.0022;
+/// Focal length of the default quad in pixels (4.5 mm / 2.2 µm), and its disparity × depth
+/// product (150 mm baseline).
+const DEFAULT_FOCAL_PX: f64 = 4.5 / 0.0022;
+const DEFAULT_BF: f64 = 0.150 * DEFAULT_FOCAL_PX;
+
+/// Depth (m) of a surface at `disparity` px in the default quad.
+fn depth_at(disparity: f64) -> f64 {
+    DEFAULT_BF / disparity
+}
+
+/// A 256² procedural texture (see [`Texture::noise`]).
+fn noise_texture(seed: u64, low: [f32; 3], high: [f32; 3], roughness: f32) -> Arc<Texture> {
+    Arc::new(Texture::noise(256, seed, low, high, roughness))
+}
 
 /// The synthetic worlds the simulation can show (`[sim] world`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(try_from = "String")]
 pub enum World {
     /// [`Scene::default_scene`].
     #[default]
@@ -450,6 +462,13 @@ impl World {
     }
 }
 
+impl TryFrom<String> for World {
+    type Error = String;
+    fn try_from(name: String) -> Result<World, String> {
+        name.parse()
+    }
+}
+
 impl std::str::FromStr for World {
     type Err = String;
     fn from_str(s: &str) -> Result<World, String> {
@@ -477,7 +496,7 @@ fn board(
     texel_px: f64,
     texture: Arc<Texture>,
 ) -> Surface {
-    let z = DEFAULT_BF / disparity;
+    let z = depth_at(disparity);
     let (yaw, pitch) = (yaw_deg.to_radians(), pitch_deg.to_radians());
     Surface {
         name: name.to_string(),
@@ -489,7 +508,7 @@ fn board(
             yaw.cos() * pitch.sin(),
         ],
         half_extent,
-        texel_m: z * texel_px / (4.5 / 0.0022),
+        texel_m: z * texel_px / DEFAULT_FOCAL_PX,
         texture,
     }
 }
@@ -498,9 +517,8 @@ impl Scene {
     /// The default scene (see the module doc). Depths are set from disparities of the default
     /// quad rig.
     pub fn default_scene() -> Scene {
-        let f = 4.5 / 0.0022;
-        let z = |d: f64| DEFAULT_BF / d;
-        let tex = |seed, low, high, rough| Arc::new(Texture::noise(256, seed, low, high, rough));
+        let f = DEFAULT_FOCAL_PX;
+        let (z, tex) = (depth_at, noise_texture);
         let mut surfaces = vec![
             // Distant city/hills background filling the view.
             Surface::fronto_parallel(
@@ -581,9 +599,8 @@ impl Scene {
 
     /// One of the worlds (see [`World`]), for the default quad.
     pub fn world(world: World) -> Scene {
-        let f = 4.5 / 0.0022;
-        let z = |d: f64| DEFAULT_BF / d;
-        let tex = |seed, low, high, rough| Arc::new(Texture::noise(256, seed, low, high, rough));
+        let f = DEFAULT_FOCAL_PX;
+        let (z, tex) = (depth_at, noise_texture);
         let wall = |name: &str, disparity: f64, seed| {
             Surface::fronto_parallel(
                 name,

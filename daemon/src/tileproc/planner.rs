@@ -366,8 +366,13 @@ fn plan_on<B: PassBackend>(
         "refine"
     };
     refine_into(backend, plan, &all, &mut dsi, &mut report, kind)?;
-    for e in dsi.entries.iter_mut() {
-        weaken_if_directions_disagree(e);
+    for (i, e) in dsi.entries.iter_mut().enumerate() {
+        // A followed entry that refine left as it was has been checked already.
+        let carried =
+            previous.is_some_and(|p| p.tiles_x == dsi.tiles_x && p.entries.get(i) == Some(&*e));
+        if !carried {
+            weaken_if_directions_disagree(e);
+        }
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok((dsi, report))
